@@ -1,0 +1,43 @@
+# Two commands on a fresh machine: `make demo` and `make test`. Every target below depends on
+# the virtualenv, which is (re)built only when pyproject.toml changes.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+ARGS   ?=
+CKPT   ?= runs/demo
+TARGETS ?= builtin
+
+.PHONY: install test lint demo train-commander train-stroker eval bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: install
+	$(PY) -m pytest -n 2 --dist loadgroup $(ARGS)
+
+lint: install
+	$(VENV)/bin/ruff check ddhrl experiments tests $(ARGS)
+
+demo: install
+	$(PY) -m ddhrl.demo $(ARGS)
+
+train-commander: install
+	$(PY) -m ddhrl.train_commander $(ARGS)
+
+train-stroker: install
+	$(PY) -m ddhrl.train_stroker $(ARGS)
+
+eval: install
+	$(PY) -m ddhrl.eval --ckpt $(CKPT) --targets $(TARGETS) $(ARGS)
+
+bench: install
+	$(PY) -m experiments.bench $(ARGS)
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""ddhrl: deep decoupled hierarchical RL for a robotic sketching agent."""
