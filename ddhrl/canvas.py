@@ -34,13 +34,15 @@ def pixel_centres(shape: tuple[int, int]) -> jax.Array:
 
 def segment_distance(points: jax.Array, p0: jax.Array, p1: jax.Array) -> jax.Array:
     """Euclidean distance from ``points[..., 2]`` to the segment ``p0 -> p1``."""
-    seg = p1 - p0
-    rel = points - p0
+    # Written per component: XLA on CPU runs the (..., 2) reductions ~20x slower.
+    px, py = points[..., 0], points[..., 1]
+    sx, sy = p1[0] - p0[0], p1[1] - p0[1]
+    rx, ry = px - p0[0], py - p0[1]
     # Degenerate (zero-length) segments are dots; the epsilon keeps t finite and differentiable.
-    t = jnp.clip(jnp.sum(rel * seg, -1) / (jnp.sum(seg * seg) + 1e-12), 0.0, 1.0)
-    diff = rel - t[..., None] * seg
+    t = jnp.clip((rx * sx + ry * sy) / (sx * sx + sy * sy + 1e-12), 0.0, 1.0)
+    dx, dy = rx - t * sx, ry - t * sy
     # sqrt(x + eps): finite gradient where a pixel centre lies exactly on the segment.
-    return jnp.sqrt(jnp.sum(diff * diff, -1) + 1e-12)
+    return jnp.sqrt(dx * dx + dy * dy + 1e-12)
 
 
 def segment_alpha(
