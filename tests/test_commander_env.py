@@ -1,0 +1,169 @@
+"""CommanderEnv: shapes, stroke geometry, pen-up moves, truncation, vmap, reward, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ddhrl import canvas
+from ddhrl.envs.commander import (
+    CANVAS,
+    PEN,
+    TARGET,
+    CommanderConfig,
+    CommanderEnv,
+    canvas_and_target,
+    relative_l2,
+)
+
+SIZE = 42
+
+
+def line_targets(n: int, seed: int = 0) -> np.ndarray:
+    """``n`` targets of three random pen-down segments each."""
+    rng = np.random.default_rng(seed)
+    p0 = rng.uniform(6, SIZE - 6, (n, 3, 2)).astype(np.float32)
+    p1 = rng.uniform(6, SIZE - 6, (n, 3, 2)).astype(np.float32)
+    render = jax.vmap(lambda a, b: canvas.render_segments(a, b, jnp.ones(3), (SIZE, SIZE)))
+    return np.asarray(render(p0, p1))
+
+
+@pytest.fixture(scope="module")
+def env():
+    return CommanderEnv(line_targets(4))
+
+
+def test_shapes_and_dtypes(env):
+    state = env.reset(jax.random.key(0))
+    assert state.obs.shape == env.observation_shape == (SIZE, SIZE, 3)
+    assert env.observation_size == SIZE * SIZE * 3 and env.action_size == 3
+    assert state.obs.dtype == jnp.float32
+    nxt = env.step(state, jnp.zeros(3))
+    for x in (nxt.reward, nxt.done, nxt.info["truncation"], *nxt.metrics.values()):
+        assert x.shape == () and x.dtype == jnp.float32
+    assert jax.tree.structure(nxt) == jax.tree.structure(state)
+    assert float(state.metrics["rel_l2"]) == pytest.approx(1.0)
+    np.testing.assert_array_equal(state.obs[..., TARGET], state.pipeline_state.target)
+    np.testing.assert_array_equal(state.obs[..., CANVAS], 0.0)
+
+
+def test_optional_channels():
+    cfg = CommanderConfig(coord_channels=True, step_channel=True)
+    env = CommanderEnv(line_targets(2), cfg)
+    state = env.step(env.reset(jax.random.key(0)), jnp.zeros(3))
+    assert state.obs.shape == env.observation_shape == (SIZE, SIZE, 6)
+    x, y, t = state.obs[..., 3], state.obs[..., 4], state.obs[..., 5]
+    assert float(x[0, -1]) > float(x[0, 0]) and float(y[-1, 0]) > float(y[0, 0])
+    np.testing.assert_allclose(t, 1.0 / cfg.episode_length)
+
+
+def test_jitted_step_does_not_retrace(env):
+    traces = []
+
+    def step(state, action):
+        traces.append(1)
+        return env.step(state, action)
+
+    step = jax.jit(step)
+    state = env.reset(jax.random.key(0))
+    for i in range(4):
+        state = step(state, jnp.full(3, 0.1 * i))
+    assert len(traces) == 1
+
+
+def test_stroke_draws_between_known_pixels(env):
+    # Policy action (1, 1, 0) = paper (down, dx, dy) = (1, 1, 0.5): 5 px to the right.
+    state = env.step(env.reset_to(env.targets[0]), jnp.array([1.0, 1.0, 0.0]))
+    np.testing.assert_allclose(state.pipeline_state.pen, [26.0, 21.0])
+    ink = np.asarray(state.obs[..., CANVAS])
+    assert np.all(ink[20:22, 21:26] > 0.5)  # rows straddling y = 21, columns 21..25
+    outside = ink.copy()
+    outside[19:23, 19:28] = 0.0
+    assert outside.max() == 0.0
+    # dy = 1 (policy 1) moves UP, to smaller image y.
+    state = env.step(env.reset_to(env.targets[0]), jnp.array([1.0, 0.0, 1.0]))
+    np.testing.assert_allclose(state.pipeline_state.pen, [21.0, 16.0])
+    ink = np.asarray(state.obs[..., CANVAS])
+    assert np.all(ink[16:21, 20:22] > 0.5) and ink[23:].max() == 0.0
+
+
+def test_pen_up_moves_without_ink(env):
+    start = env.reset_to(env.targets[0])
+    state = env.step(start, jnp.array([-1.0, 1.0, 1.0]))
+    np.testing.assert_allclose(state.pipeline_state.pen, [26.0, 16.0])
+    assert float(state.obs[..., CANVAS].max()) == 0.0
+    assert float(state.reward) == 0.0 and float(state.metrics["pen_down"]) == 0.0
+    pen = np.asarray(state.obs[..., PEN])
+    assert np.unravel_index(pen.argmax(), pen.shape) in {(15, 25), (15, 26), (16, 25), (16, 26)}
+
+
+def test_pen_is_clipped_to_canvas(env):
+    state = env.reset_to(env.targets[0])
+    for _ in range(6):
+        state = env.step(state, jnp.array([-1.0, -1.0, 1.0]))  # up-left, pen up
+    np.testing.assert_allclose(state.pipeline_state.pen, [0.0, 0.0])
+
+
+def test_truncation_after_episode_length(env):
+    def body(state, action):
+        state = env.step(state, action)
+        return state, (state.done, state.info["truncation"])
+
+    actions = jax.random.uniform(jax.random.key(1), (50, 3), minval=-1, maxval=1)
+    _, (done, trunc) = jax.jit(lambda s: jax.lax.scan(body, s, actions))(
+        env.reset(jax.random.key(0))
+    )
+    expected = np.zeros(50)
+    expected[-1] = 1.0
+    np.testing.assert_array_equal(done, expected)
+    np.testing.assert_array_equal(trunc, expected)
+
+
+def test_non_finite_action_terminates(env):
+    state = env.step(env.reset_to(env.targets[0]), jnp.array([1.0, jnp.nan, 0.0]))
+    assert float(state.done) == 1.0 and float(state.info["truncation"]) == 0.0
+
+
+def test_vmap_matches_single_envs(env):
+    keys = jax.random.split(jax.random.key(3), 8)
+    actions = jax.random.uniform(jax.random.key(4), (8, 3), minval=-1, maxval=1)
+    batched = jax.jit(jax.vmap(lambda k, a: env.step(env.reset(k), a)))(keys, actions)
+    assert batched.obs.shape == (8, SIZE, SIZE, 3)
+    for i in (0, 5):
+        single = env.step(env.reset(keys[i]), actions[i])
+        np.testing.assert_allclose(batched.obs[i], single.obs, atol=1e-6)
+        np.testing.assert_allclose(batched.reward[i], single.reward, atol=1e-6)
+    # Resets sample targets: 8 envs over 4 targets are not all on the same one.
+    _, targets = canvas_and_target(batched.obs)
+    assert len({np.asarray(t).tobytes() for t in targets}) > 1
+
+
+def test_l2_reward_telescopes_to_final_rel_l2(env):
+    def body(state, action):
+        state = env.step(state, action)
+        return state, state.reward
+
+    actions = jax.random.uniform(jax.random.key(5), (50, 3), minval=-1, maxval=1)
+    final, rewards = jax.lax.scan(body, env.reset_to(env.targets[1]), actions)
+    canvas_, target = canvas_and_target(final.obs)
+    assert float(rewards.sum()) == pytest.approx(1.0 - float(relative_l2(canvas_, target)),
+                                                 abs=1e-5)
+    assert float(final.metrics["rel_l2"]) == pytest.approx(float(relative_l2(canvas_, target)))
+
+
+@pytest.mark.parametrize(
+    "targets, message",
+    [
+        (np.zeros((2, 40, 42)), "shape"),
+        (np.full((2, 42, 42), 2.0), r"\[0, 1\]"),
+        (np.zeros((2, 42, 42)), "blank"),
+    ],
+)
+def test_bad_targets_are_rejected(targets, message):
+    with pytest.raises(ValueError, match=message):
+        CommanderEnv(targets)
+
+
+def test_bad_config_is_rejected():
+    with pytest.raises(ValueError, match="half_size"):
+        CommanderConfig(half_size=0.0)
