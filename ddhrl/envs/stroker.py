@@ -1,0 +1,520 @@
+"""The Stroker: a UR5e moves its spring-loaded pen tip to the Commander's stroke end (paper §III-D).
+
+One env step is one stroke. The policy sees the arm's six joint angles and the Commander's
+action ``(down, dx, dy)``, outputs joint deltas, and the arm executes them for ``n_substeps``
+of physics (``mode="physics"``: vmappable MJX, ``xml/ur5e_pen.xml``) or jumps there by forward
+kinematics (``mode="kinematic"``: cheap training and tests).
+
+Observation (9,): ``[q_1 .. q_6 (rad), down, dx, dy]``; the goal part is the Commander action
+in [0, 1]^3 exactly as the Commander emits it.
+Action (6,): in [-1, 1]^6, scaled to joint deltas ``dq = max_joint_delta * action`` (rad).
+
+Goal -> target tip (metres, world frame of ``ddhrl.robot``): ``(dx, dy)`` picks the stroke end
+inside the Commander's square of half-size ``half_size_px`` around the pen, through
+``ddhrl.canvas.stroke_end`` itself on the 42 x 42 px canvas laid over the 21 x 21 cm drawing
+area (0.5 cm per pixel; canvas x -> world +x, canvas y (down) -> world -y, so ``dy = 1`` moves
+the pen away from the robot), clipped to the area like the Commander's. ``down > 0.5`` puts the
+target on the surface, else ``lift_height`` above it.
+
+Reward, paper Eq. 2 term for term (scales in ``RewardScales``)::
+
+    r = -10 sqrt(ex^2 + ey^2 + 5 ez^2) + 5 cos(goal dxy, reached dxy) - sqrt(dgamma^2 + dpsi^2)
+
+with ``e`` the goal-minus-reached tip in centimetres (``distance_unit_m = 0.01``), the cosine
+between the goal's and the reached xy displacement from the stroke's start, and the pen's Euler
+angles ``(gamma, psi)`` (``ddhrl.robot.pen_angles``) in radians. Why centimetres: the paper
+keeps the orientation term "low relative to others" and scales distance "for scale
+adjustment", and the 1 mm accuracy we want must be worth more than a degree of pen tilt. In
+cm, 1 mm of error costs 1.0, the cosine spans +-5, and 10 degrees of tilt cost 0.17; in metres
+1 mm would cost 0.01, less than 1 degree of tilt (0.017), and SAC would trade precision for
+tilt.
+
+Episodes and resets: an episode is a block of ``goals_per_block`` (100) goals. The joint state
+carries over from stroke to stroke inside a block; after the 100th goal ``done = 1`` with
+``info["truncation"] = 1``, and any unsafe stroke (joint past its limit, pen pushed past its
+travel or a link/fingertip below its clearance over the table, non-finite state) ends the block
+with ``done = 1, truncation = 0``. The auto-reset wrapper of the trainer then calls ``reset``,
+which starts the next block from a random one of the 9 initial poses (Brax's
+``AutoResetWrapper`` instead replays each env slot's first reset: a fixed pose per slot, still
+all 9 over a batch). The paper's "1 step per episode" means no bootstrapping between strokes:
+train with discount 0, which makes the target ``Q = r`` exactly as a one-step episode does,
+while the joint state still carries over as in the paper. The env keeps the whole stroke state
+in ``pipeline_state`` (the joint vector in kinematic mode, ``mjx.Data`` in physics mode) and
+the goal in ``obs``, because those are what auto-reset wrappers replace; ``info`` holds only the
+RNG, the block counter (reset by ``step`` itself) and the stroke's record.
+
+``info["stroke_start"]`` (3,) and ``info["tip_trace"]`` (n_substeps, 3) record the pen tip over
+the stroke (``tip_trace[k]`` after substep k + 1, the last one the reached tip), and
+``info["tip_contact"]`` (n_substeps,) flags where it touches the surface, from which the real
+canvas is drawn.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from ddhrl import canvas, robot
+from ddhrl.envs.base import Env, State
+
+XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
+MODES = ("kinematic", "physics")
+_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+_INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+}
+OBS_SIZE = 9
+ACTION_SIZE = 6
+
+
+@dataclass(frozen=True)
+class RewardScales:
+    """Eq. 2's weights: ``reward = sum(scale * term)`` over the terms of ``reward_terms``."""
+
+    distance: float = -10.0
+    direction: float = 5.0
+    orientation: float = -1.0
+
+
+@dataclass(frozen=True)
+class PhysicsOptions:
+    """Overrides of the scene XML's solver settings; ``None`` keeps the XML's value.
+
+    The XML holds the defaults and says why; these exist so that ``experiments/bench_mjx.py``
+    can measure what each setting costs without editing the scene.
+    """
+
+    impl: str = "jax"
+    """MJX implementation: "jax" (pure JAX, any device) or "warp" (needs warp-lang and
+    mujoco-warp on a CUDA GPU)."""
+    solver: str | None = None
+    iterations: int | None = None
+    ls_iterations: int | None = None
+    integrator: str | None = None
+    timestep: float | None = None
+    contact: bool = True
+    """False disables contacts altogether (the pen then passes through the paper: bench only)."""
+    joint_limits: bool = True
+    """False drops the arm's 6 joint-limit constraint rows (the env still flags limits)."""
+    tip_condim: int | None = None
+    """Contact dimensionality of the pen tip: 3 (with friction, the XML's) or 1 (frictionless)."""
+
+    def __post_init__(self):
+        if self.impl not in ("jax", "warp"):
+            raise ValueError(f"impl must be 'jax' or 'warp', got {self.impl!r}")
+        if self.solver is not None and self.solver not in _SOLVERS:
+            raise ValueError(f"solver must be one of {sorted(_SOLVERS)}, got {self.solver!r}")
+        if self.integrator is not None and self.integrator not in _INTEGRATORS:
+            raise ValueError(
+                f"integrator must be one of {sorted(_INTEGRATORS)}, got {self.integrator!r}"
+            )
+        if self.tip_condim not in (None, 1, 3):
+            raise ValueError(f"tip_condim must be 1 or 3, got {self.tip_condim}")
+
+
+@dataclass(frozen=True)
+class StrokerConfig:
+    """The Stroker env's settings (defaults: the paper's, or ours where it is silent)."""
+
+    mode: str = "kinematic"
+    """"kinematic" (forward kinematics, no dynamics) or "physics" (MJX)."""
+    n_substeps: int = 100
+    """Physics steps per stroke (2 ms each: 0.2 s, about 12 cm/s for a 5 px stroke). Fewer
+    leave the torque-limited joints short of a 0.1 rad target (``kinematic_physics_disagreement``
+    measures by how much)."""
+    target_ramp: float = 0.5
+    """Fraction of the substeps over which the position targets ramp from the previous
+    targets to ``q + dq`` (a servo's trajectory interpolation); the rest lets the arm settle.
+    0 steps the targets at once."""
+    max_joint_delta: float = 0.1
+    """Largest joint change per stroke (rad): ``dq = max_joint_delta * action``."""
+    canvas_px: int = 42
+    metres_per_px: float = 0.005
+    """0.5 cm per pixel: the 42 px canvas is the 21 cm drawing area (paper §IV-A)."""
+    half_size_px: float = 5.0
+    """Half-size of the Commander's stroke square (pixels); must match the Commander's."""
+    lift_height: float = robot.LIFT
+    """Target tip height above the surface for a pen-up goal (m)."""
+    goals_per_block: int = 100
+    """Goals between re-initialisations to a random initial pose (paper §III-D)."""
+    distance_unit_m: float = 0.01
+    """Unit of Eq. 2's distance term (m): centimetres, see the module docstring."""
+    z_weight: float = 5.0
+    """Weight of dz^2 inside Eq. 2's distance."""
+    reward_scales: RewardScales = field(default_factory=RewardScales)
+    preferred_pen_angles: tuple[float, float] = tuple(float(a) for a in robot.PREFERRED_PEN_ANGLES)
+    contact_tolerance: float = 5e-4
+    """A tip within this height of the surface (m) marks the paper (``tip_contact``)."""
+    nonfinite_reward: float = -100.0
+    """Reward of a stroke whose reached state is not finite (as bad as missing by 10 cm)."""
+    physics: PhysicsOptions = field(default_factory=PhysicsOptions)
+    xml_path: str = str(XML_PATH)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.n_substeps < 1:
+            raise ValueError(f"n_substeps must be >= 1, got {self.n_substeps}")
+        if not 0.0 <= self.target_ramp <= 1.0:
+            raise ValueError(f"target_ramp must be in [0, 1], got {self.target_ramp}")
+        if self.max_joint_delta <= 0:
+            raise ValueError(f"max_joint_delta must be > 0, got {self.max_joint_delta}")
+        if self.goals_per_block < 1:
+            raise ValueError(f"goals_per_block must be >= 1, got {self.goals_per_block}")
+        if self.half_size_px <= 0 or self.metres_per_px <= 0 or self.distance_unit_m <= 0:
+            raise ValueError("half_size_px, metres_per_px and distance_unit_m must be > 0")
+        area = self.canvas_px * self.metres_per_px
+        if not np.isclose(area, 2 * robot.DRAWING_HALF_SIZE):
+            raise ValueError(
+                f"canvas_px * metres_per_px = {area} m must equal the drawing area's side "
+                f"{2 * robot.DRAWING_HALF_SIZE} m"
+            )
+
+
+def default_config() -> StrokerConfig:
+    return StrokerConfig()
+
+
+def load_mj_model(config: StrokerConfig) -> mujoco.MjModel:
+    """The scene with ``config.physics``'s overrides applied."""
+    path = Path(config.xml_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"Stroker scene not found: {path}")
+    m = mujoco.MjModel.from_xml_path(str(path))
+    opt = config.physics
+    if opt.solver is not None:
+        m.opt.solver = _SOLVERS[opt.solver]
+    if opt.iterations is not None:
+        m.opt.iterations = opt.iterations
+    if opt.ls_iterations is not None:
+        m.opt.ls_iterations = opt.ls_iterations
+    if opt.integrator is not None:
+        m.opt.integrator = _INTEGRATORS[opt.integrator]
+    if opt.timestep is not None:
+        m.opt.timestep = opt.timestep
+    if not opt.contact:
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    if not opt.joint_limits:
+        m.jnt_limited[:] = 0
+    if opt.tip_condim is not None:
+        m.geom_condim[m.geom("pen_tip").id] = opt.tip_condim
+    return m
+
+
+# ----------------------------------------------------------------------------- pure pieces
+
+
+def goal_position(start_tip: jax.Array, goal: jax.Array, config: StrokerConfig) -> jax.Array:
+    """Target pen tip (3,) in metres for the Commander action ``goal`` from ``start_tip``."""
+    shape = (config.canvas_px, config.canvas_px)
+    start_px = robot.world_to_canvas(start_tip[:2], config.canvas_px, config.metres_per_px)
+    end_px, down = canvas.stroke_end(start_px, goal, config.half_size_px, shape)
+    xy = robot.canvas_to_world(end_px, config.canvas_px, config.metres_per_px)
+    z = robot.SURFACE_Z + (1.0 - down) * config.lift_height
+    return jnp.concatenate([xy, z[None]])
+
+
+def reward_terms(
+    goal_tip: jax.Array,
+    start_tip: jax.Array,
+    reached_tip: jax.Array,
+    reached_angles: jax.Array,
+    config: StrokerConfig,
+) -> dict[str, jax.Array]:
+    """Eq. 2's raw terms: weighted distance (``distance_unit_m``), xy cosine, Euler distance."""
+    err = (goal_tip - reached_tip) / config.distance_unit_m
+    distance = jnp.sqrt(err[0] ** 2 + err[1] ** 2 + config.z_weight * err[2] ** 2)
+    goal_xy, reached_xy = goal_tip[:2] - start_tip[:2], reached_tip[:2] - start_tip[:2]
+    norms = jnp.linalg.norm(goal_xy) * jnp.linalg.norm(reached_xy)
+    # No xy motion asked or made: the direction is undefined and scores 0 (orthogonal).
+    direction = jnp.dot(goal_xy, reached_xy) / jnp.maximum(norms, 1e-12)
+    angle_err = jnp.asarray(config.preferred_pen_angles) - reached_angles
+    orientation = jnp.sqrt(jnp.sum(angle_err**2))
+    return {"distance": distance, "direction": direction, "orientation": orientation}
+
+
+def combine_reward(terms: dict[str, jax.Array], scales: RewardScales) -> jax.Array:
+    return sum(getattr(scales, name) * value for name, value in terms.items())
+
+
+def stroke_errors(
+    goal_tip: jax.Array, reached_tip: jax.Array, terms: dict[str, jax.Array]
+) -> dict[str, jax.Array]:
+    """Paper Fig. 4b-d metrics: tip error (mm), displacement angle error and pen Euler error
+    (degrees)."""
+    return {
+        "tip_error_mm": 1000.0 * jnp.linalg.norm(goal_tip - reached_tip),
+        "angle_error_deg": jnp.degrees(jnp.arccos(jnp.clip(terms["direction"], -1.0, 1.0))),
+        "euler_error_deg": jnp.degrees(terms["orientation"]),
+    }
+
+
+def _kinematic_tip(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(tip, retraction, pen axis)`` of the quasi-static spring pen at joint angles ``q``."""
+    flange = robot.flange_pose(q)
+    axis = robot.pen_axis(flange)
+    tip, retraction = robot.pressed_tip(robot.nominal_tip(flange), axis)
+    return tip, retraction, axis
+
+
+def _ramp_fractions(config: StrokerConfig) -> jax.Array:
+    """Fraction of the way to the new targets at each substep (1 from ``target_ramp * n``)."""
+    n_ramp = max(1, round(config.target_ramp * config.n_substeps))
+    return jnp.minimum(jnp.arange(1, config.n_substeps + 1) / n_ramp, 1.0)
+
+
+# ----------------------------------------------------------------------------- the env
+
+
+class StrokerEnv(Env):
+    """Functional Stroker env (Brax ``Env``); ``jax.vmap`` its ``reset``/``step`` for batches."""
+
+    def __init__(self, config: StrokerConfig | None = None):
+        self.config = config or default_config()
+        self._initial_poses = jnp.asarray(robot.INITIAL_POSES, jnp.float32)
+        self._limits = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
+        self._fractions = _ramp_fractions(self.config)
+        if self.config.mode == "physics":
+            self.mj_model = load_mj_model(self.config)
+            impl = self.config.physics.impl
+            self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
+            self._data0 = mjx.make_data(self.mj_model, impl=impl)
+            self._tip_site = self.mj_model.site("pen_tip").id
+            self._pen_qpos = self.mj_model.joint("pen_slide").qposadr[0]
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "mjx" if self.config.mode == "physics" else "kinematic"
+
+    # -- the two ways of executing a stroke ------------------------------------------------
+
+    def joint_angles(self, pipeline_state) -> jax.Array:
+        if self.config.mode == "physics":
+            return pipeline_state.qpos[:6]
+        return pipeline_state
+
+    def pen_tip(self, pipeline_state) -> jax.Array:
+        """Current pen tip (3,): the MuJoCo site, or the spring-pen model at the joints."""
+        if self.config.mode == "physics":
+            return pipeline_state.site_xpos[self._tip_site]
+        return _kinematic_tip(pipeline_state)[0]
+
+    def _init_pipeline(self, q: jax.Array):
+        if self.config.mode == "kinematic":
+            return q
+        data = self._data0.replace(qpos=jnp.concatenate([q, jnp.zeros(1, q.dtype)]), ctrl=q)
+        return mjx.kinematics(self.mjx_model, data)
+
+    def _kinematic_stroke(self, q0: jax.Array, q1: jax.Array):
+        qs = q0 + self._fractions[:, None] * (q1 - q0)
+        tips, retractions, _ = jax.vmap(_kinematic_tip)(qs)
+        axis = _kinematic_tip(q1)[2]
+        return q1, tips, jnp.max(retractions), robot.pen_angles(axis)
+
+    def _physics_stroke(self, data, q1: jax.Array):
+        ctrl0 = data.ctrl
+
+        def substep(d, fraction):
+            d = mjx.step(self.mjx_model, d.replace(ctrl=ctrl0 + fraction * (q1 - ctrl0)))
+            # mjx.step leaves the positions it computed before integrating: one substep behind.
+            return d, (d.site_xpos[self._tip_site], d.qpos[self._pen_qpos])
+
+        data, (lagged_tips, retractions) = jax.lax.scan(substep, data, self._fractions)
+        data = mjx.kinematics(self.mjx_model, data)
+        tip = data.site_xpos[self._tip_site]
+        tips = jnp.concatenate([lagged_tips[1:], tip[None]])
+        retraction = jnp.maximum(jnp.max(retractions), data.qpos[self._pen_qpos])
+        axis = -data.site_xmat[self._tip_site][:, 2]
+        return data, tips, retraction, robot.pen_angles(axis)
+
+    # -- protocol ----------------------------------------------------------------------------
+
+    def reset(self, rng: jax.Array) -> State:
+        rng, pose_key, goal_key = jax.random.split(rng, 3)
+        q = self._initial_poses[jax.random.randint(pose_key, (), 0, len(robot.INITIAL_POSES))]
+        pipeline_state = self._init_pipeline(q)
+        goal = jax.random.uniform(goal_key, (3,))
+        tip = self.pen_tip(pipeline_state)
+        n = self.config.n_substeps
+        info = {
+            "rng": rng,
+            "goal_index": jnp.zeros((), jnp.int32),
+            "stroke_start": tip,
+            "tip_trace": jnp.broadcast_to(tip, (n, 3)),
+            "tip_contact": jnp.zeros(n),
+            "truncation": jnp.zeros(()),
+        }
+        zero = jnp.zeros(())
+        metrics = {k: zero for k in _METRIC_KEYS}
+        obs = jnp.concatenate([q, goal])
+        return State(pipeline_state, obs, zero, zero, metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg = self.config
+        q0 = self.joint_angles(state.pipeline_state)
+        start_tip = self.pen_tip(state.pipeline_state)
+        goal_tip = goal_position(start_tip, state.obs[6:9], cfg)
+        q_target = q0 + cfg.max_joint_delta * jnp.clip(action, -1.0, 1.0)
+
+        if cfg.mode == "physics":
+            pipeline_state, tips, retraction, angles = self._physics_stroke(
+                state.pipeline_state, q_target
+            )
+        else:
+            pipeline_state, tips, retraction, angles = self._kinematic_stroke(q0, q_target)
+        q1 = self.joint_angles(pipeline_state)
+        reached = tips[-1]
+
+        terms = reward_terms(goal_tip, start_tip, reached, angles, cfg)
+        reward = combine_reward(terms, cfg.reward_scales)
+        finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(reached)) & jnp.isfinite(reward)
+        reward = jnp.where(finite, reward, cfg.nonfinite_reward)
+
+        heights = robot.safety_points(robot.link_frames(q1))[:, 2] - robot.SURFACE_Z
+        unsafe_limit = jnp.any(jnp.abs(q1) > self._limits)
+        unsafe_table = (retraction > robot.PEN_TRAVEL) | jnp.any(heights < robot.SAFETY_RADII)
+        unsafe = unsafe_limit | unsafe_table | ~finite
+        block_end = state.info["goal_index"] + 1 >= cfg.goals_per_block
+        done = unsafe | block_end
+
+        rng, goal_key = jax.random.split(state.info["rng"])
+        next_goal = jax.random.uniform(goal_key, (3,))
+        obs = jnp.where(finite, jnp.concatenate([q1, next_goal]), 0.0)
+
+        as_float = lambda x: x.astype(jnp.float32)  # noqa: E731
+        scores = {
+            **{f"reward/{k}": v for k, v in terms.items()},
+            **stroke_errors(goal_tip, reached, terms),
+        }
+        metrics = {
+            **{k: jnp.where(finite, v, 0.0) for k, v in scores.items()},
+            "unsafe": as_float(unsafe),
+            "unsafe/joint_limit": as_float(unsafe_limit),
+            "unsafe/table": as_float(unsafe_table),
+            "unsafe/nonfinite": as_float(~finite),
+        }
+        info = {
+            **state.info,
+            "rng": rng,
+            "goal_index": jnp.where(done, 0, state.info["goal_index"] + 1),
+            "stroke_start": start_tip,
+            "tip_trace": tips,
+            "tip_contact": as_float(tips[:, 2] - robot.SURFACE_Z < cfg.contact_tolerance),
+            "truncation": as_float(block_end & ~unsafe),
+        }
+        return state.replace(
+            pipeline_state=pipeline_state,
+            obs=obs,
+            reward=reward,
+            done=as_float(done),
+            metrics=metrics,
+            info=info,
+        )
+
+
+_METRIC_KEYS = (
+    "reward/distance",
+    "reward/direction",
+    "reward/orientation",
+    "tip_error_mm",
+    "angle_error_deg",
+    "euler_error_deg",
+    "unsafe",
+    "unsafe/joint_limit",
+    "unsafe/table",
+    "unsafe/nonfinite",
+)
+
+
+# ----------------------------------------------------------------------------- model mismatch
+
+
+def stroke_both_modes(
+    physics: StrokerEnv, kinematic: StrokerEnv, state: State, action: jax.Array
+) -> tuple[State, State]:
+    """One batched stroke in physics mode from ``state`` and in kinematic mode from the same
+    joint angles (the physics state's residual motion included)."""
+    as_kinematic = state.replace(pipeline_state=state.pipeline_state.qpos[..., :6])
+    return jax.vmap(physics.step)(state, action), jax.vmap(kinematic.step)(as_kinematic, action)
+
+
+def mode_disagreement(physics_next: State, kinematic_next: State) -> dict[str, jax.Array]:
+    """Per-env differences after ``stroke_both_modes``: reached tip (m), largest joint (rad),
+    reward, and whether both strokes were safe (elsewhere the modes differ by design: the
+    kinematic pen stops at its travel, the simulated one has no stop)."""
+    reached = physics_next.info["tip_trace"][:, -1], kinematic_next.info["tip_trace"][:, -1]
+    joints = physics_next.obs[:, :6], kinematic_next.obs[:, :6]
+    unsafe = jnp.maximum(physics_next.metrics["unsafe"], kinematic_next.metrics["unsafe"])
+    return {
+        "tip": jnp.linalg.norm(reached[0] - reached[1], axis=-1),
+        "joint": jnp.max(jnp.abs(joints[0] - joints[1]), axis=-1),
+        "reward": jnp.abs(physics_next.reward - kinematic_next.reward),
+        "safe": 1.0 - unsafe,
+    }
+
+
+def kinematic_physics_disagreement(
+    rng: jax.Array,
+    config: StrokerConfig,
+    num_envs: int = 8,
+    num_strokes: int = 3,
+    action_fraction: float = 0.5,
+) -> dict[str, float]:
+    """How far the kinematic mode's stroke ends from the physics mode's.
+
+    Runs ``num_strokes`` strokes of uniform random actions in ``[-action_fraction,
+    action_fraction]`` in physics mode from random initial poses, and at each stroke also
+    executes the same action kinematically from the same physics state. Strokes from the first
+    unsafe one on (in either mode) are left out. Returns the mean and max reached-tip distance
+    (mm), largest joint difference (mrad) and reward difference over the compared strokes, and
+    the fraction of strokes compared.
+    """
+    physics = StrokerEnv(dataclasses.replace(config, mode="physics"))
+    kinematic = StrokerEnv(dataclasses.replace(config, mode="kinematic"))
+    reset_key, action_key = jax.random.split(rng)
+    actions = action_fraction * jax.random.uniform(
+        action_key, (num_strokes, num_envs, ACTION_SIZE), minval=-1.0, maxval=1.0
+    )
+
+    @jax.jit
+    def run(reset_keys, actions):
+        def stroke(carry, action):
+            state, safe_so_far = carry
+            phys, kin = stroke_both_modes(physics, kinematic, state, action)
+            diffs = mode_disagreement(phys, kin)
+            safe = safe_so_far * diffs.pop("safe")
+            return (phys, safe), (safe, diffs)
+
+        start = (jax.vmap(physics.reset)(reset_keys), jnp.ones(num_envs))
+        return jax.lax.scan(stroke, start, actions)[1]
+
+    safe, diffs = run(jax.random.split(reset_key, num_envs), actions)
+    safe = np.asarray(safe) > 0
+    if not safe.any():
+        raise ValueError("every stroke was unsafe: lower action_fraction")
+    tip, joint, reward = (np.asarray(diffs[k])[safe] for k in ("tip", "joint", "reward"))
+    return {
+        "tip_mm_mean": float(1000 * tip.mean()),
+        "tip_mm_max": float(1000 * tip.max()),
+        "joint_mrad_mean": float(1000 * joint.mean()),
+        "joint_mrad_max": float(1000 * joint.max()),
+        "reward_abs_diff_mean": float(reward.mean()),
+        "strokes_compared": float(safe.mean()),
+    }

@@ -1,0 +1,229 @@
+"""The Stroker env: goal geometry, Eq. 2 reward, blocks of 100 goals, unsafe resets, physics."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.wrappers.training import AutoResetWrapper
+
+from ddhrl import robot
+from ddhrl.envs.stroker import (
+    PhysicsOptions,
+    StrokerConfig,
+    StrokerEnv,
+    combine_reward,
+    goal_position,
+    mode_disagreement,
+    reward_terms,
+    stroke_both_modes,
+)
+
+N_SUBSTEPS = 8
+CONFIG = StrokerConfig(n_substeps=N_SUBSTEPS)
+PREFERRED = jnp.asarray(robot.PREFERRED_PEN_ANGLES, jnp.float32)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return StrokerEnv(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def reset(env):
+    return jax.jit(jax.vmap(env.reset))
+
+
+@pytest.fixture(scope="module")
+def step(env):
+    return jax.jit(jax.vmap(env.step))
+
+
+def tip_height_gradient(q):
+    return jax.grad(lambda q: robot.nominal_tip(robot.flange_pose(q))[2])(q)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"mode": "dynamic"}, "mode"),
+        ({"n_substeps": 0}, "n_substeps"),
+        ({"target_ramp": 1.5}, "target_ramp"),
+        ({"canvas_px": 64}, "drawing area"),
+        ({"goals_per_block": 0}, "goals_per_block"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        StrokerConfig(**kwargs)
+
+
+def test_physics_options_reject_unknown_solver():
+    with pytest.raises(ValueError, match="solver"):
+        PhysicsOptions(solver="pgs")
+
+
+def test_goal_position_follows_the_commander_square():
+    start = jnp.array([*robot.DRAWING_CENTRE, robot.LIFT], jnp.float32)
+    step_m = CONFIG.half_size_px * CONFIG.metres_per_px
+    right_down = goal_position(start, jnp.array([1.0, 1.0, 0.5]), CONFIG)
+    np.testing.assert_allclose(right_down, start + jnp.array([step_m, 0, -robot.LIFT]), atol=1e-6)
+    # dy = 1 is the square's top: up on the canvas, away from the robot (world +y).
+    top_lifted = goal_position(start, jnp.array([0.0, 0.5, 1.0]), CONFIG)
+    np.testing.assert_allclose(top_lifted, start + jnp.array([0, step_m, 0]), atol=1e-6)
+    # Like the Commander's stroke, the target is clipped to the drawing area.
+    edge = start.at[0].set(robot.DRAWING_CENTRE[0] + robot.DRAWING_HALF_SIZE)
+    clipped = goal_position(edge, jnp.array([1.0, 1.0, 0.0]), CONFIG)
+    np.testing.assert_allclose(clipped[0], edge[0], atol=1e-6)
+    np.testing.assert_allclose(clipped[1], edge[1] - step_m, atol=1e-6)
+
+
+def test_perfect_reach_earns_the_maximum_reward():
+    start = jnp.array([0.01, 0.45, robot.LIFT])
+    goal = start + jnp.array([0.02, -0.01, -robot.LIFT])
+    terms = reward_terms(goal, start, goal, PREFERRED, CONFIG)
+    np.testing.assert_allclose([terms[k] for k in terms], [0.0, 1.0, 0.0], atol=1e-6)
+    # Distance and orientation only cost, the cosine is at most 1: 5 is the best reward.
+    np.testing.assert_allclose(combine_reward(terms, CONFIG.reward_scales), 5.0, atol=1e-5)
+
+
+def test_reward_terms_weigh_errors_as_eq2_in_centimetres():
+    start = jnp.zeros(3)
+    goal = jnp.array([0.02, 0.0, 0.0])
+    one_mm_x = reward_terms(goal, start, goal + jnp.array([0.001, 0, 0]), PREFERRED, CONFIG)
+    np.testing.assert_allclose(one_mm_x["distance"], 0.1, rtol=1e-5)
+    one_mm_z = reward_terms(goal, start, goal + jnp.array([0, 0, 0.001]), PREFERRED, CONFIG)
+    np.testing.assert_allclose(one_mm_z["distance"], 0.1 * np.sqrt(5.0), rtol=1e-5)
+    backwards = reward_terms(goal, start, -goal, PREFERRED, CONFIG)
+    np.testing.assert_allclose(backwards["direction"], -1.0, atol=1e-6)
+    tilted = reward_terms(goal, start, goal, PREFERRED + jnp.array([0.03, 0.04]), CONFIG)
+    np.testing.assert_allclose(tilted["orientation"], 0.05, rtol=1e-5)
+    reward = combine_reward(one_mm_x, CONFIG.reward_scales)
+    np.testing.assert_allclose(reward, -10 * 0.1 + 5.0, rtol=1e-5)
+
+
+def test_reset_and_step_shapes(env, reset, step):
+    state = reset(jax.random.split(jax.random.key(0), 3))
+    assert state.obs.shape == (3, env.observation_size) == (3, 9)
+    assert np.all((state.obs[:, 6:] >= 0) & (state.obs[:, 6:] <= 1))
+    nxt = step(state, jnp.zeros((3, env.action_size)))
+    assert nxt.reward.shape == nxt.done.shape == (3,)
+    assert nxt.info["tip_trace"].shape == (3, N_SUBSTEPS, 3)
+    assert nxt.info["tip_contact"].shape == (3, N_SUBSTEPS)
+    assert set(nxt.metrics) == set(state.metrics)
+    assert jax.tree.structure(nxt) == jax.tree.structure(state)
+
+
+def test_reset_samples_the_initial_poses(reset):
+    state = reset(jax.random.split(jax.random.key(1), 64))
+    q = np.asarray(state.obs[:, :6])
+    dist = np.abs(q[:, None, :] - robot.INITIAL_POSES[None]).max(-1)
+    assert np.all(dist.min(1) < 1e-6)
+    assert len(set(dist.argmin(1))) >= 7
+
+
+def test_zero_action_hovering_goal_is_reached(reset, step):
+    state = reset(jax.random.split(jax.random.key(2), 3))
+    # Pen up, no displacement: the target is where the tip already hovers.
+    state = state.replace(obs=state.obs.at[:, 6:].set(jnp.array([0.0, 0.5, 0.5])))
+    nxt = step(state, jnp.zeros((3, 6)))
+    assert np.all(nxt.metrics["tip_error_mm"] < 0.3)
+    assert np.all(nxt.metrics["euler_error_deg"] < 0.05)
+    assert np.all(nxt.metrics["unsafe"] == 0) and np.all(nxt.done == 0)
+    np.testing.assert_allclose(nxt.obs[:, :6], state.obs[:, :6])
+
+
+def test_trace_follows_forward_kinematics_to_the_reached_tip(reset, step):
+    state = reset(jax.random.split(jax.random.key(3), 3))
+    action = 0.3 * jax.random.uniform(jax.random.key(4), (3, 6), minval=-1, maxval=1)
+    nxt = step(state, action)
+    for i in range(3):
+        q1 = nxt.obs[i, :6]
+        np.testing.assert_allclose(q1, state.obs[i, :6] + CONFIG.max_joint_delta * action[i])
+        flange = robot.flange_pose(q1)
+        tip, _ = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
+        np.testing.assert_allclose(nxt.info["tip_trace"][i, -1], tip, atol=1e-6)
+        start = robot.nominal_tip(robot.flange_pose(state.obs[i, :6]))
+        np.testing.assert_allclose(nxt.info["stroke_start"][i], start, atol=1e-6)
+        steps = np.linalg.norm(np.diff(nxt.info["tip_trace"][i], axis=0), axis=-1)
+        assert steps.max() < 0.02  # a continuous path, not a jump
+
+
+def test_blocks_end_after_100_goals_and_autoreset_restarts_them(env):
+    wrapped = AutoResetWrapper(env)
+    first = wrapped.reset(jax.random.key(5))
+    # Back and forth about the base and the pen axis: the arm moves every stroke, the tip
+    # keeps its height, and the block runs its full length.
+    swing = jnp.array([0.5, 0, 0, 0, 0, 0.5])
+    actions = swing * (-1.0) ** jnp.arange(CONFIG.goals_per_block)[:, None]
+
+    def body(state, action):
+        state = wrapped.step(state, action)
+        record = (state.done, state.info["truncation"], state.info["goal_index"], state.obs[:6])
+        return state, record
+
+    last, (done, truncation, goal_index, q) = jax.jit(lambda s, a: jax.lax.scan(body, s, a))(
+        first, actions
+    )
+    assert np.all(done[:-1] == 0) and done[-1] == 1 and truncation[-1] == 1
+    np.testing.assert_array_equal(goal_index, np.r_[np.arange(1, 100), 0])
+    assert np.abs(q[50] - first.obs[:6]).max() > 0.04
+    np.testing.assert_allclose(last.pipeline_state, first.pipeline_state)
+    np.testing.assert_allclose(last.obs, first.obs)
+
+
+def test_unsafe_strokes_end_the_block_and_are_counted(reset, step):
+    state = reset(jax.random.split(jax.random.key(6), 3))
+    q = state.pipeline_state
+    # 0: wrist 3 (spins the pen about its axis) 0.05 rad short of its 2 pi limit, pushed
+    #    0.1 rad further;
+    # 1: the tip driven 4 cm down (1.5 cm lift + 1.5 cm pen travel + more);
+    # 2: a non-finite joint state.
+    q = q.at[0, 5].set(2 * np.pi - 0.05)
+    grad = tip_height_gradient(q[1])
+    dive = -0.04 * grad / jnp.sum(grad**2) / CONFIG.max_joint_delta
+    assert np.all(np.abs(dive) <= 1)
+    q = q.at[2, 0].set(jnp.nan)
+    actions = jnp.zeros((3, 6)).at[0, 5].set(1.0).at[1].set(dive)
+    state = state.replace(pipeline_state=q, info={**state.info, "goal_index": jnp.array([7, 7, 7])})
+    nxt = step(state, actions)
+    np.testing.assert_array_equal(nxt.metrics["unsafe/joint_limit"], [1, 0, 0])
+    np.testing.assert_array_equal(nxt.metrics["unsafe/table"], [0, 1, 0])
+    np.testing.assert_array_equal(nxt.metrics["unsafe/nonfinite"], [0, 0, 1])
+    np.testing.assert_array_equal(nxt.metrics["unsafe"], [1, 1, 1])
+    np.testing.assert_array_equal(nxt.done, [1, 1, 1])
+    np.testing.assert_array_equal(nxt.info["truncation"], [0, 0, 0])
+    np.testing.assert_array_equal(nxt.info["goal_index"], [0, 0, 0])
+    assert nxt.reward[2] == CONFIG.nonfinite_reward
+    assert np.all(np.isfinite(nxt.obs))
+
+
+@pytest.mark.slow
+def test_physics_stroke_presses_the_pen_and_agrees_with_kinematics():
+    """MJX, 2 envs x 60 substeps: one stroke presses the pen 5 mm onto the paper, one makes a
+    small random move; the kinematic mode must end within 0.5 mm and 1 mrad of the physics."""
+    config = StrokerConfig(mode="physics", n_substeps=60)
+    physics = StrokerEnv(config)
+    kinematic = StrokerEnv(dataclasses.replace(config, mode="kinematic"))
+    state = jax.jit(jax.vmap(physics.reset))(jax.random.split(jax.random.key(7), 2))
+    q0 = state.pipeline_state.qpos[:, :6]
+    grad = tip_height_gradient(q0[0])
+    press = -0.02 * grad / jnp.sum(grad**2) / config.max_joint_delta
+    small = 0.2 * jax.random.uniform(jax.random.key(8), (6,), minval=-1, maxval=1)
+    actions = jnp.stack([press, small])
+    state = state.replace(obs=state.obs.at[0, 6].set(1.0))  # pen-down goal
+
+    both = jax.jit(functools.partial(stroke_both_modes, physics, kinematic))
+    phys, kin = both(state, actions)
+
+    np.testing.assert_array_equal(phys.metrics["unsafe"], [0, 0])
+    reached = phys.info["tip_trace"][0, -1]
+    assert abs(float(reached[2]) - robot.SURFACE_Z) < 5e-4
+    assert phys.info["tip_contact"][0, -1] == 1
+    assert 0.003 < float(phys.pipeline_state.qpos[0, 6]) < robot.PEN_TRAVEL
+    diffs = mode_disagreement(phys, kin)
+    np.testing.assert_array_equal(diffs["safe"], [1, 1])
+    assert np.all(diffs["tip"] < 5e-4), diffs["tip"]
+    assert np.all(diffs["joint"] < 1e-3), diffs["joint"]
