@@ -1,0 +1,237 @@
+"""Checkpoints of whole training states with orbax, shared by every trainer.
+
+A checkpoint directory holds ``config.json`` (the run's config, written atomically) and
+one orbax step directory per saved step, each with named items (pytrees of arrays: e.g.
+``state`` = params + optimiser states + alpha + step + RNG, ``replay`` = the buffer).
+Orbax writes every step to a temporary directory and renames it when complete, so a crash
+mid-save never leaves a half checkpoint that looks valid; only the last ``keep`` steps are
+kept. Saves are synchronous: the next jitted chunk may donate (overwrite) the saved arrays.
+
+Restoring checks, before reading any array, that the saved config equals the run's config
+(except ``mutable`` fields, e.g. a longer ``num_timesteps`` to extend a run) and that every
+item's tree, shapes and dtypes equal the target's; any mismatch or unreadable file raises
+``CheckpointError`` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+CONFIG_FILE = "config.json"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable, or does not match the run."""
+
+
+def to_jsonable(config: Any) -> Any:
+    """Dataclasses (nested in mappings/sequences too) -> plain JSON values."""
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        return to_jsonable(dataclasses.asdict(config))
+    if isinstance(config, Mapping):
+        return {str(k): to_jsonable(v) for k, v in config.items()}
+    if isinstance(config, list | tuple):
+        return [to_jsonable(v) for v in config]
+    return config
+
+
+def _flatten_dict(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(tree, dict):
+        return {prefix: tree}
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        out |= _flatten_dict(value, f"{prefix}.{key}" if prefix else str(key))
+    return out
+
+
+def config_differences(saved: Any, current: Any, mutable: Sequence[str] = ()) -> list[str]:
+    """'key: saved != current' for every differing leaf; leaves named in ``mutable`` (by
+    dotted path, e.g. "sac.num_timesteps", or by last name, e.g. "num_timesteps") may differ."""
+    saved_flat, current_flat = _flatten_dict(saved), _flatten_dict(current)
+    diffs = []
+    for key in sorted(set(saved_flat) | set(current_flat)):
+        if key in mutable or key.rsplit(".", 1)[-1] in mutable:
+            continue
+        a, b = saved_flat.get(key, "<absent>"), current_flat.get(key, "<absent>")
+        if a != b:
+            diffs.append(f"{key}: {a!r} != {b!r}")
+    return diffs
+
+
+def _path_name(path) -> str:
+    parts = []
+    for entry in path:
+        for attr in ("name", "key", "idx"):
+            if hasattr(entry, attr):
+                parts.append(str(getattr(entry, attr)))
+                break
+    return ".".join(parts)
+
+
+def _leaf_specs(tree: Any) -> dict[str, tuple[tuple[int, ...], str]]:
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {_path_name(p): (tuple(x.shape), str(x.dtype)) for p, x in leaves}
+
+
+def _metadata_specs(metadata: Any) -> dict[str, tuple[tuple[int, ...], str]]:
+    tree = getattr(metadata, "tree", metadata)
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {_path_name(p): (tuple(m.shape), str(m.dtype)) for p, m in leaves}
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0] if text else ''}"
+
+
+class Checkpointer:
+    """Saves/restores named pytrees every ``save_every`` steps, keeping the last ``keep``.
+
+    ``save_every`` counts the caller's steps (env steps for the SAC runner, which calls
+    ``save`` after every chunk); the default 1 saves at every call.
+
+    ``config`` (a dataclass, or a mapping of them) is what the run must match on restore;
+    ``items`` names the pytrees a checkpoint may hold (each saved with orbax's standard
+    handler).
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        config: Any,
+        *,
+        save_every: int = 1,
+        items: Sequence[str] = ("state", "replay"),
+        keep: int = 3,
+        mutable: Sequence[str] = ("num_timesteps",),
+    ):
+        if save_every < 1 or keep < 1:
+            raise ValueError(f"save_every and keep must be >= 1, got {save_every}, {keep}")
+        self.directory = Path(directory).resolve()
+        self.config = to_jsonable(config)
+        self.save_every = save_every
+        self.mutable = tuple(mutable)
+        self.items = tuple(items)
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=keep,
+            create=True,
+            enable_async_checkpointing=False,
+            cleanup_tmp_directories=True,
+        )
+        try:
+            self._manager = ocp.CheckpointManager(
+                self.directory,
+                options=options,
+                item_handlers={name: ocp.StandardCheckpointHandler() for name in self.items},
+            )
+        except Exception as error:  # orbax raises many types; the user needs one line
+            raise CheckpointError(f"cannot open checkpoint directory {self.directory}: "
+                                  f"{_first_line(error)}") from error
+        self._last_saved = self._manager.latest_step()
+
+    def latest_step(self) -> int | None:
+        return self._manager.latest_step()
+
+    def all_steps(self) -> list[int]:
+        return list(self._manager.all_steps())
+
+    def _check_config(self) -> None:
+        path = self.directory / CONFIG_FILE
+        try:
+            saved = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise CheckpointError(f"cannot read {path}: {_first_line(error)}") from error
+        diffs = config_differences(saved, self.config, self.mutable)
+        if diffs:
+            shown = "; ".join(diffs[:3]) + ("; ..." if len(diffs) > 3 else "")
+            raise CheckpointError(f"checkpoint config in {path} differs from this run: {shown}")
+
+    def _write_config(self) -> None:
+        path = self.directory / CONFIG_FILE
+        if path.exists():
+            self._check_config()
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.config, indent=2, sort_keys=True))
+        os.replace(tmp, path)
+
+    def save(self, step: int, items: Mapping[str, Any], force: bool = False) -> bool:
+        """Saves ``items`` at ``step`` if ``save_every`` steps passed since the last save
+        (or ``force``); returns whether it saved."""
+        last = self._last_saved or 0
+        if not force and step - last < self.save_every:
+            return False
+        if step == self._last_saved:
+            return False
+        unknown = sorted(set(items) - set(self.items))
+        if unknown:
+            raise ValueError(
+                f"unknown checkpoint item(s) {', '.join(unknown)}; known: {self.items}"
+            )
+        self._write_config()
+        args = ocp.args.Composite(
+            **{name: ocp.args.StandardSave(tree) for name, tree in items.items()}
+        )
+        self._manager.save(step, args=args, force=True)
+        self._last_saved = step
+        return True
+
+    def restore(
+        self,
+        targets: Mapping[str, Any],
+        step: int | None = None,
+        optional: Sequence[str] = (),
+    ) -> dict[str, Any]:
+        """Restores the items named in ``targets`` (pytrees of arrays or ShapeDtypeStructs,
+        with shardings to restore onto) from ``step`` (default: latest). Items in
+        ``optional`` that the checkpoint lacks are left out of the result."""
+        step = self.latest_step() if step is None else step
+        if step is None or step not in self.all_steps():
+            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}")
+        self._check_config()
+        where = f"checkpoint step {step} in {self.directory}"
+        try:
+            metadata = self._manager.item_metadata(step)
+        except Exception as error:
+            raise CheckpointError(f"cannot read {where}: {_first_line(error)}") from error
+        present = {name for name in targets if metadata.get(name) is not None}
+        missing = sorted(set(targets) - present - set(optional))
+        if missing:
+            raise CheckpointError(f"{where} lacks item(s) {', '.join(missing)}")
+        for name in sorted(present):
+            saved, expected = _metadata_specs(metadata[name]), _leaf_specs(targets[name])
+            self._check_item(where, name, saved, expected)
+        args = ocp.args.Composite(
+            **{name: ocp.args.StandardRestore(targets[name]) for name in sorted(present)}
+        )
+        try:
+            restored = self._manager.restore(step, args=args)
+        except Exception as error:
+            raise CheckpointError(f"cannot read {where}: {_first_line(error)}") from error
+        return {name: restored[name] for name in sorted(present)}
+
+    @staticmethod
+    def _check_item(where: str, name: str, saved: dict, expected: dict) -> None:
+        if saved.keys() != expected.keys():
+            extra = sorted(saved.keys() - expected.keys())[:3]
+            lacking = sorted(expected.keys() - saved.keys())[:3]
+            raise CheckpointError(
+                f"{where}: item '{name}' has a different structure (unexpected {extra}, "
+                f"missing {lacking})"
+            )
+        for key in sorted(expected):
+            if saved[key] != expected[key]:
+                raise CheckpointError(
+                    f"{where}: item '{name}' leaf {key} is {saved[key][1]}{list(saved[key][0])}, "
+                    f"this run expects {expected[key][1]}{list(expected[key][0])}"
+                )
+
+    def close(self) -> None:
+        self._manager.close()

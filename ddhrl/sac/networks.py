@@ -1,0 +1,217 @@
+"""SAC networks (Flax Linen): tanh-squashed Gaussian actor and twin Q critic.
+
+Both take an observation of a fixed per-sample shape ``obs_shape`` with any leading batch
+axes. The encoder is a config choice: "mlp" flattens the observation; "cnn" runs a small
+VALID-padded conv stack on (H, W, C) images and flattens its output. The MLP head follows.
+With ``encoder="mlp"`` the networks equal Brax's ``make_sac_networks`` (same widths, ReLU,
+lecun-uniform kernels, zero biases, ``softplus(.) + min_std`` scale), so benchmarks compare
+like with like.
+
+With ``config.fused_passes`` the two critics are one ``nn.vmap``-ed module: their parameters
+are stacked on a leading axis of size 2 and evaluated as batched matmuls, half the kernels
+of two separate MLPs; otherwise they are two MLPs, as in Brax (faster on CPU).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from ddhrl.sac.config import SACConfig
+
+_KERNEL_INIT = nn.initializers.lecun_uniform()
+NUM_CRITICS = 2
+
+
+class MLP(nn.Module):
+    """Dense layers with ReLU between them (not after the last unless ``activate_final``)."""
+
+    widths: Sequence[int]
+    activate_final: bool = False
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for i, width in enumerate(self.widths):
+            x = nn.Dense(width, kernel_init=_KERNEL_INIT, name=f"dense_{i}")(x)
+            if i < len(self.widths) - 1 or self.activate_final:
+                x = nn.relu(x)
+        return x
+
+
+class Encoder(nn.Module):
+    """Maps observations (..., *obs_shape) to flat features (..., F)."""
+
+    obs_shape: tuple[int, ...]
+    kind: str
+    channels: Sequence[int] = ()
+    kernels: Sequence[int] = ()
+    strides: Sequence[int] = ()
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        batch_shape = obs.shape[: obs.ndim - len(self.obs_shape)]
+        x = obs.astype(jnp.float32)
+        if self.kind == "cnn":
+            x = x.reshape((-1, *self.obs_shape))
+            layers = zip(self.channels, self.kernels, self.strides, strict=True)
+            for i, (channels, kernel, stride) in enumerate(layers):
+                x = nn.Conv(
+                    channels, (kernel, kernel), (stride, stride), padding="VALID", name=f"conv_{i}"
+                )(x)
+                x = nn.relu(x)
+        return x.reshape((*batch_shape, -1))
+
+
+def encoder_from_config(obs_shape: tuple[int, ...], config: SACConfig) -> Encoder:
+    if config.encoder == "cnn" and len(obs_shape) != 3:
+        raise ValueError(f"encoder 'cnn' needs (H, W, C) observations, got shape {obs_shape}")
+    return Encoder(
+        obs_shape=obs_shape,
+        kind=config.encoder,
+        channels=config.cnn_channels,
+        kernels=config.cnn_kernels,
+        strides=config.cnn_strides,
+    )
+
+
+class Actor(nn.Module):
+    """Returns (loc, scale) of the pre-tanh Gaussian over actions."""
+
+    encoder: Encoder
+    hidden: Sequence[int]
+    action_size: int
+    min_std: float
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        features = self.encoder(obs)
+        out = MLP((*self.hidden, 2 * self.action_size))(features)
+        loc, raw_scale = jnp.split(out, 2, axis=-1)
+        return loc, nn.softplus(raw_scale) + self.min_std
+
+
+class Critic(nn.Module):
+    """One soft Q function Q(s, a) -> (...,)."""
+
+    encoder: Encoder
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        features = jnp.concatenate([self.encoder(obs), action], axis=-1)
+        return MLP((*self.hidden, 1))(features)[..., 0]
+
+
+# Params with a leading axis of NUM_CRITICS, evaluated as batched matmuls.
+_StackedCritics = nn.vmap(
+    Critic,
+    variable_axes={"params": 0},
+    split_rngs={"params": True},
+    in_axes=None,
+    out_axes=-1,
+    axis_size=NUM_CRITICS,
+)
+
+
+class TwinCritic(nn.Module):
+    """Two independent critics; output (..., 2). ``stacked``: one batched module (fewer
+    kernels, for GPUs) rather than two (plain matmuls, about 15% faster on CPU)."""
+
+    encoder: Encoder
+    hidden: Sequence[int]
+    stacked: bool
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        # Unbound copies of the encoder prototype, so each critic owns its encoder.
+        if self.stacked:
+            critics = _StackedCritics(self.encoder.clone(parent=None), self.hidden, name="critics")
+            return critics(obs, action)
+        q = [
+            Critic(self.encoder.clone(parent=None), self.hidden, name=f"critic_{i}")(obs, action)
+            for i in range(NUM_CRITICS)
+        ]
+        return jnp.stack(q, axis=-1)
+
+
+class SACNetworks(NamedTuple):
+    actor: Actor
+    critic: nn.Module
+    obs_shape: tuple[int, ...]
+    action_size: int
+
+
+def make_networks(obs_shape: tuple[int, ...], action_size: int, config: SACConfig) -> SACNetworks:
+    return SACNetworks(
+        actor=Actor(
+            encoder=encoder_from_config(obs_shape, config),
+            hidden=config.hidden,
+            action_size=action_size,
+            min_std=config.min_std,
+        ),
+        critic=TwinCritic(
+            encoder=encoder_from_config(obs_shape, config),
+            hidden=config.hidden,
+            stacked=config.fused_passes,
+        ),
+        obs_shape=obs_shape,
+        action_size=action_size,
+    )
+
+
+def init_params(networks: SACNetworks, key: jax.Array, obs_dtype=jnp.float32):
+    """Returns (actor_params, critic_params)."""
+    key_actor, key_critic = jax.random.split(key)
+    obs = jnp.zeros((1, *networks.obs_shape), obs_dtype)
+    action = jnp.zeros((1, networks.action_size))
+    return (
+        networks.actor.init(key_actor, obs),
+        networks.critic.init(key_critic, obs, action),
+    )
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def tanh_log_det_jacobian(pre_tanh: jax.Array) -> jax.Array:
+    """log |d tanh(u)/du| = log(1 - tanh(u)^2), in a form that stays finite for large |u|."""
+    return 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
+
+
+def squash(loc: jax.Array, scale: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """a = tanh(loc + scale * eps) for standard-normal ``eps``, and its log-density log pi(a|s).
+
+    The density of the squashed action is the Gaussian density of u = loc + scale * eps minus
+    the log-Jacobian of tanh, summed over action dimensions (SAC paper, appendix C).
+    """
+    pre_tanh = loc + scale * eps
+    gaussian_log_prob = -0.5 * jnp.square(eps) - jnp.log(scale) - _HALF_LOG_2PI
+    log_prob = jnp.sum(gaussian_log_prob - tanh_log_det_jacobian(pre_tanh), axis=-1)
+    return jnp.tanh(pre_tanh), log_prob
+
+
+def sample_action(loc: jax.Array, scale: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Reparameterised sample of the tanh-squashed Gaussian and its log-density."""
+    return squash(loc, scale, jax.random.normal(key, loc.shape, loc.dtype))
+
+
+def deterministic_action(loc: jax.Array) -> jax.Array:
+    """Mode of the pre-tanh Gaussian, squashed: the action used for evaluation."""
+    return jnp.tanh(loc)
+
+
+def make_policy(networks: SACNetworks, deterministic: bool = True):
+    """Returns ``policy(actor_params, obs, key) -> action`` in [-1, 1]^A for deployment."""
+
+    def policy(actor_params, obs: jax.Array, key: jax.Array) -> jax.Array:
+        loc, scale = networks.actor.apply(actor_params, obs)
+        if deterministic:
+            return deterministic_action(loc)
+        return sample_action(loc, scale, key)[0]
+
+    return policy
