@@ -1,0 +1,179 @@
+"""Train the Stroker (paper §III-D, §IV-A): SAC on the UR5e reaching the Commander's strokes.
+
+    python -m ddhrl.train_stroker [--preset paper|tiny] [--mode physics|kinematic]
+        [--steps N] [--envs N] [--seed S] [--out DIR] [--resume]
+
+Writes under ``<out>/stroker/``: orbax checkpoints + ``config.json``, ``metrics.jsonl`` /
+``metrics.csv`` / ``tb/``. Every evaluation runs the deterministic policy in PHYSICS mode on a
+fixed set of random goals from random reachable states (``eval_envs`` arms from the 9 initial
+poses, ``eval_strokes`` consecutive strokes each) and reports the paper's Fig. 4b-d
+quantities: ``eval/tip_error_mm`` (mean; also ``_p99``), ``eval/angle_error_deg``,
+``eval/euler_error_deg``, plus ``eval/unsafe``.
+
+One stroke is one SAC step; the joint state carries over between the 100 goals of a block, and
+``gamma = 0`` makes the critic's target the stroke's own reward, i.e. the paper's one-step
+episodes (see ``ddhrl.envs.stroker``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+import jax
+import numpy as np
+
+from ddhrl import training
+from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
+from ddhrl.sac import SACConfig
+from ddhrl.sac.networks import deterministic_action
+from ddhrl.sac.wrappers import AutoResetWrapper
+
+ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg")
+
+
+@dataclasses.dataclass(frozen=True)
+class StrokerTrainConfig:
+    """One Stroker run; saved as ``config.json`` beside its checkpoints."""
+
+    seed: int = 0
+    eval_envs: int = 256
+    """Arms in each physics evaluation."""
+    eval_strokes: int = 8
+    """Consecutive random goals per arm in each physics evaluation."""
+    save_every: int = 250_000
+    """Env steps between checkpoints (the last one is always saved)."""
+    keep: int = 3
+    save_replay: bool = True
+    """Save the replay buffer too (72 bytes a transition: exact resume is cheap here)."""
+    env: StrokerConfig = StrokerConfig(mode="physics")
+    sac: SACConfig = SACConfig()
+
+
+def _sac(**overrides) -> SACConfig:
+    # gamma 0: one-step episodes (paper); a block of 100 goals is the env's episode.
+    base = dict(episode_length=100, encoder="mlp", gamma=0.0)
+    return SACConfig(**(base | overrides))
+
+
+PRESETS: dict[str, StrokerTrainConfig] = {
+    # The paper: SAC, 5M steps, physics. Sizes are ours (the paper is silent): 512 arms,
+    # 1 update per 16 strokes, batch 256, hidden 256x256, 1M replay.
+    "paper": StrokerTrainConfig(
+        sac=_sac(
+            num_timesteps=5_000_000, num_envs=512, updates_per_step=32, batch_size=256,
+            hidden=(256, 256), replay_size=1_000_000, min_replay_size=20_000,
+            log_every=51_200, eval_every=500_000, num_eval_envs=64,
+        ),
+    ),
+    # ~90 s on 2 CPU cores: kinematic training, a small physics evaluation at the end.
+    "tiny": StrokerTrainConfig(
+        eval_envs=8,
+        eval_strokes=4,
+        save_every=20_000,
+        env=StrokerConfig(mode="kinematic"),
+        sac=_sac(
+            num_timesteps=60_000, num_envs=64, updates_per_step=8, batch_size=128,
+            hidden=(128, 128), replay_size=60_000, min_replay_size=2_000, log_every=2_560,
+            eval_every=60_000, num_eval_envs=16, fused_passes=False,
+            # Faster learning rates and a small initial temperature: the defaults (3e-4, 1)
+            # left the tip error at ~28 mm after 20k steps; these reach ~12 mm after 60k.
+            actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, init_alpha=0.1,
+        ),
+    ),
+}
+
+
+def make_stroke_evaluator(env: StrokerEnv, actor, num_envs: int, strokes: int):
+    """``evaluate(actor_params, key) -> metrics``: ``num_envs`` arms from random initial poses
+    draw ``strokes`` random goals each with the deterministic policy; jitted.
+
+    Returns per-stroke means of ``ERROR_KEYS`` over safe strokes, the p99 tip error, and the
+    unsafe fraction (an unsafe stroke restarts its arm from an initial pose).
+    """
+    wrapped = AutoResetWrapper(env, env.config.goals_per_block)
+
+    @jax.jit
+    def evaluate(params, key):
+        states = jax.vmap(wrapped.reset)(jax.random.split(key, num_envs))
+
+        def stroke(states, _):
+            loc, _ = actor.apply(params, states.obs)
+            nxt = jax.vmap(wrapped.step)(states, deterministic_action(loc))
+            return nxt, nxt.metrics
+
+        _, m = jax.lax.scan(stroke, states, length=strokes)
+        return {k: m[k].reshape(-1) for k in (*ERROR_KEYS, "unsafe")}
+
+    return evaluate
+
+
+def summarise_strokes(per_stroke: dict[str, np.ndarray]) -> dict[str, float]:
+    """Means over safe strokes, p99 tip error, unsafe fraction (``eval/...`` keys)."""
+    safe = np.asarray(per_stroke["unsafe"]) < 0.5
+    out = {f"eval/{k}": float(np.mean(np.asarray(per_stroke[k])[safe])) for k in ERROR_KEYS}
+    tips = np.asarray(per_stroke["tip_error_mm"])[safe]
+    out["eval/tip_error_mm_p99"] = float(np.percentile(tips, 99))
+    out["eval/unsafe"] = float(1.0 - safe.mean())
+    out["eval/strokes"] = float(safe.size)
+    return out
+
+
+def make_on_eval(config: StrokerTrainConfig):
+    # Evaluation always simulates physics, whatever mode training used.
+    physics_env = StrokerEnv(dataclasses.replace(config.env, mode="physics"))
+
+    def for_sac(sac):
+        evaluate = make_stroke_evaluator(
+            physics_env, sac.networks.actor, config.eval_envs, config.eval_strokes
+        )
+        key = jax.random.PRNGKey(config.seed + 1)  # the same goals at every evaluation
+
+        def on_eval(step: int, state) -> dict[str, float]:
+            return summarise_strokes(jax.device_get(evaluate(state.learner.actor_params, key)))
+
+        return on_eval
+
+    return for_sac
+
+
+def run(config: StrokerTrainConfig, options: training.RunOptions):
+    env = StrokerEnv(config.env)
+    # SAC's own episode-return evaluation runs in the training mode (cheap); the physics
+    # stroke errors come from the on_eval hook.
+    return training.train_sac(
+        "stroker", config, env, options, eval_env=env,
+        show=("eval/tip_error_mm", "training/tip_error_mm", "training/angle_error_deg"),
+        on_eval=make_on_eval(config),
+    )
+
+
+def build_config(args: argparse.Namespace) -> StrokerTrainConfig:
+    config = training.apply_common_arguments(PRESETS[args.preset], args)
+    if args.mode is not None:
+        config = dataclasses.replace(config, env=dataclasses.replace(config.env, mode=args.mode))
+    return config
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    training.add_common_arguments(ap, PRESETS, default_out="runs/paper")
+    ap.add_argument("--mode", choices=("physics", "kinematic"), help="training simulation")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+
+    def go() -> int:
+        result = run(build_config(args), training.run_options(args))
+        tip = result.metrics.get("eval/tip_error_mm", float("nan"))
+        print(f"train_stroker: eval/tip_error_mm {tip:.3f}; run in {args.out / 'stroker'}")
+        return 0
+
+    return training.cli("train_stroker", go)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""What the Commander and Stroker trainers share: CLI flags, the run driver, error handling.
+
+Each trainer defines one frozen ``*TrainConfig`` (data/env/SAC/... configs nested) and a dict
+of presets; this module turns ``--preset/--steps/--envs/--seed`` into a config, runs SAC with
+checkpoints (``<out>/<name>/``, orbax + ``config.json``) and metrics (JSONL, CSV,
+TensorBoard, progress bar), and maps every expected failure to one line on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from ddhrl.checkpoint import Checkpointer, CheckpointError
+from ddhrl.data import DataError
+from ddhrl.envs.base import Env
+from ddhrl.metrics import MetricsLogger
+from ddhrl.sac import NonFiniteError, SACConfig, TrainResult, make_train
+
+EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, FileNotFoundError)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How to run (not what to train): never part of the config a checkpoint must match."""
+
+    out: Path
+    resume: bool = False
+    progress: bool = True
+
+
+def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any], default_out: str):
+    ap.add_argument("--preset", choices=sorted(presets), default="paper")
+    ap.add_argument("--steps", type=int, help="env steps in all, warm-up included")
+    ap.add_argument("--envs", type=int, help="parallel envs")
+    ap.add_argument("--seed", type=int, default=None, help="default: the preset's (0)")
+    ap.add_argument("--out", type=Path, default=Path(default_out), help="run directory")
+    ap.add_argument("--resume", action="store_true", help="continue the run in --out")
+    ap.add_argument("--no-progress", dest="progress", action="store_false")
+
+
+def apply_common_arguments(config, args: argparse.Namespace):
+    """The preset with ``--steps/--envs/--seed`` applied (``config.sac`` and ``config.seed``)."""
+    sac: SACConfig = config.sac
+    if args.steps is not None:
+        sac = dataclasses.replace(sac, num_timesteps=args.steps)
+    if args.envs is not None:
+        sac = dataclasses.replace(sac, num_envs=args.envs)
+    seed = config.seed if args.seed is None else args.seed
+    return dataclasses.replace(config, sac=sac, seed=seed)
+
+
+def run_options(args: argparse.Namespace) -> RunOptions:
+    return RunOptions(out=args.out, resume=args.resume, progress=args.progress)
+
+
+def train_sac(
+    name: str,
+    config,
+    env: Env,
+    options: RunOptions,
+    *,
+    eval_env: Env | None = None,
+    show: Sequence[str] = (),
+    auxiliary_fn=None,
+    on_eval: Callable[[Any], Callable[[int, Any], Mapping[str, float]]] | None = None,
+) -> TrainResult:
+    """SAC on ``env`` with ``config.sac`` into ``options.out / name``.
+
+    ``config`` is saved as ``config.json`` and must match on ``--resume`` (only
+    ``sac.num_timesteps`` may change, to extend a run). ``config.save_every`` (env steps),
+    ``config.keep`` and ``config.save_replay`` set the checkpoint cadence. ``on_eval(sac)``
+    returns the ``on_eval(step, state)`` hook of ``make_train`` once the networks exist.
+    """
+    run_dir = options.out / name
+    checkpointer = Checkpointer(
+        run_dir, config, save_every=config.save_every, keep=config.keep,
+        mutable=("sac.num_timesteps",),
+    )
+    start = (checkpointer.latest_step() or 0) if options.resume else 0
+    hook: dict[str, Callable] = {}
+
+    def eval_hook(step: int, state) -> Mapping[str, float]:
+        return hook["fn"](step, state) if hook else {}
+
+    with MetricsLogger(
+        run_dir, config.sac.num_timesteps, start_step=start, show=show, progress=options.progress
+    ) as logger:
+        train = make_train(
+            env, config.sac, logger, eval_env=eval_env, checkpointer=checkpointer,
+            save_replay=config.save_replay, auxiliary_fn=auxiliary_fn,
+            on_eval=eval_hook if on_eval is not None else None,
+        )
+        if on_eval is not None:
+            hook["fn"] = on_eval(train.sac)
+        try:
+            return train(jax.random.PRNGKey(config.seed), resume=options.resume)
+        finally:
+            checkpointer.close()
+
+
+def cli(name: str, main: Callable[[], int]) -> int:
+    """Run ``main``; expected failures become one line on stderr and exit code 2."""
+    try:
+        return main()
+    except EXPECTED_ERRORS as err:
+        print(f"{name}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted; resume with --resume", file=sys.stderr)
+        return 130

@@ -1,0 +1,104 @@
+"""The two training entry points: tiny presets learn on CPU, resume continues, bad input exits 2."""
+
+import dataclasses
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ddhrl import train_commander, train_stroker, training
+from ddhrl.envs.stroker import StrokerEnv
+from experiments.baselines import sketch_targets
+from experiments.baselines.random_policy import random_sketch
+
+pytestmark = pytest.mark.xdist_group("train")
+
+
+@pytest.fixture(scope="module")
+def commander_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("commander")
+    tiny = train_commander.PRESETS["tiny"]
+    # A third of the tiny preset keeps the suite short; the comparison holds from here on.
+    config = dataclasses.replace(
+        tiny, sac=dataclasses.replace(tiny.sac, num_timesteps=4_800, eval_every=4_800)
+    )
+    result = train_commander.run(config, training.RunOptions(out=out, progress=False))
+    return config, out, result
+
+
+def test_tiny_commander_beats_random_policy(commander_run):
+    config, out, result = commander_run
+    env = train_commander.CommanderEnv(
+        train_commander.load_targets(config.eval_data, config.env.size, config.eval_limit),
+        config.env,
+    )
+    sketch = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))
+    random_rel = float(jnp.mean(sketch(env.targets, jax.random.PRNGKey(0)).metrics["rel_l2"]))
+    trained_rel = result.metrics["eval/rel_l2"]
+    # Random ink lands off the target (rel-L2 ~1.4, worse than a blank page's 1).
+    assert trained_rel < 0.9 * random_rel, (trained_rel, random_rel)
+    run_dir = out / "commander"
+    assert (run_dir / "config.json").is_file()
+    assert list(run_dir.glob("sketches_*.png"))
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["step"] >= config.sac.num_timesteps
+    assert "eval/rel_l2" in rows[-1] and "training/sps" in rows[-1]
+    assert (run_dir / "metrics.csv").is_file() and (run_dir / "tb").is_dir()
+
+
+def test_commander_resume_extends_the_run(commander_run):
+    config, out, result = commander_run
+    longer = dataclasses.replace(
+        config, sac=dataclasses.replace(config.sac, num_timesteps=config.sac.num_timesteps + 1600)
+    )
+    resumed = train_commander.run(longer, training.RunOptions(out=out, resume=True, progress=False))
+    assert int(resumed.state.env_steps) > int(result.state.env_steps)
+
+
+def test_commander_cli_errors_exit_2(commander_run, tmp_path, capsys):
+    _, out, _ = commander_run
+    # A fresh run into a directory that holds checkpoints must not overwrite them.
+    code = train_commander.main(["--preset", "tiny", "--out", str(out), "--no-progress"])
+    assert code == 2
+    assert "already holds checkpoints" in capsys.readouterr().err
+    code = train_commander.main(["--preset", "tiny", "--data", "nonsense:spec",
+                                 "--out", str(tmp_path), "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("train_commander:") and "\n" not in err
+    code = train_commander.main(["--preset", "tiny", "--resume", "--out", str(tmp_path / "none"),
+                                 "--no-progress"])
+    assert code == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_commander_resume_with_a_different_config_is_refused(commander_run, capsys):
+    _, out, _ = commander_run
+    code = train_commander.main(["--preset", "tiny", "--resume", "--envs", "8", "--steps", "6400",
+                                 "--out", str(out), "--no-progress"])
+    assert code == 2
+    assert "config" in capsys.readouterr().err
+
+
+def test_tiny_stroker_improves_tip_error(tmp_path):
+    config = train_stroker.PRESETS["tiny"]
+    result = train_stroker.run(config, training.RunOptions(out=tmp_path, progress=False))
+    physics = StrokerEnv(dataclasses.replace(config.env, mode="physics"))
+    evaluate = train_stroker.make_stroke_evaluator(
+        physics, result.sac.networks.actor, config.eval_envs, config.eval_strokes
+    )
+    key = jax.random.PRNGKey(config.seed + 1)
+    untrained = result.sac.init(jax.random.PRNGKey(config.seed)).learner.actor_params
+    before = train_stroker.summarise_strokes(jax.device_get(evaluate(untrained, key)))
+    after = result.metrics
+    assert after["eval/tip_error_mm"] == pytest.approx(
+        train_stroker.summarise_strokes(
+            jax.device_get(evaluate(result.state.learner.actor_params, key))
+        )["eval/tip_error_mm"], rel=1e-5,
+    )
+    assert after["eval/tip_error_mm"] < 0.5 * before["eval/tip_error_mm"], (before, after)
+    assert np.isfinite(after["eval/angle_error_deg"]) and np.isfinite(after["eval/euler_error_deg"])
+    assert (tmp_path / "stroker" / "config.json").is_file()
