@@ -18,6 +18,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import types
+import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,42 @@ def to_jsonable(config: Any) -> Any:
     if isinstance(config, list | tuple):
         return [to_jsonable(v) for v in config]
     return config
+
+
+def from_jsonable(cls: type, data: Any) -> Any:
+    """Inverse of ``to_jsonable`` for a (nested) dataclass ``cls``: dicts become the dataclasses
+    their fields are annotated with, lists become tuples. Fields absent from ``data`` take their
+    defaults; unknown keys, or a non-dict where a dataclass is expected, raise ``ValueError``
+    (and the dataclass's own validation may raise too)."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{cls.__name__}: expected a JSON object, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown field(s) {', '.join(unknown)}")
+    hints = typing.get_type_hints(cls)
+    return cls(**{name: _from_json_value(hints[name], value) for name, value in data.items()})
+
+
+def _from_json_value(annotation: Any, value: Any) -> Any:
+    if value is None:
+        return None
+    if dataclasses.is_dataclass(annotation):
+        return from_jsonable(annotation, value)
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):  # e.g. `Config | None`, `float | None`
+        for option in args:
+            if dataclasses.is_dataclass(option) and isinstance(value, Mapping):
+                return from_jsonable(option, value)
+        others = [a for a in args if a is not type(None)]
+        return _from_json_value(others[0] if len(others) == 1 else Any, value)
+    if isinstance(value, list):
+        if origin is tuple and args and args[-1] is not Ellipsis and len(args) == len(value):
+            return tuple(_from_json_value(a, v) for a, v in zip(args, value, strict=True))
+        item = args[0] if origin in (tuple, list) and args else Any
+        items = [_from_json_value(item, v) for v in value]
+        return items if origin is list else tuple(items)
+    return value
 
 
 def _flatten_dict(tree: Any, prefix: str = "") -> dict[str, Any]:

@@ -1,19 +1,34 @@
-"""End-to-end demo: ``python -m ddhrl.demo [--out DIR] [--seed S] [--data DIR]``.
+"""End-to-end demo: ``python -m ddhrl.demo [--out DIR] [--seed S] [--data DIR] [--ckpt DIR]
+[--sketches N] [--kinematic] [--no-video] [--no-sketch]``.
 
 Stage 1 (data): writes ``builtin_targets.png``, a grid of builtin target drawings, and, when the
 shared data folder is present, ``shared_data.png`` with one row of drawings per format found
-there. Prints the path of every file it writes. Exits 2 with one line on bad data.
+there.
+
+Stage 2 (sketching; ``--no-sketch`` skips it): without ``--ckpt``, trains the ``tiny``
+Commander and Stroker presets into ``<out>/run`` (minutes on 2 CPU cores; a run already there
+is reused, never overwritten), then deploys them on ``--sketches`` builtin test targets
+through the composed rollout with MJX physics (``ddhrl.eval``): ``<out>/sketch/`` gets
+``metrics.json``, ``sketches.png`` (target | imaginary | real), one PNG per target and
+``video.gif`` of the arm drawing the first one.
+
+Prints the path of every file it writes. Exits 2 with one line on bad data or checkpoints.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
+import os
 
-import numpy as np
+# MuJoCo reads MUJOCO_GL when it is first imported (see ddhrl.video).
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-from ddhrl import data, viz
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from ddhrl import data, training, viz  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 SHARED_ROWS = (
@@ -58,6 +73,37 @@ def shared_data_grid(out: Path, data_dir: Path, per_row: int = 10) -> Path | Non
     )
 
 
+def has_checkpoint(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds a finished orbax step (a directory named by its step)."""
+    return run_dir.is_dir() and any(p.is_dir() and p.name.isdigit() for p in run_dir.iterdir())
+
+
+def train_tiny(run: Path) -> None:
+    """Train the ``tiny`` Commander and Stroker presets into ``run`` unless already there."""
+    from ddhrl import train_commander, train_stroker
+
+    options = training.RunOptions(out=run)
+    for name, trainer in (("commander", train_commander), ("stroker", train_stroker)):
+        if has_checkpoint(run / name):
+            print(f"using the {name} in {run / name}")
+            continue
+        print(f"training the tiny {name} preset into {run / name}")
+        trainer.run(trainer.PRESETS["tiny"], options)
+
+
+def sketch_stage(args: argparse.Namespace) -> int:
+    from ddhrl import eval as deploy
+
+    ckpt = args.ckpt
+    if ckpt is None:
+        ckpt = args.out / "run"
+        train_tiny(ckpt)
+    argv = ["--ckpt", str(ckpt), "--targets", "builtin:test", "--limit", str(args.sketches),
+            "--seed", str(args.seed), "--out", str(args.out / "sketch")]
+    argv += ["--kinematic"] * args.kinematic + ["--video"] * args.video
+    return deploy.evaluate(deploy.parse_args(argv))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m ddhrl.demo", description=__doc__.split("\n")[0]
@@ -65,15 +111,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("demo"), help="output folder (demo/)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="shared data folder")
+    parser.add_argument("--ckpt", type=Path, help="trained run (commander/, stroker/) to use")
+    parser.add_argument("--sketches", type=int, default=4, help="targets to sketch")
+    parser.add_argument("--kinematic", action="store_true", help="no physics (fast)")
+    parser.add_argument("--no-video", dest="video", action="store_false")
+    parser.add_argument("--no-sketch", dest="sketch", action="store_false",
+                        help="stage 1 (data grids) only")
     args = parser.parse_args(argv)
-    try:
+
+    def run() -> int:
         print(f"wrote {builtin_grid(args.out, args.seed)}")
         shared = shared_data_grid(args.out, args.data)
-    except data.DataError as e:
-        print(f"demo: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {shared}" if shared else f"no shared data at {args.data}; skipped its grid")
-    return 0
+        print(f"wrote {shared}" if shared else f"no shared data at {args.data}; skipped its grid")
+        return sketch_stage(args) if args.sketch else 0
+
+    return training.cli("demo", run)
 
 
 if __name__ == "__main__":

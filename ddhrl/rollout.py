@@ -1,0 +1,259 @@
+"""The deployed sketching agent (paper §III-E): Commander -> Stroker -> physics -> canvases.
+
+One jitted function, vmapped over a batch of targets, scans the Commander's strokes. Each
+stroke:
+
+1. the Commander acts (deterministically) on its imaginary canvas, pen position and target;
+2. its action in paper units ``(down, dx, dy)`` is the Stroker's goal: the Stroker's
+   observation is ``[q, goal]`` with ``q`` the arm's joint state, carried over from the
+   previous stroke (the arm starts at ``robot.INITIAL_POSES[start_pose]``, by default the
+   pose above the canvas centre, where the Commander's pen starts);
+3. the Stroker acts (deterministically) and the arm executes the joint deltas: MJX physics
+   (``mode="physics"``, with the drawing condition's scene) or forward kinematics;
+4. the Stroker env records the pen tip over the stroke; the reached tip, by forward
+   kinematics of the reached state (the MuJoCo site), maps to canvas pixels
+   (``robot.world_to_canvas``);
+5. **sync** (the paper's synchronisation): the Commander's pen moves to the reached tip
+   (clipped to the canvas) and its imaginary canvas gets the stroke from its previous pen to
+   there, so it plans the next stroke from where the pen really is; the Stroker's goal is
+   relative to its real tip, so the two agree from stroke to stroke. **no sync** (the
+   ablation): the Commander's pen moves to its commanded end point as in training; the
+   Stroker still aims from its real tip, so its errors accumulate unseen.
+
+The real canvas is what the pen leaves on the paper: the recorded tip trace (the stroke's start
+and every substep's tip) is a polyline, and each of its pieces whose two ends touch the real
+surface (within the Stroker's ``contact_tolerance`` of ``conditions.surface_z``) is ink of the
+condition's line width. A stroke's pieces are united (the ink of a pixel is that of its nearest
+piece, so a dense trace is one line, not a hundred overlapping ones) and the stroke is
+composited onto the canvas like the Commander's strokes are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddhrl import canvas, conditions, robot
+from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, relative_l2
+from ddhrl.envs.stroker import MODES, StrokerEnv
+from ddhrl.policy import Policy, check_pair
+from ddhrl.sac.networks import deterministic_action
+
+ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg", "unsafe")
+"""Per-stroke Stroker metrics kept from its env (paper Fig. 4b-d, and unsafe strokes)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """How to deploy a Commander/Stroker pair."""
+
+    sync: bool = True
+    """Update the imaginary canvas and pen with the reached tip (paper §III-E)."""
+    strokes: int | None = None
+    """Commander steps per sketch; None: the Commander's episode length (paper: 50)."""
+    n_substeps: int | None = None
+    """Physics steps per stroke; None: the Stroker's (100, i.e. 0.2 s)."""
+    mode: str = "physics"
+    """"physics" (MJX) or "kinematic" (forward kinematics: fast, no dynamics)."""
+    start_pose: int = len(robot.INITIAL_POSES) // 2
+    """Index into ``robot.INITIAL_POSES``; the default's tip is over the canvas centre."""
+    condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"]
+    stop_on_unsafe: bool = True
+    """A protective stop: after the first unsafe stroke (joint limit, pen pushed past its
+    travel, a link at the table, non-finite state) the arm and the Commander halt, and the
+    sketch is what was drawn until then. False keeps simulating whatever the arm does."""
+
+    def __post_init__(self):
+        if self.strokes is not None and self.strokes < 1:
+            raise ValueError(f"RolloutConfig.strokes must be >= 1, got {self.strokes}")
+        if self.n_substeps is not None and self.n_substeps < 1:
+            raise ValueError(f"RolloutConfig.n_substeps must be >= 1, got {self.n_substeps}")
+        if self.mode not in MODES:
+            raise ValueError(f"RolloutConfig.mode must be one of {MODES}, got {self.mode!r}")
+        if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
+            raise ValueError(
+                f"RolloutConfig.start_pose must be in [0, {len(robot.INITIAL_POSES)}), got "
+                f"{self.start_pose}"
+            )
+
+
+class Sketches(NamedTuple):
+    """A batch of ``N`` deployed sketches of ``T`` strokes with ``S`` physics substeps each."""
+
+    imaginary: jax.Array  # (N, H, W) the Commander's canvas at the end
+    real: jax.Array  # (N, H, W) the ink the pen left
+    rel_l2_imaginary: jax.Array  # (N,) |V - I| / |I|
+    rel_l2_real: jax.Array  # (N,)
+    joints: jax.Array  # (N, T + 1, 6) arm joint angles at the start and after each stroke
+    pen: jax.Array  # (N, T + 1, 2) the Commander's pen (px) at the start and after each stroke
+    commanded: jax.Array  # (N, T, 2) each stroke's end point as commanded (px)
+    reached: jax.Array  # (N, T, 2) the tip each stroke reached (px)
+    pen_down: jax.Array  # (N, T) the Commander's pen-down flag
+    executed: jax.Array  # (N, T) 1 for strokes executed, 0 after a protective stop
+    tip_trace: jax.Array  # (N, T, S, 3) the tip after each substep (m, world frame)
+    tip_contact: jax.Array  # (N, T, S) 1 where that tip touches the real surface
+    errors: dict[str, jax.Array]  # ERROR_KEYS + "drift_mm": (N, T) per stroke
+
+
+class Deployment(NamedTuple):
+    """A pair of policies composed for deployment; ``run`` is the jitted rollout."""
+
+    config: RolloutConfig
+    commander_env: CommanderEnv
+    stroker_env: StrokerEnv
+    run: Callable[[Any, Any, jax.Array], Sketches]
+    """``run(commander_params, stroker_params, targets (N, H, W)) -> Sketches``."""
+
+    def sketch(self, commander: Policy, stroker: Policy, targets) -> Sketches:
+        """Deploy on ``targets`` (``(N, H, W)`` ink in [0, 1]) with the two policies' params."""
+        size = self.commander_env.config.size
+        batch = jnp.asarray(check_targets(targets, size))
+        return self.run(commander.actor_params, stroker.actor_params, batch)
+
+
+def _select(flag: jax.Array, on_true, on_false):
+    return jax.tree.map(lambda a, b: jnp.where(flag, a, b), on_true, on_false)
+
+
+def trace_contact(tips: jax.Array, surface_z: float, tolerance: float) -> jax.Array:
+    """1.0 where a tip (``(..., 3)``) touches the surface at height ``surface_z``."""
+    return (tips[..., 2] - surface_z < tolerance).astype(jnp.float32)
+
+
+def draw_trace(
+    canvas_: jax.Array,
+    points: jax.Array,
+    touching: jax.Array,
+    width: float,
+    ink: float = 1.0,
+) -> jax.Array:
+    """Ink the polyline ``points`` (``(K, 2)`` px) where both ends of a piece touch
+    (``touching``: ``(K,)``); the pieces are united, then composited onto ``canvas_``."""
+    drawn = touching[:-1] * touching[1:] > 0.5
+    centres = canvas.pixel_centres(canvas_.shape)
+    distances = jax.vmap(canvas.segment_distance, in_axes=(None, 0, 0))(
+        centres, points[:-1], points[1:]
+    )
+    nearest = jnp.min(jnp.where(drawn[:, None, None], distances, jnp.inf), axis=0)
+    alpha = ink * jnp.clip(0.5 * width + 0.5 - nearest, 0.0, 1.0)
+    return canvas.composite(canvas_, alpha)
+
+
+def make_rollout(
+    commander: Policy, stroker: Policy, config: RolloutConfig | None = None
+) -> Deployment:
+    """Compose ``commander`` and ``stroker`` (``ddhrl.policy`` loads them) for deployment."""
+    config = config or RolloutConfig()
+    check_pair(commander.config, stroker.config)
+    c_cfg = commander.config.env
+    s_cfg = dataclasses.replace(
+        stroker.config.env,
+        mode=config.mode,
+        n_substeps=config.n_substeps or stroker.config.env.n_substeps,
+    )
+    cenv = CommanderEnv(np.ones((1, *c_cfg.shape), np.float32), c_cfg)
+    senv = conditions.make_stroker_env(s_cfg, config.condition)
+    strokes = config.strokes or c_cfg.episode_length
+    shape, size = c_cfg.shape, c_cfg.size
+    surface = conditions.surface_z(config.condition)
+    width = config.condition.line_width or c_cfg.pen_width
+    q_start = jnp.asarray(robot.INITIAL_POSES[config.start_pose], jnp.float32)
+    c_actor, s_actor = commander.networks.actor, stroker.networks.actor
+
+    def to_px(tip: jax.Array) -> jax.Array:
+        return robot.world_to_canvas(tip[..., :2], s_cfg.canvas_px, s_cfg.metres_per_px)
+
+    def start(target):
+        s_state = senv.reset(jax.random.PRNGKey(0))
+        # The block's pose is ours to choose; the env's reset picks one at random.
+        s_state = s_state.replace(pipeline_state=senv._init_pipeline(q_start))
+        c_state = cenv.reset_to(target)
+        if config.sync:
+            sketch = c_state.pipeline_state.replace(
+                pen=jnp.clip(to_px(senv.pen_tip(s_state.pipeline_state)), 0.0, size)
+            )
+            c_state = c_state.replace(pipeline_state=sketch, obs=cenv._observe(sketch))
+        return c_state, s_state
+
+    def stroke(c_params, s_params, carry, _):
+        c_prev, s_prev, real_prev, active = carry
+        sketch = c_prev.pipeline_state
+        c_loc, _ = c_actor.apply(c_params, c_prev.obs)
+        goal = paper_action(deterministic_action(c_loc))
+        q_prev = senv.joint_angles(s_prev.pipeline_state)
+        s_obs = jnp.concatenate([q_prev, goal])
+        s_loc, _ = s_actor.apply(s_params, s_obs)
+        s_state = senv.step(s_prev.replace(obs=s_obs), deterministic_action(s_loc))
+
+        start_tip, trace = s_state.info["stroke_start"], s_state.info["tip_trace"]
+        reached = to_px(trace[-1])
+        commanded, down = canvas.stroke_end(sketch.pen, goal, c_cfg.half_size, shape)
+        end = jnp.clip(reached, 0.0, size) if config.sync else commanded
+        sketch = sketch.replace(
+            canvas=canvas.draw_segment(sketch.canvas, sketch.pen, end, down, c_cfg.pen_width),
+            pen=end,
+            step=sketch.step + 1,
+        )
+        c_state = c_prev.replace(pipeline_state=sketch, obs=cenv._observe(sketch))
+
+        tips = jnp.concatenate([start_tip[None], trace])
+        touching = trace_contact(tips, surface, s_cfg.contact_tolerance)
+        real = draw_trace(real_prev, to_px(tips), touching, width, config.condition.ink)
+        errors = {k: s_state.metrics[k] for k in ERROR_KEYS}
+        errors["drift_mm"] = 1000.0 * s_cfg.metres_per_px * jnp.linalg.norm(end - reached)
+        out = {
+            "q": senv.joint_angles(s_state.pipeline_state),
+            "pen": end,
+            "commanded": commanded,
+            "reached": reached,
+            "pen_down": down,
+            "tip_trace": trace,
+            "tip_contact": touching[1:],
+            "errors": errors,
+        }
+        # After a protective stop, strokes leave everything as it was.
+        still = {
+            "q": q_prev,
+            "pen": c_prev.pipeline_state.pen,
+            "reached": to_px(start_tip),
+            "tip_trace": jnp.broadcast_to(start_tip, trace.shape),
+            "tip_contact": jnp.zeros_like(touching[1:]),
+        }
+        halted = (c_prev, s_prev, real_prev, out | still)
+        c_state, s_state, real, out = _select(active, (c_state, s_state, real, out), halted)
+        out["executed"] = active.astype(jnp.float32)
+        if config.stop_on_unsafe:
+            active = active & (s_state.metrics["unsafe"] < 0.5)
+        return (c_state, s_state, real, active), out
+
+    def one(c_params, s_params, target):
+        c_state, s_state = start(target)
+        q0 = senv.joint_angles(s_state.pipeline_state)
+        pen0 = c_state.pipeline_state.pen
+        carry = (c_state, s_state, jnp.zeros(shape, jnp.float32), jnp.ones((), bool))
+        body = lambda carry, x: stroke(c_params, s_params, carry, x)  # noqa: E731
+        (c_state, _, real, _), out = jax.lax.scan(body, carry, length=strokes)
+        imaginary = c_state.pipeline_state.canvas
+        return Sketches(
+            imaginary=imaginary,
+            real=real,
+            rel_l2_imaginary=relative_l2(imaginary, target),
+            rel_l2_real=relative_l2(real, target),
+            joints=jnp.concatenate([q0[None], out["q"]]),
+            pen=jnp.concatenate([pen0[None], out["pen"]]),
+            commanded=out["commanded"],
+            reached=out["reached"],
+            pen_down=out["pen_down"],
+            executed=out["executed"],
+            tip_trace=out["tip_trace"],
+            tip_contact=out["tip_contact"],
+            errors=out["errors"],
+        )
+
+    run = jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
+    return Deployment(config=config, commander_env=cenv, stroker_env=senv, run=run)

@@ -1,0 +1,400 @@
+"""Deployment: loading trained policies, the composed rollout, drawing conditions, the eval CLI,
+the video, the demo and the notebook.
+
+One module fixture trains a Commander and a Stroker for a few env steps with the trainers'
+own ``run`` (4-stroke Commander episodes, 4 physics substeps per stroke), so every test loads
+exactly what the trainers write. Rollouts run in kinematic mode (seconds to compile) except
+the ones that test physics, which keep to a few strokes and substeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from ddhrl import canvas, conditions, data, policy, robot, rollout, training
+from ddhrl import eval as eval_cli
+from ddhrl import train_commander as tc
+from ddhrl import train_stroker as ts
+from ddhrl.checkpoint import CheckpointError, from_jsonable, to_jsonable
+from ddhrl.envs.stroker import XML_PATH
+
+pytestmark = [
+    pytest.mark.xdist_group("deploy"),
+    # Orbax abandons its pending reads of a corrupt checkpoint after the first error; the
+    # coroutines are reported whenever they are collected, in whichever test runs then.
+    pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning"),
+]
+
+ROOT = Path(__file__).resolve().parents[1]
+STROKES = 4
+SUBSTEPS = 4
+
+
+def _commander_config() -> tc.CommanderTrainConfig:
+    c = tc.PRESETS["tiny"]
+    return dataclasses.replace(
+        c, data_limit=8, eval_limit=4, sketches=2, save_every=64,
+        env=dataclasses.replace(c.env, episode_length=STROKES),
+        sac=dataclasses.replace(
+            c.sac, episode_length=STROKES, num_timesteps=64, num_envs=16, min_replay_size=32,
+            replay_size=64, log_every=32, eval_every=64, num_eval_envs=4, batch_size=16,
+            updates_per_step=1, hidden=(32, 32),
+        ),
+    )
+
+
+def _stroker_config() -> ts.StrokerTrainConfig:
+    s = ts.PRESETS["tiny"]
+    return dataclasses.replace(
+        s, eval_envs=2, eval_strokes=1, save_every=128,
+        env=dataclasses.replace(s.env, n_substeps=SUBSTEPS),
+        sac=dataclasses.replace(
+            s.sac, num_timesteps=128, num_envs=16, min_replay_size=32, replay_size=128,
+            log_every=64, eval_every=128, num_eval_envs=4, batch_size=16, updates_per_step=1,
+            hidden=(32, 32),
+        ),
+    )
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("deploy") / "run"
+    options = training.RunOptions(out=out, progress=False)
+    tc.run(_commander_config(), options)
+    ts.run(_stroker_config(), options)
+    return out
+
+
+@pytest.fixture(scope="module")
+def pair(runs):
+    return policy.load_pair(runs)
+
+
+@pytest.fixture(scope="module")
+def targets():
+    return data.load("builtin:test", limit=2).images
+
+
+def _driving(stroker: policy.Policy, joint: int, action: float) -> policy.Policy:
+    """The Stroker with its actor replaced by a constant: ``action`` on one joint, 0 else."""
+    params = jax.tree.map(lambda x: x, stroker.actor_params)
+    last = params["params"]["MLP_0"]["dense_2"]
+    bias = jnp.zeros_like(last["bias"]).at[joint].set(jnp.arctanh(action))
+    params["params"]["MLP_0"]["dense_2"] = {"kernel": jnp.zeros_like(last["kernel"]), "bias": bias}
+    return stroker._replace(actor_params=params)
+
+
+# ----------------------------------------------------------------------------- configs
+
+
+def test_from_jsonable_inverts_to_jsonable_for_every_preset():
+    kinds = ((tc.CommanderTrainConfig, tc.PRESETS), (ts.StrokerTrainConfig, ts.PRESETS))
+    for cls, presets in kinds:
+        for config in presets.values():
+            restored = from_jsonable(cls, json.loads(json.dumps(to_jsonable(config))))
+            assert restored == config
+            assert isinstance(restored.sac.hidden, tuple)
+
+
+def test_from_jsonable_rejects_unknown_fields_and_non_objects():
+    with pytest.raises(ValueError, match="unknown field.*bogus"):
+        from_jsonable(ts.StrokerTrainConfig, {"bogus": 1})
+    with pytest.raises(ValueError, match="expected a JSON object"):
+        from_jsonable(ts.StrokerTrainConfig, {"env": [1, 2]})
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def test_load_pair_restores_the_trained_actors(runs, pair):
+    commander, stroker = pair
+    assert commander.config == _commander_config()
+    assert stroker.config == _stroker_config()
+    obs = jnp.zeros((2, *commander.networks.obs_shape))
+    loc, scale = commander.networks.actor.apply(commander.actor_params, obs)
+    assert loc.shape == (2, 3) and bool(jnp.all(scale > 0))
+    loc, _ = stroker.networks.actor.apply(stroker.actor_params, jnp.zeros((2, 9)))
+    assert loc.shape == (2, 6)
+    # Trained, not freshly initialised: biases start at zero and gradient steps move them.
+    for actor in (commander, stroker):
+        bias = actor.actor_params["params"]["MLP_0"]["dense_2"]["bias"]
+        assert float(jnp.abs(bias).max()) > 0
+
+
+def test_load_errors_are_one_line(runs, tmp_path):
+    cases = {}
+    cases["missing"] = tmp_path / "nothing"
+    empty = tmp_path / "empty"
+    (empty / "commander").mkdir(parents=True)
+    cases["no config"] = empty
+    no_steps = tmp_path / "no_steps"
+    shutil.copytree(runs, no_steps)
+    for step in (no_steps / "commander").iterdir():
+        if step.name.isdigit():
+            shutil.rmtree(step)
+    cases["no checkpoint"] = no_steps
+    swapped = tmp_path / "swapped"
+    swapped.mkdir()
+    shutil.copytree(runs / "stroker", swapped / "commander")
+    shutil.copytree(runs / "stroker", swapped / "stroker")
+    cases["wrong kind"] = swapped
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(runs, corrupt)
+    for f in (corrupt / "commander").glob("*/state/ocdbt.process_0/d/*"):
+        f.write_bytes(b"garbage")
+    cases["corrupt"] = corrupt
+    expected = {
+        "missing": "no checkpoint directory",
+        "no config": "cannot read",
+        "no checkpoint": "no checkpoint in",
+        "wrong kind": "is not a commander run config",
+        "corrupt": "cannot read checkpoint step",
+    }
+    for name, path in cases.items():
+        with pytest.raises(CheckpointError, match=expected[name]) as error:
+            policy.load_pair(path)
+        assert "\n" not in str(error.value), name
+
+
+def test_mismatched_canvas_and_robot_are_rejected(runs, pair, tmp_path):
+    commander, stroker = pair
+    small = dataclasses.replace(commander.config.env, size=40)
+    with pytest.raises(CheckpointError, match="canvas size mismatch"):
+        policy.check_pair(dataclasses.replace(commander.config, env=small), stroker.config)
+    square = dataclasses.replace(stroker.config.env, half_size_px=4.0)
+    with pytest.raises(CheckpointError, match="stroke square mismatch"):
+        policy.check_pair(commander.config, dataclasses.replace(stroker.config, env=square))
+    # A different arm: the forearm 3 cm shorter than the UR5e's.
+    other = tmp_path / "other_arm.xml"
+    other.write_text(XML_PATH.read_text().replace('pos="-0.3922 0 0"', 'pos="-0.3622 0 0"'))
+    run = tmp_path / "run"
+    shutil.copytree(runs, run)
+    saved = json.loads((run / "stroker" / "config.json").read_text())
+    saved["env"]["xml_path"] = str(other)
+    (run / "stroker" / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(CheckpointError, match="not the robot ddhrl.robot models"):
+        policy.load_pair(run)
+
+
+def test_a_run_copied_from_another_checkout_finds_its_scene_here(runs, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(runs, run)
+    saved = json.loads((run / "stroker" / "config.json").read_text())
+    saved["env"]["xml_path"] = "/elsewhere/xml/ur5e_pen.xml"
+    (run / "stroker" / "config.json").write_text(json.dumps(saved))
+    _, stroker = policy.load_pair(run)
+    assert Path(stroker.config.env.xml_path) == XML_PATH
+
+
+# ----------------------------------------------------------------------------- rollout
+
+
+def test_draw_trace_unites_a_dense_trace_into_one_line():
+    blank = jnp.zeros((16, 16))
+    p0, p1 = jnp.array([3.0, 4.0]), jnp.array([12.0, 9.0])
+    points = p0 + jnp.linspace(0.0, 1.0, 40)[:, None] * (p1 - p0)
+    line = rollout.draw_trace(blank, points, jnp.ones(40), width=1.5)
+    np.testing.assert_allclose(line, canvas.draw_segment(blank, p0, p1, 1.0, 1.5), atol=1e-5)
+    # Only pieces with both ends on the paper are ink: the first half of the trace.
+    half = rollout.draw_trace(blank, points, (jnp.arange(40) < 20).astype(jnp.float32), 1.5)
+    middle = points[19]
+    np.testing.assert_allclose(half, canvas.draw_segment(blank, p0, middle, 1.0, 1.5), atol=1e-5)
+    light = rollout.draw_trace(blank, points, jnp.ones(40), width=1.5, ink=0.5)
+    np.testing.assert_allclose(light, 0.5 * line, atol=1e-6)
+
+
+def test_sync_moves_the_commanders_pen_to_the_reached_tip(pair, targets):
+    commander, stroker = pair
+    config = rollout.RolloutConfig(mode="kinematic", stop_on_unsafe=False)
+    deployment = rollout.make_rollout(commander, stroker, config)
+    out = deployment.sketch(commander, stroker, targets)
+    n = len(targets)
+    assert out.imaginary.shape == out.real.shape == (n, 42, 42)
+    assert out.joints.shape == (n, STROKES + 1, 6)
+    assert out.tip_trace.shape == (n, STROKES, SUBSTEPS, 3)
+    np.testing.assert_allclose(out.joints[:, 0], np.tile(robot.INITIAL_POSES[4], (n, 1)), atol=1e-6)
+    # The start pose's tip is over the canvas centre, where the Commander's pen starts.
+    np.testing.assert_allclose(out.pen[:, 0], 21.0, atol=0.01)
+    np.testing.assert_allclose(out.pen[:, 1:], jnp.clip(out.reached, 0.0, 42.0), atol=1e-5)
+    # The reached tip is the last tip of the recorded trace, in canvas pixels.
+    np.testing.assert_allclose(
+        out.reached, robot.world_to_canvas(out.tip_trace[:, :, -1, :2], 42, 0.005), atol=1e-4
+    )
+    # The imaginary canvas is the Commander's strokes from pen to pen.
+    for i in range(n):
+        redrawn = canvas.render_segments(out.pen[i, :-1], out.pen[i, 1:], out.pen_down[i],
+                                         (42, 42), commander.config.env.pen_width)
+        np.testing.assert_allclose(out.imaginary[i], redrawn, atol=1e-5)
+    assert set(out.errors) == {*rollout.ERROR_KEYS, "drift_mm"}
+    assert bool(jnp.all(out.executed == 1.0))
+
+
+def test_without_sync_the_commander_draws_as_if_alone(pair, targets):
+    commander, stroker = pair
+    config = rollout.RolloutConfig(sync=False, mode="kinematic", stop_on_unsafe=False)
+    deployment = rollout.make_rollout(commander, stroker, config)
+    out = deployment.sketch(commander, stroker, targets)
+    sketcher = tc.make_sketcher(deployment.commander_env, commander.networks.actor)
+    alone, rel = sketcher(commander.actor_params, jnp.asarray(targets))
+    np.testing.assert_allclose(out.imaginary, alone, atol=1e-6)
+    np.testing.assert_allclose(out.rel_l2_imaginary, rel, atol=1e-6)
+    np.testing.assert_allclose(out.pen[:, 1:], out.commanded, atol=1e-6)
+    drift = 1000 * 0.005 * jnp.linalg.norm(out.commanded - out.reached, axis=-1)
+    np.testing.assert_allclose(out.errors["drift_mm"], drift, rtol=1e-4, atol=1e-3)
+
+
+def test_an_unsafe_stroke_is_a_protective_stop(pair, targets):
+    commander, stroker = pair
+    diving = _driving(stroker, joint=1, action=0.99)  # shoulder down: the pen into the table
+    deployment = rollout.make_rollout(commander, diving, rollout.RolloutConfig(mode="kinematic"))
+    out = deployment.sketch(commander, diving, targets)
+    np.testing.assert_array_equal(out.executed, np.array([[1.0, 0, 0, 0]] * len(targets)))
+    assert bool(jnp.all(out.errors["unsafe"][:, 0] == 1.0))
+    np.testing.assert_allclose(out.joints[:, 2:], out.joints[:, 1:2].repeat(STROKES - 1, 1))
+    np.testing.assert_allclose(out.pen[:, 2:], out.pen[:, 1:2].repeat(STROKES - 1, 1))
+    assert float(out.tip_contact[:, 1:].sum()) == 0.0
+
+
+def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets):
+    commander, stroker = pair
+    pressing = _driving(stroker, joint=1, action=0.35)  # lowers the pen ~1 cm a stroke
+    condition = conditions.DrawingCondition(
+        "test", pen_stiffness=300.0, contact_friction=0.5, contact_timeconst=0.01,
+        surface_height=0.003, line_width=2.0, ink=0.9,
+    )
+    config = rollout.RolloutConfig(mode="physics", strokes=3, n_substeps=25, condition=condition,
+                                   stop_on_unsafe=False)
+    deployment = rollout.make_rollout(commander, pressing, config)
+    summary = conditions.physics_summary(deployment.stroker_env.mj_model)
+    assert summary == pytest.approx(
+        {"pen_stiffness": 300.0, "contact_friction": 0.5, "contact_timeconst": 0.01,
+         "surface_height": 0.003}
+    )
+    out = deployment.sketch(commander, pressing, targets[:1])
+    tips_z = np.asarray(out.tip_trace[..., 2])
+    assert np.all(np.isfinite(tips_z))
+    # Pressed down, the pen comes to rest on the raised surface (MuJoCo's soft contact lets
+    # it sink a little); on the unraised one the same strokes end below z = 0.
+    resting = np.asarray(out.tip_contact[..., -1]) > 0.5
+    assert resting.any()
+    assert np.all(tips_z[..., -1][resting] > 0.003 - 1.5e-3)
+    assert float(out.real.max()) > 0.5
+
+
+def test_conditions_presets_and_validation():
+    assert set(conditions.CONDITIONS) == {"sim", "marker_whiteboard", "ballpoint_a4",
+                                          "crayon_paper"}
+    assert not conditions.get("sim").changes_physics
+    model = mujoco.MjModel.from_xml_path(str(XML_PATH))
+    before = conditions.physics_summary(model)
+    conditions.apply_to_model(model, conditions.get("sim"))
+    assert conditions.physics_summary(model) == before
+    for name in ("marker_whiteboard", "ballpoint_a4", "crayon_paper"):
+        assert conditions.get(name).changes_physics
+    with pytest.raises(ValueError, match="unknown drawing condition"):
+        conditions.get("chalk")
+    with pytest.raises(ValueError, match="contact_timeconst"):
+        conditions.DrawingCondition(contact_timeconst=0.001)
+    with pytest.raises(ValueError, match="physics mode"):
+        conditions.make_stroker_env(
+            dataclasses.replace(_stroker_config().env, mode="kinematic"),
+            conditions.get("crayon_paper"),
+        )
+
+
+# ----------------------------------------------------------------------------- CLIs
+
+
+def test_eval_cli_writes_metrics_images_and_video(runs, tmp_path):
+    out = tmp_path / "eval"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    cmd = [sys.executable, "-m", "ddhrl.eval", "--ckpt", str(runs), "--targets", "builtin:test",
+           "--limit", "2", "--substeps", str(SUBSTEPS), "--condition", "ballpoint_a4",
+           "--video", "--out", str(out)]
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("n_targets", "l2_blank", "l2_imaginary", "l2_real", "rel_l2_imaginary",
+                "rel_l2_real", "pos_error_mm", "angle_error_deg", "euler_error_deg", "sync",
+                "condition", "sketches_per_s", "device"):
+        assert key in metrics, key
+    assert metrics["n_targets"] == 2 and metrics["sync"] is True
+    assert metrics["condition"] == "ballpoint_a4" and metrics["mode"] == "physics"
+    assert metrics["strokes"] == STROKES and metrics["substeps"] == SUBSTEPS
+    assert metrics["l2_blank"] > 0 and metrics["sketches_per_s"] > 0
+    rows = (out / "per_target.csv").read_text().splitlines()
+    assert len(rows) == 3
+    per_target = [dict(zip(rows[0].split(","), r.split(","), strict=True)) for r in rows[1:]]
+    rel = np.mean([float(r["rel_l2_real"]) for r in per_target])
+    assert rel == pytest.approx(metrics["rel_l2_real"], rel=1e-4)
+    for name in ("sketches.png", "targets/0000.png", "targets/0001.png", "video.gif"):
+        assert (out / name).stat().st_size > 0, name
+    import imageio.v3 as iio
+
+    # Frames: the arm (320 x 240) beside the Commander's canvas (240 x 240).
+    frames = iio.imread(out / "video.gif")
+    assert frames.shape[1:] == (240, 560, 3)
+    assert frames[0, :, :320].std() > 20  # the scene, not a blank render
+
+
+def test_eval_cli_exit_code_2_on_bad_input(runs, tmp_path, capsys):
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(runs, corrupt)
+    for f in (corrupt / "stroker").glob("*/state/ocdbt.process_0/d/*"):
+        f.write_bytes(b"garbage")
+    bad = {
+        "missing": ["--ckpt", str(tmp_path / "none"), "--targets", "builtin:test"],
+        "corrupt": ["--ckpt", str(corrupt), "--targets", "builtin:test"],
+        "targets": ["--ckpt", str(runs), "--targets", str(tmp_path / "no_such.npz")],
+    }
+    for name, argv in bad.items():
+        assert eval_cli.main(argv) == 2, name
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("eval: ") and "\n" not in err, (name, err)
+
+
+def test_demo_sketches_with_an_existing_checkpoint(runs, tmp_path, capsys):
+    from ddhrl import demo
+
+    out = tmp_path / "demo"
+    assert demo.main(["--out", str(out), "--ckpt", str(runs), "--sketches", "2", "--kinematic",
+                      "--no-video"]) == 0
+    assert (out / "builtin_targets.png").is_file()
+    metrics = json.loads((out / "sketch" / "metrics.json").read_text())
+    assert metrics["n_targets"] == 2 and metrics["mode"] == "kinematic"
+    assert (out / "sketch" / "sketches.png").is_file()
+
+
+def test_notebook_runs_headless(runs, tmp_path):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    notebook = nbformat.read(ROOT / "experiments" / "sketch_demo.ipynb", as_version=4)
+    env = {"DDHRL_CKPT": str(runs), "DDHRL_TARGETS": "2", "DDHRL_MODE": "kinematic"}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
+                                         resources={"metadata": {"path": str(ROOT)}})
+        client.execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.outputs]
+    assert any(o.get("output_type") == "display_data" and "image/png" in o.get("data", {})
+               for o in outputs)
+    assert not any(o.get("output_type") == "error" for o in outputs)
