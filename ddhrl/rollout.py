@@ -97,7 +97,7 @@ class Sketches(NamedTuple):
     executed: jax.Array  # (N, T) 1 for strokes executed, 0 after a protective stop
     tip_trace: jax.Array  # (N, T, S, 3) the tip after each substep (m, world frame)
     tip_contact: jax.Array  # (N, T, S) 1 where that tip touches the real surface
-    errors: dict[str, jax.Array]  # ERROR_KEYS + "drift_mm": (N, T) per stroke
+    errors: dict[str, jax.Array]  # ERROR_KEYS + "drift_mm": (N, T); valid where executed
 
 
 class Deployment(NamedTuple):

@@ -401,7 +401,8 @@ def test_save_grid_draws_ink_dark_on_white(tmp_path):
 
 
 def test_demo_writes_builtin_grid_without_shared_data(tmp_path, capsys):
-    assert demo.main(["--out", str(tmp_path / "out"), "--data", str(tmp_path / "absent")]) == 0
+    assert demo.main(["--out", str(tmp_path / "out"), "--data", str(tmp_path / "absent"),
+                      "--no-sketch"]) == 0
     assert (tmp_path / "out" / "builtin_targets.png").is_file()
     assert "no shared data" in capsys.readouterr().out
 
