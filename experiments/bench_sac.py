@@ -39,7 +39,6 @@ import functools
 import json
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Iterator
@@ -55,6 +54,7 @@ from tqdm import tqdm
 
 from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_train
+from experiments.common import git_commit
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,20 +223,6 @@ RUNNERS = {
 }
 
 
-def git_commit() -> str:
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain"],
-            capture_output=True, text=True, check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return commit + ("+dirty" if dirty else "")
-
-
 def _fmt(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
@@ -255,6 +241,30 @@ def table(results: dict) -> str:
     for label, key, spec in rows:
         lines.append(f"{label:26}" + "".join(f"{_fmt(results[n][key], spec):>16}" for n in names))
     return "\n".join(lines)
+
+
+def make_report(results: dict, bench: BenchConfig, args: argparse.Namespace, device) -> dict:
+    common = min(r["final_eval_return"] for r in results.values())
+    for r in results.values():
+        r["time_to_common_s"] = first_time_reaching(r["eval_curve"], common)
+    report = {
+        "device_label": args.device_label or device.device_kind,
+        "device": str(device),
+        "num_devices": len(jax.devices()),
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "commit": git_commit(),
+        "seed": args.seed,
+        "target_return": args.target_return,
+        "common_return": common,
+        "bench_config": dataclasses.asdict(bench),
+        "results": results,
+    }
+    if "brax" in results:
+        report["speedup_sps"] = {
+            name: r["sps"] / results["brax"]["sps"] for name, r in results.items() if name != "brax"
+        }
+    return report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -286,33 +296,17 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for name in args.only:
         results[name] = RUNNERS[name](bench, args.seed, args.target_return)
-    common = min(r["final_eval_return"] for r in results.values())
-    for r in results.values():
-        r["time_to_common_s"] = first_time_reaching(r["eval_curve"], common)
-    report = {
-        "device_label": args.device_label or device.device_kind,
-        "device": str(device),
-        "num_devices": len(jax.devices()),
-        "jax": jax.__version__,
-        "python": platform.python_version(),
-        "commit": git_commit(),
-        "seed": args.seed,
-        "target_return": args.target_return,
-        "common_return": common,
-        "bench_config": dataclasses.asdict(bench),
-        "results": results,
-    }
+        # rewritten after every implementation, so a run cut short keeps what it measured
+        report = make_report(results, bench, args, device)
+        if args.out is not None:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(report, indent=2))
     print(table(results))
-    if "brax" in results:
-        report["speedup_sps"] = {
-            name: r["sps"] / results["brax"]["sps"] for name, r in results.items() if name != "brax"
-        }
+    if "speedup_sps" in report:
         speedups = ", ".join(f"{n} {v:.2f}x" for n, v in report["speedup_sps"].items())
         print(f"env steps/s vs brax: {speedups}   device: {report['device_label']}"
               f"   commit: {report['commit']}")
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2))
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
