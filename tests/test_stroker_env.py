@@ -53,6 +53,7 @@ def tip_height_gradient(q):
         ({"target_ramp": 1.5}, "target_ramp"),
         ({"canvas_px": 64}, "drawing area"),
         ({"goals_per_block": 0}, "goals_per_block"),
+        ({"press_depth": robot.PEN_TRAVEL}, "press_depth"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, message):
@@ -69,7 +70,8 @@ def test_goal_position_follows_the_commander_square():
     start = jnp.array([*robot.DRAWING_CENTRE, robot.LIFT], jnp.float32)
     step_m = CONFIG.half_size_px * CONFIG.metres_per_px
     right_down = goal_position(start, jnp.array([1.0, 1.0, 0.5]), CONFIG)
-    np.testing.assert_allclose(right_down, start + jnp.array([step_m, 0, -robot.LIFT]), atol=1e-6)
+    down = jnp.array([step_m, 0, -robot.LIFT - CONFIG.press_depth])
+    np.testing.assert_allclose(right_down, start + down, atol=1e-6)
     # dy = 1 is the square's top: up on the canvas, away from the robot (world +y).
     top_lifted = goal_position(start, jnp.array([0.0, 0.5, 1.0]), CONFIG)
     np.testing.assert_allclose(top_lifted, start + jnp.array([0, step_m, 0]), atol=1e-6)
@@ -87,6 +89,34 @@ def test_perfect_reach_earns_the_maximum_reward():
     np.testing.assert_allclose([terms[k] for k in terms], [0.0, 1.0, 0.0], atol=1e-6)
     # Distance and orientation only cost, the cosine is at most 1: 5 is the best reward.
     np.testing.assert_allclose(combine_reward(terms, CONFIG.reward_scales), 5.0, atol=1e-5)
+
+
+def test_pressing_deeper_than_asked_costs_reward(env, reset, step):
+    """The pen tip stays on the paper however hard the arm presses; the reward reads the
+    tip's free height instead, so pressing 6 mm past ``press_depth`` costs Eq. 2's z term."""
+    state = reset(jax.random.split(jax.random.key(3), 2))
+    q0 = state.obs[0, :6]
+    grad = tip_height_gradient(q0)
+    free_z0 = robot.nominal_tip(robot.flange_pose(q0))[2]
+
+    def press(depth):  # joint move that lowers the free tip to ``depth`` below the surface
+        dq = (robot.SURFACE_Z - depth - free_z0) * grad / jnp.sum(grad**2)
+        return dq / CONFIG.max_joint_delta
+
+    actions = jnp.stack([press(CONFIG.press_depth), press(CONFIG.press_depth + 0.006)])
+    assert float(jnp.max(jnp.abs(actions))) < 1.0
+    goal = jnp.array([1.0, 0.5, 0.5])  # pen down where it is
+    state = state.replace(obs=state.obs.at[:, :6].set(q0).at[:, 6:].set(goal),
+                          pipeline_state=jnp.broadcast_to(q0, (2, 6)))
+    nxt = step(state, actions)
+    np.testing.assert_array_equal(nxt.metrics["unsafe"], [0, 0])
+    np.testing.assert_allclose(nxt.info["tip_trace"][:, -1, 2], robot.SURFACE_Z, atol=1e-6)
+    np.testing.assert_array_equal(nxt.info["tip_contact"][:, -1], [1, 1])
+    distance = nxt.metrics["reward/distance"]
+    # Both tips rest on the paper with ~1.5 mm of xy error (linearised moves); a surface-clamped
+    # height would score them alike, the free height adds 6 mm of z (sqrt(5) * 0.6 alone).
+    assert float(distance[1] - distance[0]) > 0.5, distance
+    assert float(nxt.reward[0]) > float(nxt.reward[1])
 
 
 def test_reward_terms_weigh_errors_as_eq2_in_centimetres():

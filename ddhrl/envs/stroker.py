@@ -14,7 +14,14 @@ inside the Commander's square of half-size ``half_size_px`` around the pen, thro
 ``ddhrl.canvas.stroke_end`` itself on the 42 x 42 px canvas laid over the 21 x 21 cm drawing
 area (0.5 cm per pixel; canvas x -> world +x, canvas y (down) -> world -y, so ``dy = 1`` moves
 the pen away from the robot), clipped to the area like the Commander's. ``down > 0.5`` puts the
-target on the surface, else ``lift_height`` above it.
+target ``press_depth`` below the surface (the spring takes it up), else ``lift_height`` above.
+
+The reached tip that Eq. 2 and the errors compare with the target is the pen tip's xy and the
+height the tip would have were the surface not there: its *free* height, the tip's minus the
+spring's compression along the pen (forward kinematics of the relaxed pen). The paper reads
+the tip by forward kinematics; a surface-clamped height would make every press depth look
+exact and let the arm sink deeper stroke after stroke until the case hits the paper, while
+the free height asks for a steady ``press_depth`` of compression.
 
 Reward, paper Eq. 2 term for term (scales in ``RewardScales``)::
 
@@ -144,6 +151,9 @@ class StrokerConfig:
     """Half-size of the Commander's stroke square (pixels); must match the Commander's."""
     lift_height: float = robot.LIFT
     """Target tip height above the surface for a pen-up goal (m)."""
+    press_depth: float = 0.002
+    """Target free tip height below the surface for a pen-down goal (m): 2 mm of spring
+    compression, so a millimetre of height error still leaves the pen on the paper."""
     goals_per_block: int = 100
     """Goals between re-initialisations to a random initial pose (paper §III-D)."""
     distance_unit_m: float = 0.01
@@ -170,6 +180,10 @@ class StrokerConfig:
             raise ValueError(f"max_joint_delta must be > 0, got {self.max_joint_delta}")
         if self.goals_per_block < 1:
             raise ValueError(f"goals_per_block must be >= 1, got {self.goals_per_block}")
+        if not 0.0 <= self.press_depth < robot.PEN_TRAVEL:
+            raise ValueError(
+                f"press_depth must be in [0, PEN_TRAVEL={robot.PEN_TRAVEL}), got {self.press_depth}"
+            )
         if self.half_size_px <= 0 or self.metres_per_px <= 0 or self.distance_unit_m <= 0:
             raise ValueError("half_size_px, metres_per_px and distance_unit_m must be > 0")
         area = self.canvas_px * self.metres_per_px
@@ -219,7 +233,7 @@ def goal_position(start_tip: jax.Array, goal: jax.Array, config: StrokerConfig) 
     start_px = robot.world_to_canvas(start_tip[:2], config.canvas_px, config.metres_per_px)
     end_px, down = canvas.stroke_end(start_px, goal, config.half_size_px, shape)
     xy = robot.canvas_to_world(end_px, config.canvas_px, config.metres_per_px)
-    z = robot.SURFACE_Z + (1.0 - down) * config.lift_height
+    z = robot.SURFACE_Z + (1.0 - down) * config.lift_height - down * config.press_depth
     return jnp.concatenate([xy, z[None]])
 
 
@@ -316,7 +330,8 @@ class StrokerEnv(Env):
             return pipeline_state.site_xpos[self._tip_site]
         return _kinematic_tip(pipeline_state)[0]
 
-    def _init_pipeline(self, q: jax.Array):
+    def init_pipeline(self, q: jax.Array):
+        """The simulation state at rest in joint configuration ``q`` (joints only, kinematic)."""
         if self.config.mode == "kinematic":
             return q
         data = self._data0.replace(qpos=jnp.concatenate([q, jnp.zeros(1, q.dtype)]), ctrl=q)
@@ -325,8 +340,9 @@ class StrokerEnv(Env):
     def _kinematic_stroke(self, q0: jax.Array, q1: jax.Array):
         qs = q0 + self._fractions[:, None] * (q1 - q0)
         tips, retractions, _ = jax.vmap(_kinematic_tip)(qs)
-        axis = _kinematic_tip(q1)[2]
-        return q1, tips, jnp.max(retractions), robot.pen_angles(axis)
+        flange = robot.flange_pose(q1)
+        free_tip = robot.nominal_tip(flange)
+        return q1, tips, free_tip, jnp.max(retractions), robot.pen_angles(robot.pen_axis(flange))
 
     def _physics_stroke(self, data, q1: jax.Array):
         ctrl0 = data.ctrl
@@ -340,16 +356,19 @@ class StrokerEnv(Env):
         data = mjx.kinematics(self.mjx_model, data)
         tip = data.site_xpos[self._tip_site]
         tips = jnp.concatenate([lagged_tips[1:], tip[None]])
-        retraction = jnp.maximum(jnp.max(retractions), data.qpos[self._pen_qpos])
+        compression = data.qpos[self._pen_qpos]
+        retraction = jnp.maximum(jnp.max(retractions), compression)
         axis = -data.site_xmat[self._tip_site][:, 2]
-        return data, tips, retraction, robot.pen_angles(axis)
+        # The compressed tip sits ``compression`` up the pen axis from where it would be free.
+        free_tip = tip - compression * axis
+        return data, tips, free_tip, retraction, robot.pen_angles(axis)
 
     # -- protocol ----------------------------------------------------------------------------
 
     def reset(self, rng: jax.Array) -> State:
         rng, pose_key, goal_key = jax.random.split(rng, 3)
         q = self._initial_poses[jax.random.randint(pose_key, (), 0, len(robot.INITIAL_POSES))]
-        pipeline_state = self._init_pipeline(q)
+        pipeline_state = self.init_pipeline(q)
         goal = jax.random.uniform(goal_key, (3,))
         tip = self.pen_tip(pipeline_state)
         n = self.config.n_substeps
@@ -374,13 +393,15 @@ class StrokerEnv(Env):
         q_target = q0 + cfg.max_joint_delta * jnp.clip(action, -1.0, 1.0)
 
         if cfg.mode == "physics":
-            pipeline_state, tips, retraction, angles = self._physics_stroke(
+            pipeline_state, tips, free_tip, retraction, angles = self._physics_stroke(
                 state.pipeline_state, q_target
             )
         else:
-            pipeline_state, tips, retraction, angles = self._kinematic_stroke(q0, q_target)
+            pipeline_state, tips, free_tip, retraction, angles = self._kinematic_stroke(
+                q0, q_target
+            )
         q1 = self.joint_angles(pipeline_state)
-        reached = tips[-1]
+        reached = jnp.concatenate([tips[-1, :2], free_tip[2:]])
 
         terms = reward_terms(goal_tip, start_tip, reached, angles, cfg)
         reward = combine_reward(terms, cfg.reward_scales)
