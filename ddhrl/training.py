@@ -33,6 +33,9 @@ class RunOptions:
     out: Path
     resume: bool = False
     progress: bool = True
+    time_limit: float | None = None
+    """Seconds after which training stops at the next chunk end, checkpointed (see
+    ``ddhrl.sac.make_train``); ``--resume`` continues."""
 
 
 def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any], default_out: str):
@@ -43,6 +46,8 @@ def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any]
     ap.add_argument("--out", type=Path, default=Path(default_out), help="run directory")
     ap.add_argument("--resume", action="store_true", help="continue the run in --out")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
+    ap.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS",
+                    help="stop (checkpointed) after about this long; continue with --resume")
 
 
 def apply_common_arguments(config, args: argparse.Namespace):
@@ -57,7 +62,10 @@ def apply_common_arguments(config, args: argparse.Namespace):
 
 
 def run_options(args: argparse.Namespace) -> RunOptions:
-    return RunOptions(out=args.out, resume=args.resume, progress=args.progress)
+    if args.time_limit is not None and args.time_limit < 0:
+        raise ValueError(f"--time-limit must be >= 0, got {args.time_limit}")
+    return RunOptions(out=args.out, resume=args.resume, progress=args.progress,
+                      time_limit=args.time_limit)
 
 
 def train_sac(
@@ -100,7 +108,8 @@ def train_sac(
         if on_eval is not None:
             hook["fn"] = on_eval(train.sac)
         try:
-            return train(jax.random.PRNGKey(config.seed), resume=options.resume)
+            return train(jax.random.PRNGKey(config.seed), resume=options.resume,
+                         time_limit=options.time_limit)
         finally:
             checkpointer.close()
 

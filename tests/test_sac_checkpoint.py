@@ -24,14 +24,14 @@ def checkpointer(path, config=FULL, **kwargs):
     return Checkpointer(path, config, save_every=400, **kwargs)
 
 
-def run(config, path=None, resume=False, env=None, save_replay=True):
+def run(config, path=None, resume=False, env=None, save_replay=True, time_limit=None):
     history = []
     train = make_train(
         env or PointMass(), config, lambda step, m: history.append((step, m)),
         checkpointer=None if path is None else checkpointer(path, config),
         save_replay=save_replay,
     )
-    return train(jax.random.PRNGKey(0), resume=resume), history
+    return train(jax.random.PRNGKey(0), resume=resume, time_limit=time_limit), history
 
 
 def assert_same_learner(a, b):
@@ -72,6 +72,18 @@ def test_resume_is_exact(half_run, straight):
         one_go.metrics["eval/episode_reward"], rel=1e-5
     )
     assert_same_learner(resumed.state, one_go.state)
+
+
+def test_time_limit_stops_at_a_checkpoint_that_resumes_exactly(tmp_path, straight):
+    """A zero time limit ends the run after its first chunk (200 warm-up + 400 steps), saved
+    and evaluated off the 800-step eval cadence; resuming from there finishes the same run as
+    training in one go."""
+    _, history = run(FULL, tmp_path, time_limit=0.0)
+    assert [s for s, _ in history] == [600]
+    assert "eval/episode_reward" in history[0][1]
+    assert checkpointer(tmp_path).latest_step() == 600
+    resumed, _ = run(FULL, tmp_path, resume=True)
+    assert_same_learner(resumed.state, straight[0].state)
 
 
 def test_resume_without_replay_refills_it(tmp_path):

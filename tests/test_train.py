@@ -102,3 +102,29 @@ def test_tiny_stroker_improves_tip_error(tmp_path):
     assert after["eval/tip_error_mm"] < 0.5 * before["eval/tip_error_mm"], (before, after)
     assert np.isfinite(after["eval/angle_error_deg"]) and np.isfinite(after["eval/euler_error_deg"])
     assert (tmp_path / "stroker" / "config.json").is_file()
+
+
+def test_device_chunks_continue_one_run(tmp_path):
+    """experiments/device_chunk.sh: each call trains one time-limited chunk and packs the run;
+    the next call unpacks it and resumes, so the run advances from call to call."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root),
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    env.pop("OUT", None)
+    command = [str(root / "experiments" / "device_chunk.sh"), "stroker", "0", "--preset", "tiny"]
+    steps = []
+    for _ in range(2):
+        done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert (tmp_path / "runs" / "device" / "stroker.tar.gz").is_file()
+        rows = (tmp_path / "runs" / "device" / "stroker" / "metrics.jsonl").read_text()
+        steps.append(json.loads(rows.splitlines()[-1])["step"])
+    assert 0 < steps[0] < steps[1] < train_stroker.PRESETS["tiny"].sac.num_timesteps
+    bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "NAME must be" in bad.stderr

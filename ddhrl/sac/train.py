@@ -525,6 +525,9 @@ def make_train(
     is saved. ``resume=True`` restores the latest checkpoint (RNG included, so ``key`` is
     unused) and continues to ``config.num_timesteps``; without the replay buffer in the
     checkpoint (``save_replay=False``) it refills ``min_replay_size`` transitions first.
+    ``time_limit`` (seconds of this call) ends training early at the first chunk end past it,
+    evaluated and checkpointed like the last one, so that ``resume=True`` continues it (runs
+    longer than a job's time limit, in chunks).
     """
     sac = make_sac(env, config, eval_env=eval_env, devices=devices, auxiliary_fn=auxiliary_fn)
     progress_fn = progress_fn or (lambda step, metrics: None)
@@ -560,7 +563,8 @@ def make_train(
         replay = restored.get("replay")
         return restored["state"].replace(buffer=buffer_fn() if replay is None else replay)
 
-    def train(key: jax.Array, resume: bool = False) -> TrainResult:
+    def train(key: jax.Array, resume: bool = False, time_limit: float | None = None) -> TrainResult:
+        deadline = None if time_limit is None else time.monotonic() + time_limit
         if checkpointer is not None and not resume and checkpointer.latest_step() is not None:
             raise CheckpointError(
                 f"{checkpointer.directory} already holds checkpoints up to step "
@@ -590,7 +594,8 @@ def make_train(
                 raise NonFiniteError(_non_finite_message(summary, step, checkpointer))
             metrics = training_metrics(summary, seconds, iterations_per_chunk * config.num_envs)
             metrics["training/walltime"] = walltime
-            done = step >= config.num_timesteps
+            out_of_time = deadline is not None and time.monotonic() >= deadline
+            done = step >= config.num_timesteps or out_of_time
             if done or step // config.eval_every > last_eval:
                 last_eval = step // config.eval_every
                 eval_key = jax.random.fold_in(state.eval_key, step)
@@ -601,6 +606,8 @@ def make_train(
             progress_fn(step, metrics)
             if checkpointer is not None:
                 checkpointer.save(step, checkpoint_items(state), force=done)
+            if out_of_time:
+                break
         return TrainResult(state=state, metrics=metrics, sac=sac)
 
     train.sac = sac
