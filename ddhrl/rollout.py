@@ -171,13 +171,13 @@ def make_rollout(
     def start(target):
         s_state = senv.reset(jax.random.PRNGKey(0))
         # The block's pose is ours to choose; the env's reset picks one at random.
-        s_state = s_state.replace(pipeline_state=senv._init_pipeline(q_start))
+        s_state = s_state.replace(pipeline_state=senv.init_pipeline(q_start))
         c_state = cenv.reset_to(target)
         if config.sync:
             sketch = c_state.pipeline_state.replace(
                 pen=jnp.clip(to_px(senv.pen_tip(s_state.pipeline_state)), 0.0, size)
             )
-            c_state = c_state.replace(pipeline_state=sketch, obs=cenv._observe(sketch))
+            c_state = c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
         return c_state, s_state
 
     def stroke(c_params, s_params, carry, _):
@@ -199,7 +199,7 @@ def make_rollout(
             pen=end,
             step=sketch.step + 1,
         )
-        c_state = c_prev.replace(pipeline_state=sketch, obs=cenv._observe(sketch))
+        c_state = c_prev.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
 
         tips = jnp.concatenate([start_tip[None], trace])
         touching = trace_contact(tips, surface, s_cfg.contact_tolerance)

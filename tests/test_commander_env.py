@@ -13,6 +13,7 @@ from ddhrl.envs.commander import (
     CommanderConfig,
     CommanderEnv,
     canvas_and_target,
+    egocentric_features,
     relative_l2,
 )
 
@@ -167,3 +168,51 @@ def test_bad_targets_are_rejected(targets, message):
 def test_bad_config_is_rejected():
     with pytest.raises(ValueError, match="half_size"):
         CommanderConfig(half_size=0.0)
+
+
+def _obs_at(env_, target, pen):
+    state = env_.reset_to(target)
+    sketch = state.pipeline_state.replace(pen=jnp.asarray(pen, jnp.float32))
+    return env_.observe(sketch)
+
+
+def test_egocentric_features_follow_the_pen():
+    """Shifting target and pen together by whole pixels leaves the pen-centred ink views equal
+    (only the canvas border moves); the fovea's centre is the pen's pixel; pixels past the
+    border read as outside."""
+    size, r = 42, 7
+    target = np.zeros((1, size, size), np.float32)
+    target[0, 12:20, 15] = 1.0  # a vertical bar
+    shifted = np.roll(target, (6, 9), axis=(1, 2))
+    env_ = CommanderEnv(target)
+    a = egocentric_features(_obs_at(env_, target[0], (15.3, 16.2)), r)
+    b = egocentric_features(_obs_at(env_, shifted[0], (24.3, 22.2)), r)
+    n_fovea = (2 * r + 1) ** 2 * 4
+    np.testing.assert_allclose(a[:n_fovea], b[:n_fovea], atol=1e-6)
+    ink_a, ink_b = (np.asarray(f[n_fovea:]).reshape(-1, 3)[:, :2] for f in (a, b))
+    np.testing.assert_allclose(ink_a, ink_b, atol=1e-6)
+    assert ink_a.max() > 0.0
+    inside_a, inside_b = (np.asarray(f[n_fovea:]).reshape(-1, 3)[:, 2] for f in (a, b))
+    assert not np.allclose(inside_a, inside_b)
+    fovea = np.asarray(a[:n_fovea]).reshape(2 * r + 1, 2 * r + 1, 4)
+    assert np.unravel_index(np.argmax(fovea[..., 2]), fovea.shape[:2]) == (r, r)  # pen plane
+    assert fovea[r, r, 1] == 1.0 and fovea[r - 4, r, 1] == 1.0  # the bar runs through the pen
+    corner = egocentric_features(_obs_at(env_, target[0], (0.2, 0.2)), r)
+    fovea = np.asarray(corner[:n_fovea]).reshape(2 * r + 1, 2 * r + 1, 4)
+    assert fovea[r, r, 3] == 1.0 and fovea[r - 1, r, 3] == 0.0 and fovea[r, r - 1, 3] == 0.0
+    assert not np.allclose(corner, a)
+
+
+def test_ink_start_puts_the_pen_on_target_ink():
+    targets = line_targets(4, seed=3)
+    env_ = CommanderEnv(targets, CommanderConfig(pen_start="ink"))
+    states = jax.jit(jax.vmap(env_.reset))(jax.random.split(jax.random.key(0), 64))
+    pens = np.asarray(states.pipeline_state.pen)
+    cols, rows = np.floor(pens).astype(int).T
+    ink = np.asarray(states.pipeline_state.target)[np.arange(64), rows, cols]
+    assert np.all(ink >= 0.5)
+    assert len({tuple(p) for p in pens}) > 16  # spread over the strokes, not one pixel
+    centre = env_.reset_to(targets[0]).pipeline_state.pen
+    np.testing.assert_array_equal(centre, [21.0, 21.0])
+    with pytest.raises(ValueError, match="pen_start"):
+        CommanderConfig(pen_start="corner")

@@ -20,7 +20,10 @@ Design choices (each one a ``CommanderConfig`` field):
   Greedy search (64 candidates, 64 Quick, Draw! test doodles) ends at rel-L2 0.71 / 0.68 /
   0.66 / 0.65 / 0.66 with half-sizes 3 / 4 / 5 / 6 / 8 px: 5 is the smallest on the plateau.
 * **Pen start**: the canvas centre, like a robot starting from a fixed pose; pen-up moves reach
-  any pixel within ``ceil(21 / 5) = 5`` steps.
+  any pixel within ``ceil(21 / 5) = 5`` steps. ``pen_start="ink"`` starts training episodes
+  (``reset``) on a random inked pixel of the target instead, so that early, near-random
+  policies meet target ink under the pen and learn what drawing along it is worth;
+  ``reset_to`` (evaluation, deployment) always starts at the centre.
 * **Observation** ``(H, W, C)`` float32 channels ``[canvas, pen, target]`` (indices
   ``CANVAS, PEN, TARGET``); the pen channel is ``canvas.pen_channel``'s Gaussian bump. Two
   optional channels, both off by default: ``coord_channels`` (x/W, y/H): the task is nearly
@@ -76,6 +79,9 @@ class CommanderConfig:
     """Append x/W and y/H planes to the observation."""
     step_channel: bool = False
     """Append a constant t / episode_length plane to the observation."""
+    pen_start: str = "centre"
+    """Where ``reset`` puts the pen: "centre", or "ink" (a random pixel where the target has
+    ink >= 0.5). ``reset_to`` always uses the centre."""
 
     def __post_init__(self):
         if self.size < 2:
@@ -87,6 +93,10 @@ class CommanderConfig:
         if not 0.0 < self.half_size <= self.size:
             raise ValueError(
                 f"CommanderConfig.half_size must be in (0, size={self.size}], got {self.half_size}"
+            )
+        if self.pen_start not in ("centre", "ink"):
+            raise ValueError(
+                f"CommanderConfig.pen_start must be 'centre' or 'ink', got {self.pen_start!r}"
             )
         if self.pen_width <= 0.0 or self.pen_sigma <= 0.0:
             raise ValueError("CommanderConfig.pen_width and pen_sigma must be positive")
@@ -136,6 +146,49 @@ def canvas_and_target(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     return obs[..., CANVAS], obs[..., TARGET]
 
 
+def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7) -> jax.Array:
+    """Flat pen-centred features of one observation ``(H, W, C)`` (the "ego" SAC encoder).
+
+    Strokes are relative to the pen, so the policy's job is nearly translation-equivariant:
+    "draw toward missing ink near the pen". Re-centring the view on the pen (located by the
+    argmax of the pen channel) hands an MLP that structure instead of making it learn where
+    the pen is. Two views of the canvas translated so the pen's pixel is the centre, zero
+    outside the canvas, with an ``inside`` plane marking the canvas (1407 features at 42 px):
+
+    * fovea: the ``2 r + 1`` square around the pen at full resolution, planes ``[canvas,
+      target, pen, inside]`` (the pen plane's bump gives the sub-pixel position);
+    * surround: the whole ``(2H - 1) x (2W - 1)`` pen-centred window, average-pooled in
+      ``pool`` x ``pool`` cells symmetric about the pen, planes ``[missing ink = relu(I - V),
+      excess ink = relu(V - I), inside]``: where to go next.
+    """
+    h, w = obs.shape[:2]
+    canvas_, pen, target = obs[..., CANVAS], obs[..., PEN], obs[..., TARGET]
+    flat = jnp.argmax(pen)
+    row, col = flat // w, flat % w
+    r = fovea_radius
+    offsets = jnp.arange(-r, r + 1)
+    planes = jnp.stack([canvas_, target, pen, jnp.ones_like(pen)], axis=-1)
+    rows, cols = row + offsets, col + offsets
+    fovea = planes[jnp.clip(rows, 0, h - 1)][:, jnp.clip(cols, 0, w - 1)]
+    inside = ((rows >= 0) & (rows < h))[:, None] & ((cols >= 0) & (cols < w))[None, :]
+    fovea = fovea * inside[..., None]
+    # An odd number of cells covering 2n - 1 pixels, the middle one centred on the pen.
+    cells_h, cells_w = (2 * ((n + pool - 1) // (2 * pool)) + 1 for n in (2 * h - 1, 2 * w - 1))
+    ink = jnp.stack([jax.nn.relu(target - canvas_), jax.nn.relu(canvas_ - target),
+                     jnp.ones_like(pen)], axis=-1)
+
+    def cells(centre, n_cells, n):  # (n_cells, n) membership of pixels in the cells
+        first = centre - (n_cells // 2) * pool - pool // 2 + pool * jnp.arange(n_cells)
+        pixels = jnp.arange(n)
+        return ((pixels >= first[:, None]) & (pixels < first[:, None] + pool)).astype(ink.dtype)
+
+    # Membership matmuls, not a gathered window of a padded canvas or a summed-area table:
+    # XLA's CPU batched gathers and cumsum made those 4x slower.
+    sums = jnp.einsum("ai,ijc,bj->abc", cells(row, cells_h, h), ink, cells(col, cells_w, w))
+    surround = sums / pool**2
+    return jnp.concatenate([fovea.reshape(-1), surround.reshape(-1)])
+
+
 def check_targets(targets, size: int) -> np.ndarray:
     """Validated float32 copy of a ``(N, size, size)`` target stack with ink in [0, 1]."""
     arr = np.asarray(targets)
@@ -168,22 +221,32 @@ class CommanderEnv(Env):
         return self._targets
 
     def reset(self, rng: jax.Array) -> State:
-        index = jax.random.randint(rng, (), 0, self._targets.shape[0])
-        return self.reset_to(self._targets[index])
+        target_key, pen_key = jax.random.split(rng)
+        target = self._targets[jax.random.randint(target_key, (), 0, self._targets.shape[0])]
+        if self._config.pen_start == "centre":
+            return self.reset_to(target)
+        # Targets are never blank, but may hold no pixel >= 0.5: fall back to any ink.
+        inked = jnp.where(jnp.any(target >= 0.5), target >= 0.5, target > 0.0).reshape(-1)
+        pixel = jax.random.categorical(pen_key, jnp.where(inked, 0.0, -jnp.inf))
+        pen = canvas.pixel_centres(self._config.shape).reshape(-1, 2)[pixel]
+        return self.reset_to(target, pen)
 
-    def reset_to(self, target: jax.Array) -> State:
-        """Start an episode on a given ``(H, W)`` target (evaluation on a fixed set)."""
+    def reset_to(self, target: jax.Array, pen: jax.Array | None = None) -> State:
+        """Start an episode on a given ``(H, W)`` target (evaluation on a fixed set), the pen at
+        ``pen`` (default: the centre)."""
         cfg = self._config
+        if pen is None:
+            pen = jnp.full((2,), 0.5 * cfg.size, jnp.float32)
         sketch = Sketch(
             canvas=jnp.zeros(cfg.shape, jnp.float32),
-            pen=jnp.full((2,), 0.5 * cfg.size, jnp.float32),
+            pen=jnp.asarray(pen, jnp.float32),
             target=jnp.asarray(target, jnp.float32),
             step=jnp.zeros((), jnp.int32),
         )
         zero = jnp.zeros((), jnp.float32)
         return State(
             pipeline_state=sketch,
-            obs=self._observe(sketch),
+            obs=self.observe(sketch),
             reward=zero,
             done=zero,
             metrics=self._metrics(sketch, pen_down=zero, travel=zero),
@@ -212,14 +275,15 @@ class CommanderEnv(Env):
         truncation = (nxt.step >= cfg.episode_length).astype(jnp.float32) * (1.0 - broken)
         return state.replace(
             pipeline_state=nxt,
-            obs=self._observe(nxt),
+            obs=self.observe(nxt),
             reward=reward,
             done=jnp.maximum(truncation, broken),
             metrics=metrics,
             info={**state.info, "truncation": truncation},
         )
 
-    def _observe(self, sketch: Sketch) -> jax.Array:
+    def observe(self, sketch: Sketch) -> jax.Array:
+        """The observation of a sketch state (deployment re-observes a synced sketch)."""
         cfg = self._config
         planes = [sketch.canvas, canvas.pen_channel(sketch.pen, cfg.shape, cfg.pen_sigma),
                   sketch.target]

@@ -2,7 +2,9 @@
 
 Both take an observation of a fixed per-sample shape ``obs_shape`` with any leading batch
 axes. The encoder is a config choice: "mlp" flattens the observation; "cnn" runs a small
-VALID-padded conv stack on (H, W, C) images and flattens its output. The MLP head follows.
+VALID-padded conv stack on (H, W, C) images and flattens its output; "ego" takes the
+Commander's pen-centred views (``ddhrl.envs.commander.egocentric_features``). The MLP head
+follows.
 With ``encoder="mlp"`` the networks equal Brax's ``make_sac_networks`` (same widths, ReLU,
 lecun-uniform kernels, zero biases, ``softplus(.) + min_std`` scale), so benchmarks compare
 like with like.
@@ -22,6 +24,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from ddhrl.envs.commander import egocentric_features
 from ddhrl.sac.config import SACConfig
 
 _KERNEL_INIT = nn.initializers.lecun_uniform()
@@ -64,12 +67,16 @@ class Encoder(nn.Module):
                     channels, (kernel, kernel), (stride, stride), padding="VALID", name=f"conv_{i}"
                 )(x)
                 x = nn.relu(x)
+        elif self.kind == "ego":
+            x = jax.vmap(egocentric_features)(x.reshape((-1, *self.obs_shape)))
         return x.reshape((*batch_shape, -1))
 
 
 def encoder_from_config(obs_shape: tuple[int, ...], config: SACConfig) -> Encoder:
-    if config.encoder == "cnn" and len(obs_shape) != 3:
-        raise ValueError(f"encoder 'cnn' needs (H, W, C) observations, got shape {obs_shape}")
+    if config.encoder in ("cnn", "ego") and len(obs_shape) != 3:
+        raise ValueError(
+            f"encoder {config.encoder!r} needs (H, W, C) observations, got shape {obs_shape}"
+        )
     return Encoder(
         obs_shape=obs_shape,
         kind=config.encoder,
