@@ -4,7 +4,8 @@
         [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
         [--batch N] [--kinematic] [--no-stop]
 
-``DIR`` holds ``commander/`` and ``stroker/`` run directories; ``SPEC`` is any
+``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
+shipped in ``checkpoints/pretrained``); ``SPEC`` is any
 ``ddhrl.data.load`` spec (``--seed`` seeds the builtin set, ``--limit`` keeps that many
 targets). Every target is sketched by ``ddhrl.rollout`` with MJX physics (``--kinematic``:
 forward kinematics instead) under a drawing condition of ``ddhrl.conditions``. Writes into
@@ -160,6 +161,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def evaluate(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1, got {args.batch}")
+    args.ckpt = policy.resolve_checkpoint(args.ckpt)
     commander, stroker = policy.load_pair(args.ckpt)
     size = commander.config.env.size
     drawings = data.load(args.targets, size=size, limit=args.limit, seed=args.seed)

@@ -27,11 +27,19 @@ TB_DIR = "tb"
 DEFAULT_SHOW = ("eval/episode_reward", "training/episode_reward", "training/critic_loss")
 
 
-def _read_rows(path: Path, up_to_step: int) -> list[dict]:
+def _read_rows(path: Path, up_to_step: float = math.inf) -> list[dict]:
     if not path.exists():
         return []
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     return [row for row in rows if row["step"] <= up_to_step]
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    """The rows a ``MetricsLogger`` wrote into ``run_dir`` (one dict per log call)."""
+    path = Path(run_dir) / JSONL_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no {JSONL_FILE} in {run_dir}")
+    return _read_rows(path)
 
 
 class MetricsLogger:

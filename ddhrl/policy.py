@@ -8,6 +8,11 @@ dataclass from the JSON, the env and SAC networks it describes, the abstract ``T
 the latest step into it through ``ddhrl.checkpoint.Checkpointer``, whose checks turn a corrupt
 or mismatched checkpoint into one line. Only the actor's parameters are handed on.
 
+``export_pair`` (``python -m ddhrl.policy export RUN DEST``) writes the deployable part of a
+pair: per policy its ``config.json`` and the actor's parameters as ``actor.msgpack`` (Flax
+serialisation), a few MB instead of the full training state; the loaders read either form,
+and check exported parameters against the networks their config describes.
+
 Everything that makes a pair unusable raises ``CheckpointError`` with one line: a missing
 directory, no checkpoint, an unreadable one, a run of the other kind, a Stroker scene that is
 not the robot ``ddhrl.robot`` models, a Stroker whose canvas or stroke square differs from the
@@ -16,17 +21,26 @@ Commander's.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
+import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import mujoco
 import numpy as np
+from flax import serialization
 
 from ddhrl import robot
-from ddhrl.checkpoint import CONFIG_FILE, Checkpointer, CheckpointError, from_jsonable
+from ddhrl.checkpoint import (
+    CONFIG_FILE,
+    Checkpointer,
+    CheckpointError,
+    from_jsonable,
+    to_jsonable,
+)
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import XML_PATH, StrokerConfig, StrokerEnv, load_mj_model
 from ddhrl.sac import make_sac
@@ -35,6 +49,9 @@ from ddhrl.train_commander import CommanderTrainConfig, make_auxiliary
 from ddhrl.train_stroker import StrokerTrainConfig
 
 COMMANDER, STROKER = "commander", "stroker"
+ACTOR_FILE = "actor.msgpack"
+PRETRAINED = Path(__file__).resolve().parents[1] / "checkpoints" / "pretrained"
+"""The models shipped with the repository; ``--ckpt pretrained`` names them."""
 ROBOT_TIP_TOLERANCE = 1e-3
 """How far (m) the scene's pen tip may sit from ``ddhrl.robot``'s at an initial pose."""
 
@@ -64,9 +81,12 @@ def read_config(run_dir: str | Path, cls: type, kind: str) -> Any:
 
 
 def _restore_actor(run_dir: Path, saved_config: Any, env, auxiliary_fn=None):
-    """``(networks, actor_params)`` of the latest checkpoint of the SAC run on ``env``."""
+    """``(networks, actor_params)`` of the latest checkpoint of the SAC run on ``env``, or of
+    its exported actor (``ACTOR_FILE``)."""
     device = jax.devices()[0]
     sac = make_sac(env, saved_config.sac, devices=[device], auxiliary_fn=auxiliary_fn)
+    if (run_dir / ACTOR_FILE).is_file():
+        return sac.networks, _read_actor(run_dir / ACTOR_FILE, sac.networks)
     abstract = jax.eval_shape(sac.init, jax.random.PRNGKey(0)).replace(buffer=None)
     target = jax.tree.map(
         lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s),
@@ -81,6 +101,41 @@ def _restore_actor(run_dir: Path, saved_config: Any, env, auxiliary_fn=None):
     finally:
         checkpointer.close()
     return sac.networks, state.learner.actor_params
+
+
+def _read_actor(path: Path, networks: SACNetworks):
+    obs = jax.ShapeDtypeStruct((1, *networks.obs_shape), np.float32)
+    abstract = jax.eval_shape(networks.actor.init, jax.random.PRNGKey(0), obs)
+    try:
+        params = serialization.msgpack_restore(path.read_bytes())
+        params = serialization.from_state_dict(abstract, params)
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(f"cannot read actor parameters {path}: {error}") from error
+    expected = jax.tree.leaves(jax.tree.map(lambda a: (a.shape, a.dtype), abstract))
+    found = jax.tree.leaves(jax.tree.map(lambda a: (np.shape(a), np.asarray(a).dtype), params))
+    if expected != found:
+        raise CheckpointError(f"{path} does not fit the networks of its config.json")
+    return jax.tree.map(jax.numpy.asarray, params)
+
+
+def export_policy(policy: Policy, dest: str | Path) -> Path:
+    """Write ``dest/config.json`` and ``dest/actor.msgpack``: all that deployment loads."""
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / CONFIG_FILE).write_text(json.dumps(to_jsonable(policy.config), indent=2))
+    params = jax.tree.map(np.asarray, jax.device_get(policy.actor_params))
+    (dest / ACTOR_FILE).write_bytes(serialization.msgpack_serialize(
+        serialization.to_state_dict(params)))
+    return dest
+
+
+def export_pair(ckpt: str | Path, dest: str | Path) -> Path:
+    """Export the Commander and Stroker of run ``ckpt`` into ``dest/commander``, ``/stroker``."""
+    commander, stroker = load_pair(ckpt)
+    dest = Path(dest)
+    export_policy(commander, dest / COMMANDER)
+    export_policy(stroker, dest / STROKER)
+    return dest
 
 
 def load_commander(run_dir: str | Path) -> Policy:
@@ -159,12 +214,45 @@ def check_pair(commander: CommanderTrainConfig, stroker: StrokerTrainConfig) -> 
         )
 
 
+def resolve_checkpoint(ckpt: str | Path) -> Path:
+    """``ckpt`` as a path; the bare name ``pretrained`` (no such folder here) is ``PRETRAINED``."""
+    path = Path(ckpt)
+    if str(ckpt) == "pretrained" and not path.exists():
+        if not PRETRAINED.is_dir():
+            raise CheckpointError(f"no pretrained models shipped at {PRETRAINED}")
+        return PRETRAINED
+    return path
+
+
 def load_pair(ckpt: str | Path) -> tuple[Policy, Policy]:
-    """``(commander, stroker)`` from ``ckpt/commander`` and ``ckpt/stroker``, checked to fit."""
-    ckpt = Path(ckpt)
+    """``(commander, stroker)`` from ``ckpt/commander`` and ``ckpt/stroker``, checked to fit
+    (``ckpt = "pretrained"``: the shipped models, see ``resolve_checkpoint``)."""
+    ckpt = resolve_checkpoint(ckpt)
     if not ckpt.is_dir():
         raise CheckpointError(f"no checkpoint directory at {ckpt}")
     commander = load_commander(ckpt / COMMANDER)
     stroker = load_stroker(ckpt / STROKER)
     check_pair(commander.config, stroker.config)
     return commander, stroker
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m ddhrl.policy",
+                                 description="Export a trained pair's actors for deployment.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    export = sub.add_parser("export", help="write DEST/{commander,stroker}/ from run RUN")
+    export.add_argument("run", help="run dir with commander/ and stroker/")
+    export.add_argument("dest", type=Path)
+    args = ap.parse_args(argv)
+    try:
+        dest = export_pair(args.run, args.dest)
+    except CheckpointError as error:
+        print(f"policy: {error}", file=sys.stderr)
+        return 2
+    size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
+    print(f"policy: exported {args.run} to {dest} ({size / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

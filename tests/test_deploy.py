@@ -133,6 +133,40 @@ def test_load_pair_restores_the_trained_actors(runs, pair):
         assert float(jnp.abs(bias).max()) > 0
 
 
+def test_exported_actors_load_and_act_alike(runs, pair, tmp_path):
+    dest = policy.export_pair(runs, tmp_path / "exported")
+    assert sorted(p.name for p in (dest / "commander").iterdir()) == ["actor.msgpack",
+                                                                      "config.json"]
+    for old, new in zip(pair, policy.load_pair(dest), strict=True):
+        assert new.config == old.config
+        for a, b in zip(jax.tree.leaves(old.actor_params), jax.tree.leaves(new.actor_params),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # Parameters of other networks than the config's are one line, not a crash.
+    commander_cfg = json.loads((dest / "commander" / "config.json").read_text())
+    commander_cfg["sac"]["hidden"] = [16, 16]
+    (dest / "commander" / "config.json").write_text(json.dumps(commander_cfg))
+    with pytest.raises(CheckpointError, match="actor.msgpack"):
+        policy.load_commander(dest / "commander")
+    (dest / "stroker" / "actor.msgpack").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="cannot read actor parameters"):
+        policy.load_stroker(dest / "stroker")
+
+
+def test_pretrained_resolves_to_the_shipped_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(policy, "PRETRAINED", tmp_path / "shipped")
+    (tmp_path / "shipped").mkdir()
+    assert policy.resolve_checkpoint("pretrained") == tmp_path / "shipped"
+    assert policy.resolve_checkpoint(Path("pretrained")) == tmp_path / "shipped"
+    assert policy.resolve_checkpoint("runs/x") == Path("runs/x")
+    monkeypatch.setattr(policy, "PRETRAINED", tmp_path / "nowhere")
+    with pytest.raises(CheckpointError, match="no pretrained models"):
+        policy.resolve_checkpoint("pretrained")
+    (tmp_path / "pretrained").mkdir()  # a folder of that name here wins
+    assert policy.resolve_checkpoint("pretrained") == Path("pretrained")
+
+
 def test_load_errors_are_one_line(runs, tmp_path):
     cases = {}
     cases["missing"] = tmp_path / "nothing"
@@ -375,6 +409,33 @@ def test_demo_sketches_with_an_existing_checkpoint(runs, tmp_path, capsys):
     metrics = json.loads((out / "sketch" / "metrics.json").read_text())
     assert metrics["n_targets"] == 2 and metrics["mode"] == "kinematic"
     assert (out / "sketch" / "sketches.png").is_file()
+
+
+def test_figures_from_a_run(runs, tmp_path, monkeypatch):
+    from experiments import figures
+
+    out = tmp_path / "figures"
+    assert figures.main(["--ckpt", str(runs), "--out", str(out), "--only", "4,5"]) == 0
+    assert (out / "fig4_training.png").is_file()
+    assert (out / "fig5_sketches_over_training.png").is_file()
+    results = json.loads((out / "results.json").read_text())
+    assert np.isfinite(results["fig4"]["eval/rel_l2"])
+    assert np.isfinite(results["fig4"]["eval/tip_error_mm"])
+    assert set(figures.FIG9_CONDITIONS) <= set(conditions.CONDITIONS)
+    assert figures.FIG9_NO_SYNC in conditions.CONDITIONS
+    # Figure 9's evaluations through ddhrl.eval: kinematic (so only the "sim" condition) and on
+    # builtin targets here.
+    monkeypatch.setattr(figures, "FIG9_TARGETS", "builtin:test")
+    monkeypatch.setattr(figures, "FIG9_CONDITIONS", ("sim",))
+    monkeypatch.setattr(figures, "FIG9_NO_SYNC", "sim")
+    monkeypatch.setattr(figures, "SHARED", Path("."))
+    assert figures.main(["--ckpt", str(runs), "--out", str(out), "--only", "9", "--limit", "2",
+                         "--kinematic"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["fig9"]) == ["sim", "sim no sync"]
+    assert (out / "fig9_conditions.png").is_file()
+    assert "no sync" in (out / "results.md").read_text()
+    assert figures.main(["--ckpt", str(tmp_path / "none"), "--out", str(out)]) == 2
 
 
 def test_notebook_runs_headless(runs, tmp_path):
