@@ -36,7 +36,6 @@ import argparse
 import contextlib
 import dataclasses
 import functools
-import json
 import platform
 import statistics
 import sys
@@ -54,7 +53,7 @@ from tqdm import tqdm
 
 from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_train
-from experiments.common import git_commit
+from experiments.common import git_commit, write_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -299,8 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         # rewritten after every implementation, so a run cut short keeps what it measured
         report = make_report(results, bench, args, device)
         if args.out is not None:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(report, indent=2))
+            write_json(args.out, report)
     print(table(results))
     if "speedup_sps" in report:
         speedups = ", ".join(f"{n} {v:.2f}x" for n, v in report["speedup_sps"].items())
