@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import types
 import typing
@@ -25,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 CONFIG_FILE = "config.json"
@@ -57,10 +59,11 @@ def from_jsonable(cls: type, data: Any) -> Any:
     if unknown:
         raise ValueError(f"{cls.__name__}: unknown field(s) {', '.join(unknown)}")
     hints = typing.get_type_hints(cls)
-    return cls(**{name: _from_json_value(hints[name], value) for name, value in data.items()})
+    return cls(**{name: from_json_value(hints[name], value) for name, value in data.items()})
 
 
-def _from_json_value(annotation: Any, value: Any) -> Any:
+def from_json_value(annotation: Any, value: Any) -> Any:
+    """A JSON value as the type ``annotation`` names (dataclasses, tuples, optionals)."""
     if value is None:
         return None
     if dataclasses.is_dataclass(annotation):
@@ -71,12 +74,12 @@ def _from_json_value(annotation: Any, value: Any) -> Any:
             if dataclasses.is_dataclass(option) and isinstance(value, Mapping):
                 return from_jsonable(option, value)
         others = [a for a in args if a is not type(None)]
-        return _from_json_value(others[0] if len(others) == 1 else Any, value)
+        return from_json_value(others[0] if len(others) == 1 else Any, value)
     if isinstance(value, list):
         if origin is tuple and args and args[-1] is not Ellipsis and len(args) == len(value):
-            return tuple(_from_json_value(a, v) for a, v in zip(args, value, strict=True))
+            return tuple(from_json_value(a, v) for a, v in zip(args, value, strict=True))
         item = args[0] if origin in (tuple, list) and args else Any
-        items = [_from_json_value(item, v) for v in value]
+        items = [from_json_value(item, v) for v in value]
         return items if origin is list else tuple(items)
     return value
 
@@ -123,6 +126,25 @@ def _metadata_specs(metadata: Any) -> dict[str, tuple[tuple[int, ...], str]]:
     tree = getattr(metadata, "tree", metadata)
     leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
     return {_path_name(p): (tuple(m.shape), str(m.dtype)) for p, m in leaves}
+
+
+def _without_empty(tree: Any) -> Any:
+    """``tree`` with zero-size leaves (e.g. MJX's ``act`` in a model without activations) made
+    ``None``: orbax cannot store them, and they carry nothing to restore."""
+    return jax.tree.map(lambda x: None if math.prod(x.shape) == 0 else x, tree)
+
+
+def _with_empty(restored: Any, target: Any) -> Any:
+    """Inverse of ``_without_empty``: ``target``'s zero-size leaves rebuilt into ``restored``."""
+    leaves, treedef = jax.tree.flatten(target)
+    kept = iter(jax.tree.leaves(restored))
+
+    def empty(x):
+        zeros = jnp.zeros(x.shape, x.dtype)
+        sharding = getattr(x, "sharding", None)
+        return zeros if sharding is None else jax.device_put(zeros, sharding)
+
+    return treedef.unflatten([empty(x) if math.prod(x.shape) == 0 else next(kept) for x in leaves])
 
 
 def _first_line(error: BaseException) -> str:
@@ -215,7 +237,7 @@ class Checkpointer:
             )
         self._write_config()
         args = ocp.args.Composite(
-            **{name: ocp.args.StandardSave(tree) for name, tree in items.items()}
+            **{name: ocp.args.StandardSave(_without_empty(tree)) for name, tree in items.items()}
         )
         self._manager.save(step, args=args, force=True)
         self._last_saved = step
@@ -244,16 +266,18 @@ class Checkpointer:
         if missing:
             raise CheckpointError(f"{where} lacks item(s) {', '.join(missing)}")
         for name in sorted(present):
-            saved, expected = _metadata_specs(metadata[name]), _leaf_specs(targets[name])
+            saved = _metadata_specs(metadata[name])
+            expected = _leaf_specs(_without_empty(targets[name]))
             self._check_item(where, name, saved, expected)
-        args = ocp.args.Composite(
-            **{name: ocp.args.StandardRestore(targets[name]) for name in sorted(present)}
-        )
+        args = ocp.args.Composite(**{
+            name: ocp.args.StandardRestore(_without_empty(targets[name]))
+            for name in sorted(present)
+        })
         try:
             restored = self._manager.restore(step, args=args)
         except Exception as error:
             raise CheckpointError(f"cannot read {where}: {_first_line(error)}") from error
-        return {name: restored[name] for name in sorted(present)}
+        return {name: _with_empty(restored[name], targets[name]) for name in sorted(present)}
 
     @staticmethod
     def _check_item(where: str, name: str, saved: dict, expected: dict) -> None:

@@ -1,7 +1,7 @@
 """What the Commander and Stroker trainers share: CLI flags, the run driver, error handling.
 
 Each trainer defines one frozen ``*TrainConfig`` (data/env/SAC/... configs nested) and a dict
-of presets; this module turns ``--preset/--steps/--envs/--seed`` into a config, runs SAC with
+of presets; this module turns ``--preset/--steps/--envs/--seed/--set`` into a config, runs SAC with
 checkpoints (``<out>/<name>/``, orbax + ``config.json``) and metrics (JSONL, CSV,
 TensorBoard, progress bar), and maps every expected failure to one line on stderr and exit 2.
 """
@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
+import typing
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import jax
 
-from ddhrl.checkpoint import Checkpointer, CheckpointError
+from ddhrl.checkpoint import Checkpointer, CheckpointError, from_json_value
 from ddhrl.data import DataError
 from ddhrl.envs.base import Env
 from ddhrl.metrics import MetricsLogger
@@ -48,10 +50,18 @@ def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any]
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     ap.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS",
                     help="stop (checkpointed) after about this long; continue with --resume")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="set any config field, dotted, value as JSON or a bare word "
+                         "(e.g. --set sac.encoder=ego --set sac.hidden=[256,256]); repeatable")
 
 
 def apply_common_arguments(config, args: argparse.Namespace):
-    """The preset with ``--steps/--envs/--seed`` applied (``config.sac`` and ``config.seed``)."""
+    """The preset with ``--set`` overrides, then ``--steps/--envs/--seed``, applied."""
+    for item in args.overrides:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        config = override(config, key, text)
     sac: SACConfig = config.sac
     if args.steps is not None:
         sac = dataclasses.replace(sac, num_timesteps=args.steps)
@@ -59,6 +69,35 @@ def apply_common_arguments(config, args: argparse.Namespace):
         sac = dataclasses.replace(sac, num_envs=args.envs)
     seed = config.seed if args.seed is None else args.seed
     return dataclasses.replace(config, sac=sac, seed=seed)
+
+
+def override(config, key: str, text: str):
+    """``config`` with the dotted field ``key`` (e.g. ``sac.encoder``) set to ``text`` read as
+    JSON (a bare word is a string) and converted to the field's type; the dataclasses' own
+    checks run on the result."""
+    head, _, rest = key.partition(".")
+    names = {f.name for f in dataclasses.fields(config) if f.init}
+    if head not in names:
+        raise ValueError(f"--set {key}: {type(config).__name__} has no field {head!r}")
+    if rest:
+        inner = getattr(config, head)
+        if not dataclasses.is_dataclass(inner):
+            raise ValueError(f"--set {key}: {head!r} is not a config section")
+        value = override(inner, rest, text)
+    else:
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        hint = typing.get_type_hints(type(config))[head]
+        value = from_json_value(hint, value)
+        wanted = {float: (int, float), int: (int,), str: (str,), bool: (bool,)}.get(hint)
+        bool_for_number = hint is not bool and isinstance(value, bool)
+        if wanted and (not isinstance(value, wanted) or bool_for_number):
+            raise ValueError(f"--set {key}: expected {hint.__name__}, got {text!r}")
+        if hint is float:
+            value = float(value)
+    return dataclasses.replace(config, **{head: value})
 
 
 def run_options(args: argparse.Namespace) -> RunOptions:

@@ -158,3 +158,17 @@ def test_nan_guard_stops_and_keeps_last_good_checkpoint(half_run):
     # the kept checkpoint is good: training resumes from it with a sane env
     resumed, _ = run(FULL, tmp_path, resume=True)
     assert np.isfinite(resumed.metrics["training/critic_loss"])
+
+
+def test_zero_size_leaves_round_trip(tmp_path):
+    """MJX's Data holds zero-size arrays (``act`` of a model without activations), which orbax
+    cannot store: they are left out of the files and rebuilt on restore."""
+    tree = {"q": jnp.arange(3.0), "act": jnp.zeros((4, 0)),
+            "nested": {"e": jnp.zeros((0,), jnp.int32)}}
+    ckpt = checkpointer(tmp_path)
+    assert ckpt.save(400, {"state": tree})
+    restored = ckpt.restore({"state": jax.tree.map(jnp.zeros_like, tree)})["state"]
+    np.testing.assert_array_equal(restored["q"], tree["q"])
+    assert restored["act"].shape == (4, 0) and restored["nested"]["e"].dtype == jnp.int32
+    with pytest.raises(CheckpointError, match="leaf q"):
+        ckpt.restore({"state": {**tree, "q": jnp.zeros(4)}})

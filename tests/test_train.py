@@ -128,3 +128,19 @@ def test_device_chunks_continue_one_run(tmp_path):
     bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "NAME must be" in bad.stderr
+
+
+def test_set_overrides_any_config_field():
+    args = train_commander.parse_args([
+        "--preset", "tiny", "--set", "sac.encoder=ego", "--set", "sac.hidden=[64,32]",
+        "--set", "sac.reward_scale=50", "--set", "env.pen_start=ink", "--set", "save_replay=false",
+    ])
+    config = train_commander.build_config(args)
+    assert config.sac.encoder == "ego" and config.sac.hidden == (64, 32)
+    assert config.sac.reward_scale == 50.0 and isinstance(config.sac.reward_scale, float)
+    assert config.env.pen_start == "ink" and config.save_replay is False
+    assert config.sac.num_envs == train_commander.PRESETS["tiny"].sac.num_envs
+    for bad, message in [("sac.nope=1", "no field 'nope'"), ("seed.x=1", "not a config section"),
+                         ("sac.batch_size=big", "expected int"), ("sac.encoder", "KEY=VALUE")]:
+        with pytest.raises(ValueError, match=message):
+            train_commander.build_config(train_commander.parse_args(["--set", bad]))

@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# The GPU runs behind the README's GPU numbers, one PHASE per `device` call (a call lasts at
+# most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
+#
+#   experiments/gpu_session.sh train SECONDS   # paper Commander, ego/L2 Commander, Stroker
+#   experiments/gpu_session.sh eval RUN...     # deployments, figures, exports (device, ego_pair)
+#   experiments/gpu_session.sh bench           # SAC vs Brax, MJX vs native MuJoCo
+#
+# Expects the Quick, Draw! file and UNIPEN digits under shared/data/ (copied from
+# ../shared/data, which does not travel) and writes everything worth keeping under $OUT
+# (at most 8 files come back: runs are packed into tarballs).
+set -uo pipefail
+phase=${1:?usage: gpu_session.sh train SECONDS | eval | bench}
+out=${OUT:?gpu_session.sh: OUT must name the output folder}
+qd=shared/data/quickdraw_345cat_stroke3.npz
+data=(--data "$qd:train" --eval-data "$qd:test")
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+
+case $phase in
+train)
+  seconds=${2:?usage: gpu_session.sh train SECONDS}
+  # Three runs share the GPU (each alone would leave it mostly idle: small batches).
+  experiments/device_chunk.sh commander "$seconds" "${data[@]}" --set keep=1 >"$out/commander.log" 2>&1 &
+  RUN=runs/ego experiments/device_chunk.sh commander "$seconds" "${data[@]}" --reward l2 \
+    --set sac.encoder=ego --set sac.reward_scale=50 --set sac.init_alpha=0.1 \
+    --set env.pen_start=ink --set keep=1 >"$out/commander_ego.log" 2>&1 &
+  experiments/device_chunk.sh stroker "$seconds" --set save_replay=false --set keep=1 \
+    --set sac.init_alpha=0.1 >"$out/stroker.log" 2>&1 &
+  wait
+  tail -n 3 "$out"/*.log
+  ;;
+eval)
+  shift
+  mkdir -p runs/ego_pair "$out/eval"
+  ln -sfn ../ego/commander runs/ego_pair/commander  # the ego Commander with the one Stroker
+  ln -sfn ../device/stroker runs/ego_pair/stroker
+  for run in "$@"; do
+    for sync in "" --no-sync; do
+      python3 -m ddhrl.eval --ckpt "runs/$run" --targets "$qd:test" --limit 1024 --batch 1024 \
+        $sync --out "runs/$run/eval/sim${sync:+_nosync}" 2>&1 | tail -n 2
+    done
+    python3 -m ddhrl.eval --ckpt "runs/$run" --targets shared/data/unipen_digits.npz --limit 1024 \
+      --batch 1024 --out "runs/$run/eval/unipen_digits" 2>&1 | tail -n 2
+    python3 -m experiments.figures --ckpt "runs/$run" --out "runs/$run/figures" 2>&1 | tail -n 3
+    python3 -m ddhrl.policy export "runs/$run" "runs/$run/export" 2>&1 | tail -n 1
+    tar -czf "$out/eval/$run.tar.gz" --exclude='*/targets/*' -C runs/$run -L eval figures export
+  done
+  ;;
+bench)
+  timeout 240 python3 -m experiments.bench_sac --num-timesteps 300000 --device-label "1x $(nvidia-smi \
+    --query-gpu=name --format=csv,noheader | head -n1)" --out "$out/bench_sac_gpu.json" 2>&1 | tail -n 12
+  timeout 200 python3 -m experiments.bench_mjx --envs 4096,16384 --substeps 100 --no-variants \
+    --compile-cache /tmp/jaxcache --out "$out/bench_mjx_gpu.json" 2>&1 | tail -n 20
+  ;;
+*) echo "gpu_session.sh: unknown phase $phase" >&2; exit 2 ;;
+esac
