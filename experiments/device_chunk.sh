@@ -5,11 +5,12 @@
 #   experiments/device_chunk.sh NAME SECONDS [trainer flags...]
 #
 # NAME is commander or stroker; RUN (default runs/device) is the run directory, so that several
-# runs can share a call. If RUN/NAME.tar.gz exists (the previous chunk's result, carried into
-# the checkout), it is unpacked and the run resumes; then
+# runs can share a call. If RUN/NAME.tar.gz.* exists (the previous chunk's result, in 15 MB
+# parts because `device` returns files of at most 16 MiB; carried into the checkout), it is
+# unpacked and the run resumes; then
 # `python -m ddhrl.train_NAME --out RUN --time-limit SECONDS` trains until done or out of time
 # (checkpointed either way), and RUN/NAME (checkpoints, metrics, sketch PNGs) is packed into
-# $OUT/<basename of RUN>/NAME.tar.gz (or RUN/NAME.tar.gz without $OUT) for the next call. Pass
+# $OUT/<basename of RUN>/NAME.tar.gz.aa, .ab, ... (RUN/ without $OUT) for the next call. Pass
 # `--set save_replay=false` where the replay buffer would make the archive too big to carry.
 # The trainer's exit status is this script's.
 set -uo pipefail
@@ -22,13 +23,16 @@ pack=${OUT:+$OUT/$(basename "$run")}
 pack=${pack:-$run}
 mkdir -p "$run" "$pack"
 resume=()
-if [ -f "$run/$name.tar.gz" ]; then
-  tar -xzf "$run/$name.tar.gz" -C "$run" || { echo "device_chunk: cannot unpack $run/$name.tar.gz" >&2; exit 2; }
+parts=("$run/$name".tar.gz.??)
+if [ -f "${parts[0]}" ]; then
+  cat "${parts[@]}" | tar -xz -C "$run" || { echo "device_chunk: cannot unpack ${parts[*]}" >&2; exit 2; }
   resume=(--resume)
 fi
 python3 -m "ddhrl.train_$name" --out "$run" --time-limit "$seconds" --no-progress "${resume[@]}" "$@"
 rc=$?
 if [ -d "$run/$name" ]; then
-  tar -czf "$pack/$name.tar.gz" -C "$run" "$name" && echo "device_chunk: packed $pack/$name.tar.gz"
+  rm -f "$pack/$name".tar.gz.??
+  tar -cz -C "$run" "$name" | split -b 15M - "$pack/$name.tar.gz." &&
+    echo "device_chunk: packed $(ls "$pack/$name".tar.gz.?? | tr '\n' ' ')"
 fi
 exit $rc

@@ -2,13 +2,16 @@
 # The GPU runs behind the README's GPU numbers, one PHASE per `device` call (a call lasts at
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
-#   experiments/gpu_session.sh train SECONDS   # paper Commander, ego/L2 Commander, Stroker
-#   experiments/gpu_session.sh eval RUN...     # deployments, figures, exports (device, ego_pair)
-#   experiments/gpu_session.sh bench           # SAC vs Brax, MJX vs native MuJoCo
+#   experiments/gpu_session.sh train SECONDS JOB...  # JOBs side by side: paper, ego, stroker
+#   experiments/gpu_session.sh eval RUN...   # deployments (sync, no sync, UNIPEN), exports
+#   experiments/gpu_session.sh figures RUN...  # experiments/figures.py (RUN: device, ego_pair)
+#   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
+# paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
+# with the L2 reward (runs/ego/commander); stroker: the paper Stroker (runs/device/stroker).
 # Expects the Quick, Draw! file and UNIPEN digits under shared/data/ (copied from
 # ../shared/data, which does not travel) and writes everything worth keeping under $OUT
-# (at most 8 files come back: runs are packed into tarballs).
+# (at most 8 files come back: runs are packed into 15 MB tarball parts).
 set -uo pipefail
 phase=${1:?usage: gpu_session.sh train SECONDS | eval | bench}
 out=${OUT:?gpu_session.sh: OUT must name the output folder}
@@ -17,34 +20,52 @@ data=(--data "$qd:train" --eval-data "$qd:test")
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 
+export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
+
+paper() { experiments/device_chunk.sh commander "$1" "${data[@]}" --set keep=1; }
+ego() {
+  RUN=runs/ego experiments/device_chunk.sh commander "$1" "${data[@]}" --reward l2 \
+    --set sac.encoder=ego --set sac.reward_scale=50 --set sac.init_alpha=0.1 \
+    --set env.pen_start=ink --set keep=1
+}
+stroker() {
+  experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
+    --set sac.init_alpha=0.1
+}
+
 case $phase in
 train)
-  seconds=${2:?usage: gpu_session.sh train SECONDS}
-  # Three runs share the GPU (each alone would leave it mostly idle: small batches).
-  experiments/device_chunk.sh commander "$seconds" "${data[@]}" --set keep=1 >"$out/commander.log" 2>&1 &
-  RUN=runs/ego experiments/device_chunk.sh commander "$seconds" "${data[@]}" --reward l2 \
-    --set sac.encoder=ego --set sac.reward_scale=50 --set sac.init_alpha=0.1 \
-    --set env.pen_start=ink --set keep=1 >"$out/commander_ego.log" 2>&1 &
-  experiments/device_chunk.sh stroker "$seconds" --set save_replay=false --set keep=1 \
-    --set sac.init_alpha=0.1 >"$out/stroker.log" 2>&1 &
+  seconds=${2:?usage: gpu_session.sh train SECONDS JOB...}
+  shift 2
+  # Side by side on one GPU: each alone would leave it mostly idle (small batches).
+  for job in "$@"; do "$job" "$seconds" >"$out/$job.log" 2>&1 & done
   wait
   tail -n 3 "$out"/*.log
   ;;
-eval)
+eval | figures)
   shift
-  mkdir -p runs/ego_pair "$out/eval"
+  for parts in runs/*/*.tar.gz.aa; do  # a new machine: unpack the carried runs
+    run=${parts%/*} name=${parts##*/}
+    [ -d "$run/${name%%.*}" ] || cat "${parts%aa}"?? | tar -xz -C "$run"
+  done
+  mkdir -p runs/ego_pair "$out/$phase"
   ln -sfn ../ego/commander runs/ego_pair/commander  # the ego Commander with the one Stroker
   ln -sfn ../device/stroker runs/ego_pair/stroker
   for run in "$@"; do
-    for sync in "" --no-sync; do
-      python3 -m ddhrl.eval --ckpt "runs/$run" --targets "$qd:test" --limit 1024 --batch 1024 \
-        $sync --out "runs/$run/eval/sim${sync:+_nosync}" 2>&1 | tail -n 2
-    done
-    python3 -m ddhrl.eval --ckpt "runs/$run" --targets shared/data/unipen_digits.npz --limit 1024 \
-      --batch 1024 --out "runs/$run/eval/unipen_digits" 2>&1 | tail -n 2
-    python3 -m experiments.figures --ckpt "runs/$run" --out "runs/$run/figures" 2>&1 | tail -n 3
-    python3 -m ddhrl.policy export "runs/$run" "runs/$run/export" 2>&1 | tail -n 1
-    tar -czf "$out/eval/$run.tar.gz" --exclude='*/targets/*' -C runs/$run -L eval figures export
+    if [ "$phase" = eval ]; then
+      for sync in "" --no-sync; do
+        timeout 150 python3 -m ddhrl.eval --ckpt "runs/$run" --targets "$qd:test" --limit 1024 \
+          --batch 1024 $sync --out "runs/$run/eval/sim${sync:+_nosync}" 2>&1 | tail -n 3
+      done
+      timeout 120 python3 -m ddhrl.eval --ckpt "runs/$run" --targets shared/data/unipen_digits.npz \
+        --limit 1024 --batch 1024 --out "runs/$run/eval/unipen_digits" 2>&1 | tail -n 3
+      timeout 60 python3 -m ddhrl.policy export "runs/$run" "runs/$run/export" 2>&1 | tail -n 1
+      tar -czf "$out/eval/$run.tar.gz" --exclude='*/targets/*' -C "runs/$run" eval export
+    else
+      timeout 300 python3 -m experiments.figures --ckpt "runs/$run" --out "runs/$run/figures" \
+        --limit 256 2>&1 | tail -n 5
+      tar -czf "$out/figures/$run.tar.gz" -C "runs/$run" figures
+    fi
   done
   ;;
 bench)

@@ -121,7 +121,7 @@ def test_device_chunks_continue_one_run(tmp_path):
     for _ in range(2):
         done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True)
         assert done.returncode == 0, done.stderr[-2000:]
-        assert (tmp_path / "runs" / "device" / "stroker.tar.gz").is_file()
+        assert (tmp_path / "runs" / "device" / "stroker.tar.gz.aa").is_file()
         rows = (tmp_path / "runs" / "device" / "stroker" / "metrics.jsonl").read_text()
         steps.append(json.loads(rows.splitlines()[-1])["step"])
     assert 0 < steps[0] < steps[1] < train_stroker.PRESETS["tiny"].sac.num_timesteps
