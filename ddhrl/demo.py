@@ -1,16 +1,18 @@
 """End-to-end demo: ``python -m ddhrl.demo [--out DIR] [--seed S] [--data DIR] [--ckpt DIR]
-[--sketches N] [--kinematic] [--no-video] [--no-sketch]``.
+[--train-tiny] [--sketches N] [--kinematic | --physics] [--no-video] [--no-sketch]``.
 
 Stage 1 (data): writes ``builtin_targets.png``, a grid of builtin target drawings, and, when the
 shared data folder is present, ``shared_data.png`` with one row of drawings per format found
 there.
 
-Stage 2 (sketching; ``--no-sketch`` skips it): without ``--ckpt``, trains the ``tiny``
-Commander and Stroker presets into ``<out>/run`` (minutes on 2 CPU cores; a run already there
-is reused, never overwritten), then deploys them on ``--sketches`` builtin test targets
-through the composed rollout with MJX physics (``ddhrl.eval``): ``<out>/sketch/`` gets
-``metrics.json``, ``sketches.png`` (target | imaginary | real), one PNG per target and
-``video.gif`` of the arm drawing the first one.
+Stage 2 (sketching; ``--no-sketch`` skips it): without ``--ckpt``, uses the models shipped in
+``checkpoints/pretrained`` (``--train-tiny``, or no shipped models: trains the ``tiny``
+Commander and Stroker presets into ``<out>/run`` instead, ~20 minutes on 2 CPU cores; a run
+already there is reused, never overwritten), then deploys them on ``--sketches`` builtin test
+targets through the composed rollout (``ddhrl.eval``; MJX physics on an accelerator, forward
+kinematics on CPU unless ``--physics``): ``<out>/sketch/`` gets ``metrics.json``,
+``sketches.png`` (target | imaginary | real), one PNG per target and ``video.gif`` of the arm
+drawing the first one.
 
 Prints the path of every file it writes. Exits 2 with one line on bad data or checkpoints.
 """
@@ -93,14 +95,21 @@ def train_tiny(run: Path) -> None:
 
 def sketch_stage(args: argparse.Namespace) -> int:
     from ddhrl import eval as deploy
+    from ddhrl.policy import PRETRAINED
 
     ckpt = args.ckpt
+    if ckpt is None and PRETRAINED.is_dir() and not args.train_tiny:
+        print(f"using the shipped models in {PRETRAINED}")
+        ckpt = PRETRAINED
     if ckpt is None:
         ckpt = args.out / "run"
         train_tiny(ckpt)
     argv = ["--ckpt", str(ckpt), "--targets", "builtin:test", "--limit", str(args.sketches),
             "--seed", str(args.seed), "--out", str(args.out / "sketch")]
-    argv += ["--kinematic"] * args.kinematic + ["--video"] * args.video
+    import jax
+
+    kinematic = args.kinematic if args.kinematic is not None else jax.default_backend() == "cpu"
+    argv += ["--kinematic"] * kinematic + ["--video"] * args.video
     return deploy.evaluate(deploy.parse_args(argv))
 
 
@@ -112,8 +121,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="shared data folder")
     parser.add_argument("--ckpt", type=Path, help="trained run (commander/, stroker/) to use")
+    parser.add_argument("--train-tiny", action="store_true",
+                        help="train the tiny presets even where shipped models exist")
     parser.add_argument("--sketches", type=int, default=4, help="targets to sketch")
-    parser.add_argument("--kinematic", action="store_true", help="no physics (fast)")
+    mode = parser.add_mutually_exclusive_group()
+    # MJX on CPU is ~1,700x slower than native MuJoCo: physics there takes many minutes.
+    mode.add_argument("--kinematic", action="store_true", default=None,
+                      help="forward kinematics, no physics (the default on CPU)")
+    mode.add_argument("--physics", dest="kinematic", action="store_false",
+                      help="MJX physics (the default on GPU)")
     parser.add_argument("--no-video", dest="video", action="store_false")
     parser.add_argument("--no-sketch", dest="sketch", action="store_false",
                         help="stage 1 (data grids) only")

@@ -133,17 +133,23 @@ def make_auxiliary(config: CommanderTrainConfig, axis_name: str) -> Auxiliary | 
     return Auxiliary(init=init, relabel=relabel, update=update)
 
 
+def play_episode(env: CommanderEnv, actor, params, target: jax.Array):
+    """The final ``State`` of one deterministic episode of the actor on ``target``."""
+
+    def body(state, _):
+        loc, _ = actor.apply(params, state.obs[None])
+        return env.step(state, deterministic_action(loc)[0]), None
+
+    final, _ = jax.lax.scan(body, env.reset_to(target), length=env.config.episode_length)
+    return final
+
+
 def make_sketcher(env: CommanderEnv, actor):
     """``sketch(actor_params, targets (N, H, W)) -> (canvases (N, H, W), rel_l2 (N,))``: one
     deterministic episode per target, jitted."""
 
     def one(params, target):
-        def body(state, _):
-            loc, _ = actor.apply(params, state.obs[None])
-            return env.step(state, deterministic_action(loc)[0]), None
-
-        final, _ = jax.lax.scan(body, env.reset_to(target), length=env.config.episode_length)
-        sketch = final.pipeline_state
+        sketch = play_episode(env, actor, params, target).pipeline_state
         return sketch.canvas, relative_l2(sketch.canvas, sketch.target)
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))

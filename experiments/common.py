@@ -25,6 +25,10 @@ def time_call(fn, *args, min_time: float = 0.5, min_reps: int = 3) -> float:
 
 
 def git_commit() -> str:
+    """The checkout's commit (``+dirty`` with uncommitted changes); ``DDHRL_COMMIT`` overrides
+    it, for copies of the tree whose ``.git`` is stale or absent (the GPU ``device``)."""
+    if os.environ.get("DDHRL_COMMIT"):
+        return os.environ["DDHRL_COMMIT"]
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
@@ -36,7 +40,7 @@ def git_commit() -> str:
         ).stdout.strip()
         return out.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
-        return os.environ.get("DDHRL_COMMIT", "unknown")
+        return "unknown"
 
 
 def machine_info() -> dict:

@@ -62,16 +62,16 @@ eval | figures)
       timeout 60 python3 -m ddhrl.policy export "runs/$run" "runs/$run/export" 2>&1 | tail -n 1
       tar -czf "$out/eval/$run.tar.gz" --exclude='*/targets/*' -C "runs/$run" eval export
     else
-      timeout 300 python3 -m experiments.figures --ckpt "runs/$run" --out "runs/$run/figures" \
+      timeout 200 python3 -m experiments.figures --ckpt "runs/$run" --out "runs/$run/figures" \
         --limit 256 2>&1 | tail -n 5
       tar -czf "$out/figures/$run.tar.gz" -C "runs/$run" figures
     fi
   done
   ;;
 bench)
-  timeout 240 python3 -m experiments.bench_sac --num-timesteps 300000 --device-label "1x $(nvidia-smi \
+  timeout 200 python3 -m experiments.bench_sac --num-timesteps 200000 --device-label "1x $(nvidia-smi \
     --query-gpu=name --format=csv,noheader | head -n1)" --out "$out/bench_sac_gpu.json" 2>&1 | tail -n 12
-  timeout 200 python3 -m experiments.bench_mjx --envs 4096,16384 --substeps 100 --no-variants \
+  timeout 150 python3 -m experiments.bench_mjx --envs 4096,16384 --substeps 100 --no-variants \
     --compile-cache /tmp/jaxcache --out "$out/bench_mjx_gpu.json" 2>&1 | tail -n 20
   ;;
 *) echo "gpu_session.sh: unknown phase $phase" >&2; exit 2 ;;

@@ -1,9 +1,12 @@
 """Commander baselines table: rel-L2 and time per sketch of random and greedy search.
 
     python -m experiments.baselines.run --targets builtin --limit 100 --out results.json
+        [--ckpt RUN_OR_pretrained]
 
 Each method sketches every target once (jitted, vmapped ``--batch-size`` targets at a time);
-the time per sketch is one compiled call over all targets divided by their number.
+the time per sketch is one compiled call over all targets divided by their number. With
+``--ckpt`` a trained Commander (deterministic policy, imaginary canvas) is a row too, and every
+method plays that Commander's env settings (e.g. its pen start).
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ import time
 import jax
 import numpy as np
 
-from ddhrl import data
+from ddhrl import data, policy
+from ddhrl.checkpoint import CheckpointError
 from ddhrl.envs.commander import CommanderEnv, default_config
+from ddhrl.train_commander import play_episode
 from experiments.baselines import SketchFn, sketch_targets
 from experiments.baselines.greedy import greedy_sketch
 from experiments.baselines.random_policy import random_sketch
@@ -39,13 +44,17 @@ def methods(env: CommanderEnv, candidates: list[int]) -> dict[str, SketchFn]:
 
 
 def evaluate(
-    env: CommanderEnv, candidates: list[int], seed: int, batch_size: int
+    env: CommanderEnv, candidates: list[int], seed: int, batch_size: int, commander=None
 ) -> list[dict]:
     """One row per method: mean / std of final rel-L2 over ``env.targets`` and time per sketch."""
     targets, key = env.targets, jax.random.key(seed)
     n = int(targets.shape[0])
     rows = []
-    for name, sketch in methods(env, candidates).items():
+    table = methods(env, candidates)
+    if commander is not None:
+        table["commander"] = lambda target, key: play_episode(
+            env, commander.networks.actor, commander.actor_params, target)
+    for name, sketch in table.items():
         run = functools.partial(sketch_targets, sketch, batch_size=min(batch_size, n))
         compiled = jax.jit(run).lower(targets, key).compile()
         start = time.perf_counter()
@@ -72,21 +81,31 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", type=int, nargs="+", default=[64, 256],
                     help="greedy search sizes K")
     ap.add_argument("--batch-size", type=int, default=32, help="targets vmapped at a time")
+    ap.add_argument("--ckpt", help="a trained Commander's run dir (with commander/) or pretrained")
     args = ap.parse_args(argv)
     if args.limit < 1 or args.batch_size < 1 or min(args.candidates) < 1:
         print("baselines: --limit, --batch-size and --candidates must be >= 1", file=sys.stderr)
         return 2
+    commander = None
     config = default_config()
+    if args.ckpt:
+        try:
+            commander = policy.load_commander(policy.resolve_checkpoint(args.ckpt) / "commander")
+        except CheckpointError as err:
+            print(f"baselines: {err}", file=sys.stderr)
+            return 2
+        config = commander.config.env
     try:
         env = CommanderEnv(load_targets(args.targets, args.limit, config.size), config)
     except (ValueError, OSError) as err:  # DataError is a ValueError
         print(f"baselines: bad --targets {args.targets!r}: {err}", file=sys.stderr)
         return 2
-    rows = evaluate(env, args.candidates, args.seed, args.batch_size)
+    rows = evaluate(env, args.candidates, args.seed, args.batch_size, commander)
     print_table(rows, COLUMNS)
     if args.out:
         info = machine_info()
-        write_json(args.out, {**info, "targets": args.targets, "seed": args.seed, "rows": rows})
+        write_json(args.out, {**info, "targets": args.targets, "seed": args.seed,
+                              "ckpt": args.ckpt, "rows": rows})
         print(f"wrote {args.out} ({info['device']})")
     return 0
 

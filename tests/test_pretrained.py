@@ -1,0 +1,56 @@
+"""The models shipped in checkpoints/pretrained load and sketch better than a random policy, so
+a broken checkpoint can never ship; `make demo` uses them."""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from ddhrl import data, demo, policy
+from ddhrl.envs.commander import CommanderEnv
+from ddhrl.train_commander import play_episode
+from experiments.baselines import sketch_targets
+from experiments.baselines.random_policy import random_sketch
+
+pytestmark = [
+    pytest.mark.xdist_group("pretrained"),
+    pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained"),
+]
+CARD = policy.PRETRAINED / "MODEL_CARD.md"
+
+
+def test_shipped_pair_loads_and_fits_the_size_budget():
+    commander, stroker = policy.load_pair("pretrained")
+    assert commander.config.env.size == stroker.config.env.canvas_px
+    size = sum(f.stat().st_size for f in policy.PRETRAINED.rglob("*") if f.is_file())
+    assert size <= 20e6
+    card = CARD.read_text()
+    for needed in ("Data", "Steps", "Seed", "Commit", "Device", "Wall-clock", "Metrics"):
+        assert needed in card, needed
+
+
+def test_shipped_commander_beats_a_random_policy_on_builtin_targets():
+    commander = policy.load_commander(policy.PRETRAINED / "commander")
+    targets = data.load("builtin:test", size=commander.config.env.size, limit=32, seed=0).images
+    env = CommanderEnv(targets, commander.config.env)
+    key = jax.random.key(0)
+    trained = jax.jit(lambda t: jax.vmap(lambda x: play_episode(
+        env, commander.networks.actor, commander.actor_params, x))(t))(env.targets)
+    random = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))(
+        env.targets, key)
+    ours = float(np.mean(trained.metrics["rel_l2"]))
+    theirs = float(np.mean(random.metrics["rel_l2"]))
+    assert np.isfinite(ours) and ours < 0.9 * theirs, (ours, theirs)
+
+
+def test_demo_uses_the_shipped_models(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert demo.main(["--out", str(out), "--sketches", "2", "--no-video"]) == 0
+    assert "using the shipped models" in capsys.readouterr().out
+    metrics = json.loads((out / "sketch" / "metrics.json").read_text())
+    assert metrics["n_targets"] == 2 and metrics["ckpt"] == str(policy.PRETRAINED)
+    assert metrics["mode"] == ("kinematic" if jax.default_backend() == "cpu" else "physics")
