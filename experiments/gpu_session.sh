@@ -9,7 +9,7 @@
 #
 # paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
 # with the L2 reward (runs/ego/commander); stroker: the paper Stroker (runs/device/stroker).
-# Expects the Quick, Draw! file and UNIPEN digits under shared/data/ (copied from
+# Expects the Quick, Draw! file and the eval sets under shared/data/ (copied from
 # ../shared/data, which does not travel) and writes everything worth keeping under $OUT
 # (at most 8 files come back: runs are packed into 15 MB tarball parts).
 set -uo pipefail
@@ -62,6 +62,9 @@ eval | figures)
       timeout 60 python3 -m ddhrl.policy export "runs/$run" "runs/$run/export" 2>&1 | tail -n 1
       tar -czf "$out/eval/$run.tar.gz" --exclude='*/targets/*' -C "runs/$run" eval export
     else
+      # experiments/figures.py reads the unseen sets from ../shared/data/eval, absent there.
+      [ -d ../shared/data/eval ] || { mkdir -p ../shared/data/eval &&
+        cp shared/data/{unipen,omniglot,hershey}*.npz ../shared/data/eval/; }
       timeout 200 python3 -m experiments.figures --ckpt "runs/$run" --out "runs/$run/figures" \
         --limit 256 2>&1 | tail -n 5
       tar -czf "$out/figures/$run.tar.gz" -C "runs/$run" figures

@@ -26,7 +26,9 @@ CARD = policy.PRETRAINED / "MODEL_CARD.md"
 def test_shipped_pair_loads_and_fits_the_size_budget():
     commander, stroker = policy.load_pair("pretrained")
     assert commander.config.env.size == stroker.config.env.canvas_px
-    size = sum(f.stat().st_size for f in policy.PRETRAINED.rglob("*") if f.is_file())
+    shipped = [f for f in policy.PRETRAINED.rglob("*")
+               if f.is_file() and f.relative_to(policy.PRETRAINED).parts[0] != "eval"]
+    size = sum(f.stat().st_size for f in shipped)  # eval/: ddhrl.eval's output, not shipped
     assert size <= 20e6
     card = CARD.read_text()
     for needed in ("Data", "Steps", "Seed", "Commit", "Device", "Wall-clock", "Metrics"):
