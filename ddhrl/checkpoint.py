@@ -265,14 +265,12 @@ class Checkpointer:
         missing = sorted(set(targets) - present - set(optional))
         if missing:
             raise CheckpointError(f"{where} lacks item(s) {', '.join(missing)}")
-        for name in sorted(present):
-            saved = _metadata_specs(metadata[name])
-            expected = _leaf_specs(_without_empty(targets[name]))
-            self._check_item(where, name, saved, expected)
-        args = ocp.args.Composite(**{
-            name: ocp.args.StandardRestore(_without_empty(targets[name]))
-            for name in sorted(present)
-        })
+        stored = {name: _without_empty(targets[name]) for name in sorted(present)}
+        for name, tree in stored.items():
+            self._check_item(where, name, _metadata_specs(metadata[name]), _leaf_specs(tree))
+        args = ocp.args.Composite(
+            **{name: ocp.args.StandardRestore(tree) for name, tree in stored.items()}
+        )
         try:
             restored = self._manager.restore(step, args=args)
         except Exception as error:

@@ -12,7 +12,7 @@ import pytest
 
 from ddhrl import data, demo, policy
 from ddhrl.envs.commander import CommanderEnv
-from ddhrl.train_commander import play_episode
+from ddhrl.train_commander import make_sketcher
 from experiments.baselines import sketch_targets
 from experiments.baselines.random_policy import random_sketch
 
@@ -40,11 +40,10 @@ def test_shipped_commander_beats_a_random_policy_on_builtin_targets():
     targets = data.load("builtin:test", size=commander.config.env.size, limit=32, seed=0).images
     env = CommanderEnv(targets, commander.config.env)
     key = jax.random.key(0)
-    trained = jax.jit(lambda t: jax.vmap(lambda x: play_episode(
-        env, commander.networks.actor, commander.actor_params, x))(t))(env.targets)
+    _, trained = make_sketcher(env, commander.networks.actor)(commander.actor_params, env.targets)
     random = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))(
         env.targets, key)
-    ours = float(np.mean(trained.metrics["rel_l2"]))
+    ours = float(np.mean(trained))
     theirs = float(np.mean(random.metrics["rel_l2"]))
     assert np.isfinite(ours) and ours < 0.9 * theirs, (ours, theirs)
 
