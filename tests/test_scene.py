@@ -134,3 +134,38 @@ def test_pressed_pen_rests_on_the_surface_as_the_kinematic_model_says(model):
     # the env counts the pen as touching.
     np.testing.assert_allclose(data.site("pen_tip").xpos, np.asarray(expected_tip), atol=5e-4)
     np.testing.assert_allclose(data.qpos[6], float(retraction), atol=5e-4)
+
+
+def stroke_tips(model, starts, actions, fractions):
+    """Native MuJoCo: the pen tip after each stroke of joint deltas ``actions`` (rad), the
+    position targets ramped as ``StrokerEnv`` ramps them."""
+    data, site, tips = mujoco.MjData(model), model.site("pen_tip").id, []
+    for q0, deltas in zip(starts, actions, strict=True):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:6] = data.ctrl[:] = q0
+        for dq in deltas:
+            ctrl0, q1 = data.ctrl.copy(), data.qpos[:6] + dq
+            for fraction in fractions:
+                data.ctrl[:] = ctrl0 + fraction * (q1 - ctrl0)
+                mujoco.mj_step(model, data)
+            mujoco.mj_kinematics(model, data)
+            tips.append(data.site_xpos[site].copy())
+    return np.array(tips)
+
+
+def test_one_newton_iteration_simulates_what_more_would(model):
+    """The XML's iterations=1 (half of MJX's step time at small batches) is converged: more
+    iterations move the tip by microns, also while the pen presses on the paper."""
+    from ddhrl.envs.stroker import StrokerConfig, _ramp_fractions
+
+    assert model.opt.iterations == 1
+    fractions = np.asarray(_ramp_fractions(StrokerConfig()))
+    rng = np.random.default_rng(0)
+    starts = [robot.INITIAL_POSES[i % 9] for i in range(18)]
+    actions = rng.uniform(-0.03, 0.03, (18, 8, 6))
+    tips = stroke_tips(model, starts, actions, fractions)
+    converged = mujoco.MjModel.from_xml_path(str(XML_PATH))
+    converged.opt.iterations, converged.opt.ls_iterations = 100, 50
+    reference = stroke_tips(converged, starts, actions, fractions)
+    assert np.mean(tips[:, 2] < robot.SURFACE_Z + 5e-4) > 0.2  # the contact is exercised
+    np.testing.assert_allclose(tips, reference, atol=1e-4)
