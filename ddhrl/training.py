@@ -9,9 +9,12 @@ TensorBoard, progress bar), and maps every expected failure to one line on stder
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import signal
 import sys
+import threading
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -26,6 +29,27 @@ from ddhrl.metrics import MetricsLogger
 from ddhrl.sac import NonFiniteError, SACConfig, TrainResult, make_train
 
 EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, FileNotFoundError)
+
+
+class Terminated(Exception):
+    """SIGTERM arrived; training stopped at a chunk end and saved a checkpoint."""
+
+
+@contextlib.contextmanager
+def stop_on_sigterm():
+    """Yields ``stopped() -> bool``, True once SIGTERM arrived: a batch system's or
+    ``timeout``'s kill then ends training at the next chunk end, checkpointed, instead of
+    losing everything since the last periodic save. Off the main thread (no signals there),
+    ``stopped`` stays False."""
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event.is_set
+        return
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: event.set())
+    try:
+        yield event.is_set
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,10 +171,17 @@ def train_sac(
         if on_eval is not None:
             hook["fn"] = on_eval(train.sac)
         try:
-            return train(jax.random.PRNGKey(config.seed), resume=options.resume,
-                         time_limit=options.time_limit)
+            with stop_on_sigterm() as stopped:
+                result = train(jax.random.PRNGKey(config.seed), resume=options.resume,
+                               time_limit=options.time_limit, stop=stopped)
         finally:
             checkpointer.close()
+        if stopped():
+            raise Terminated(
+                f"SIGTERM: stopped at env step {int(result.state.env_steps)}, checkpointed in "
+                f"{run_dir}; resume with --resume"
+            )
+        return result
 
 
 def cli(name: str, main: Callable[[], int]) -> int:
@@ -160,6 +191,9 @@ def cli(name: str, main: Callable[[], int]) -> int:
     except EXPECTED_ERRORS as err:
         print(f"{name}: {err}", file=sys.stderr)
         return 2
+    except Terminated as err:
+        print(f"{name}: {err}", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print(f"{name}: interrupted; resume with --resume", file=sys.stderr)
         return 130

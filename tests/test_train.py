@@ -130,6 +130,38 @@ def test_device_chunks_continue_one_run(tmp_path):
     assert bad.returncode == 2 and "NAME must be" in bad.stderr
 
 
+def test_device_chunk_stopped_by_sigterm_still_saves_and_packs(tmp_path):
+    """An outer kill (SIGTERM to device_chunk.sh, as `timeout` sends) reaches the trainer,
+    which stops at its next chunk end with a checkpoint; the run is packed, exit 143."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root),
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    env.pop("OUT", None)
+    command = [str(root / "experiments" / "device_chunk.sh"), "stroker", "3600", "--preset", "tiny"]
+    chunk = subprocess.Popen(command, cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
+    rows = tmp_path / "runs" / "device" / "stroker" / "metrics.jsonl"
+    deadline = time.monotonic() + 300
+    while not (rows.is_file() and rows.read_text().strip()) and time.monotonic() < deadline:
+        assert chunk.poll() is None, chunk.stderr.read()[-2000:]
+        time.sleep(0.5)
+    chunk.send_signal(signal.SIGTERM)
+    stderr = chunk.communicate(timeout=300)[1]
+    assert chunk.returncode == 128 + signal.SIGTERM, stderr[-2000:]
+    assert "SIGTERM: stopped at env step" in stderr
+    assert (tmp_path / "runs" / "device" / "stroker.tar.gz.aa").is_file()
+    last = json.loads(rows.read_text().splitlines()[-1])["step"]
+    assert last < train_stroker.PRESETS["tiny"].sac.num_timesteps
+    saved = [int(d.name) for d in rows.parent.iterdir() if d.name.isdigit()]
+    assert max(saved) == last
+
+
 def test_set_overrides_any_config_field():
     args = train_commander.parse_args([
         "--preset", "tiny", "--set", "sac.encoder=ego", "--set", "sac.hidden=[64,32]",

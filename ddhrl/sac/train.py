@@ -527,7 +527,8 @@ def make_train(
     checkpoint (``save_replay=False``) it refills ``min_replay_size`` transitions first.
     ``time_limit`` (seconds of this call) ends training early at the first chunk end past it,
     evaluated and checkpointed like the last one, so that ``resume=True`` continues it (runs
-    longer than a job's time limit, in chunks).
+    longer than a job's time limit, in chunks). ``stop()`` returning True (e.g. after a
+    SIGTERM) ends training the same way.
     """
     sac = make_sac(env, config, eval_env=eval_env, devices=devices, auxiliary_fn=auxiliary_fn)
     progress_fn = progress_fn or (lambda step, metrics: None)
@@ -563,7 +564,8 @@ def make_train(
         replay = restored.get("replay")
         return restored["state"].replace(buffer=buffer_fn() if replay is None else replay)
 
-    def train(key: jax.Array, resume: bool = False, time_limit: float | None = None) -> TrainResult:
+    def train(key: jax.Array, resume: bool = False, time_limit: float | None = None,
+              stop: Callable[[], bool] | None = None) -> TrainResult:
         deadline = None if time_limit is None else time.monotonic() + time_limit
         if checkpointer is not None and not resume and checkpointer.latest_step() is not None:
             raise CheckpointError(
@@ -594,7 +596,9 @@ def make_train(
                 raise NonFiniteError(_non_finite_message(summary, step, checkpointer))
             metrics = training_metrics(summary, seconds, iterations_per_chunk * config.num_envs)
             metrics["training/walltime"] = walltime
-            out_of_time = deadline is not None and time.monotonic() >= deadline
+            out_of_time = (deadline is not None and time.monotonic() >= deadline) or (
+                stop is not None and stop()
+            )
             done = step >= config.num_timesteps or out_of_time
             if done or step // config.eval_every > last_eval:
                 last_eval = step // config.eval_every
