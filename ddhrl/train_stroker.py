@@ -58,13 +58,17 @@ def _sac(**overrides) -> SACConfig:
 
 
 PRESETS: dict[str, StrokerTrainConfig] = {
-    # The paper: SAC, 5M steps, physics. Sizes are ours (the paper is silent): 512 arms,
-    # 1 update per 16 strokes, batch 256, hidden 256x256, 1M replay.
+    # The paper: SAC, 5M steps, physics. Sizes are ours (the paper is silent): 4,096 arms
+    # (at 512 the GPU waits on each MJX substep's launches: ~9,300 strokes/s on an H100; 4,096
+    # ran ~16,000 strokes/s while sharing an H200 with a second run), 1 update per 16 strokes,
+    # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
+    # consecutive goals per arm, a sketch's worth: 12,800 goals, and the drift that 8 hid.
     "paper": StrokerTrainConfig(
+        eval_strokes=50,
         sac=_sac(
-            num_timesteps=5_000_000, num_envs=512, updates_per_step=32, batch_size=256,
+            num_timesteps=5_000_000, num_envs=4096, updates_per_step=256, batch_size=512,
             hidden=(256, 256), replay_size=1_000_000, min_replay_size=20_000,
-            log_every=51_200, eval_every=500_000, num_eval_envs=64,
+            log_every=204_800, eval_every=500_000, num_eval_envs=64, init_alpha=0.1,
         ),
     ),
     # ~90 s on 2 CPU cores: kinematic training, a small physics evaluation at the end.

@@ -8,7 +8,8 @@
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
 # paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
-# with the L2 reward (runs/ego/commander); stroker: the paper Stroker (runs/device/stroker).
+# with the L2 reward (runs/ego/commander); stroker: the paper Stroker (runs/s5m/stroker; the
+# earlier 512-arm one is runs/device/stroker).
 # Expects the Quick, Draw! file and the eval sets under shared/data/ (copied from
 # ../shared/data, which does not travel) and writes everything worth keeping under $OUT
 # (at most 8 files come back: runs are packed into 15 MB tarball parts).
@@ -29,8 +30,7 @@ ego() {
     --set env.pen_start=ink --set keep=1
 }
 stroker() {
-  experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
-    --set sac.init_alpha=0.1
+  RUN=runs/s5m experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1
 }
 
 case $phase in
@@ -50,7 +50,7 @@ eval | figures)
   done
   mkdir -p runs/ego_pair "$out/$phase"
   ln -sfn ../ego/commander runs/ego_pair/commander  # the ego Commander with the one Stroker
-  ln -sfn ../device/stroker runs/ego_pair/stroker
+  ln -sfn ../s5m/stroker runs/ego_pair/stroker
   for run in "$@"; do
     if [ "$phase" = eval ]; then
       for sync in "" --no-sync; do

@@ -130,6 +130,8 @@ def test_reward_terms_weigh_errors_as_eq2_in_centimetres():
     np.testing.assert_allclose(backwards["direction"], -1.0, atol=1e-6)
     tilted = reward_terms(goal, start, goal, PREFERRED + jnp.array([0.03, 0.04]), CONFIG)
     np.testing.assert_allclose(tilted["orientation"], 0.05, rtol=1e-5)
+    # Eq. 2's orientation weight: 0.05 rad of tilt costs 0.05.
+    np.testing.assert_allclose(combine_reward(tilted, CONFIG.reward_scales), 5.0 - 0.05, rtol=1e-5)
     reward = combine_reward(one_mm_x, CONFIG.reward_scales)
     np.testing.assert_allclose(reward, -10 * 0.1 + 5.0, rtol=1e-5)
 

@@ -32,9 +32,17 @@ between the goal's and the reached xy displacement from the stroke's start, and 
 angles ``(gamma, psi)`` (``ddhrl.robot.pen_angles``) in radians. Why centimetres: the paper
 keeps the orientation term "low relative to others" and scales distance "for scale
 adjustment", and the 1 mm accuracy we want must be worth more than a degree of pen tilt. In
-cm, 1 mm of error costs 1.0, the cosine spans +-5, and 10 degrees of tilt cost 0.17; in metres
-1 mm would cost 0.01, less than 1 degree of tilt (0.017), and SAC would trade precision for
-tilt.
+cm, 1 mm of error costs 1.0 and the cosine spans +-5; in metres 1 mm would cost 0.01, less
+than 1 degree of tilt, and SAC would trade precision for tilt.
+
+Eq. 2's orientation weight 1 (per radian) lets the wrist trade tilt for position stroke
+after stroke, until a link nears the table (the protective stops of deployment). A weight of 5
+was tried and not kept: two physics runs of 2.89M strokes side by side on an H200 (256 arms x
+50 strokes), weight 1 -> tip 5.48 mm (p99 31.3), angle 12.9 deg, Euler 40.8 deg; weight 5 ->
+4.76 mm (p99 18.5), 10.4 deg, 19.3 deg; yet deployed with the shipped Commander (256 Quick,
+Draw! targets, kinematic) weight 5 drew worse sketches: rel-L2 imaginary 0.719 / real 0.787
+with 55% of sketches stopped, against 0.712 / 0.751 with 97% stopped: its executed strokes
+miss by 6.5 mm on average, weight 1's by 4.2 mm (over fewer, earlier strokes).
 
 Episodes and resets: an episode is a block of ``goals_per_block`` (100) goals. The joint state
 carries over from stroke to stroke inside a block; after the 100th goal ``done = 1`` with
