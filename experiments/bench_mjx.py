@@ -44,7 +44,7 @@ FULL = {"envs": "1024,4096,16384", "substeps": "25,100", "repeats": 3}
 QUICK = {"envs": "4,16", "substeps": "5", "repeats": 2}
 DEFAULT_VARIANTS = (
     "iterations=100,ls_iterations=50",  # MuJoCo's defaults: what a naive model runs
-    "iterations=2",  # the XML had 2 before one was measured to do
+    "iterations=1",
     "ls_iterations=1",
     "solver=cg",
     "integrator=implicitfast",
@@ -53,7 +53,7 @@ DEFAULT_VARIANTS = (
     "contact=false",
     "impl=warp",
 )
-QUICK_VARIANTS = ("iterations=2",)
+QUICK_VARIANTS = ("iterations=1",)
 
 
 def parse_ints(text: str) -> tuple[int, ...]:

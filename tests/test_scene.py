@@ -153,12 +153,12 @@ def stroke_tips(model, starts, actions, fractions):
     return np.array(tips)
 
 
-def test_one_newton_iteration_simulates_what_more_would(model):
-    """The XML's iterations=1 (half of MJX's step time at small batches) is converged: more
-    iterations move the tip by microns, also while the pen presses on the paper."""
+def test_the_solver_settings_simulate_what_more_iterations_would(model):
+    """The XML's solver iterations are converged: more move the tip by microns, also while
+    the pen presses on the paper."""
     from ddhrl.envs.stroker import StrokerConfig, _ramp_fractions
 
-    assert model.opt.iterations == 1
+    assert (model.opt.iterations, model.opt.ls_iterations) == (2, 4)
     fractions = np.asarray(_ramp_fractions(StrokerConfig()))
     rng = np.random.default_rng(0)
     starts = [robot.INITIAL_POSES[i % 9] for i in range(18)]

@@ -31,11 +31,12 @@
   Speed (MJX): the only colliding pair is the pen-tip sphere (contype 1) against the drawing
   surface plane (conaffinity 1); every other geom is visual (contype = conaffinity = 0 by
   default below). Table and link clearance are checked by the env from forward kinematics
-  instead of by collision geoms. Solver: Newton, iterations=1, ls_iterations=4: one Newton
-  iteration solves one contact and a 7-dof tree (against iterations=2 the pen tip moves by
-  0.001 mm mean, 0.024 mm max over 720 random strokes; tests/test_scene.py checks it), and
-  MJX's solver loop is half of a step at small batches (H200, 1,024 envs: 1.73M -> 3.43M
-  physics steps/s). The line search keeps its 4 iterations (ls_iterations=1: 5.7 mm off).
+  instead of by collision geoms. Solver: Newton, iterations=2, ls_iterations=4, converged for
+  one contact and a 7-dof tree (tests/test_scene.py checks it against a 100-iteration solve).
+  One iteration would halve MJX's step at small batches (H200, 1,024 envs: 1.73M -> 3.43M
+  physics steps/s) and moves the tip by only 0.001 mm in ordinary strokes, but lets a pen
+  pressed past its travel sink millimetres into the paper (tests/test_deploy.py's raised
+  surface), so two stay; one line-search iteration would be 5.7 mm off.
   Explicit Euler at 2 ms with eulerdamp off: joint damping and servo kv are small enough for
   the explicit update (2 zeta omega dt = 0.5, omega dt = 0.25), so the implicit damping solve
   is not needed.
@@ -44,7 +45,7 @@
 <mujoco model="ur5e_pen">
   <compiler angle="radian" autolimits="true" inertiafromgeom="false"/>
 
-  <option timestep="0.002" integrator="Euler" solver="Newton" iterations="1" ls_iterations="4"
+  <option timestep="0.002" integrator="Euler" solver="Newton" iterations="2" ls_iterations="4"
           cone="pyramidal">
     <flag eulerdamp="disable" gravity="disable"/>
   </option>
