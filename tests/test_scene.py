@@ -10,7 +10,7 @@ import pytest
 from mujoco import mjx
 
 from ddhrl import robot
-from ddhrl.envs.stroker import XML_PATH
+from ddhrl.envs.stroker import XML_PATH, StrokerConfig, _ramp_fractions
 
 
 @pytest.fixture(scope="module")
@@ -156,8 +156,6 @@ def stroke_tips(model, starts, actions, fractions):
 def test_the_solver_settings_simulate_what_more_iterations_would(model):
     """The XML's solver iterations are converged: more move the tip by microns, also while
     the pen presses on the paper."""
-    from ddhrl.envs.stroker import StrokerConfig, _ramp_fractions
-
     assert (model.opt.iterations, model.opt.ls_iterations) == (2, 4)
     fractions = np.asarray(_ramp_fractions(StrokerConfig()))
     rng = np.random.default_rng(0)

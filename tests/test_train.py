@@ -3,6 +3,12 @@
 import dataclasses
 import functools
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -104,19 +110,24 @@ def test_tiny_stroker_improves_tip_error(tmp_path):
     assert (tmp_path / "stroker" / "config.json").is_file()
 
 
+ROOT = Path(__file__).resolve().parents[1]
+DEVICE_CHUNK = ROOT / "experiments" / "device_chunk.sh"
+
+
+def device_chunk_env() -> dict[str, str]:
+    """device_chunk.sh's environment: this checkout importable, this venv's python3 first, no
+    $OUT (runs are packed beside themselves)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT),
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    env.pop("OUT", None)
+    return env
+
+
 def test_device_chunks_continue_one_run(tmp_path):
     """experiments/device_chunk.sh: each call trains one time-limited chunk and packs the run;
     the next call unpacks it and resumes, so the run advances from call to call."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": str(root),
-           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    env.pop("OUT", None)
-    command = [str(root / "experiments" / "device_chunk.sh"), "stroker", "0", "--preset", "tiny"]
+    env = device_chunk_env()
+    command = [str(DEVICE_CHUNK), "stroker", "0", "--preset", "tiny"]
     steps = []
     for _ in range(2):
         done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True)
@@ -133,18 +144,8 @@ def test_device_chunks_continue_one_run(tmp_path):
 def test_device_chunk_stopped_by_sigterm_still_saves_and_packs(tmp_path):
     """An outer kill (SIGTERM to device_chunk.sh, as `timeout` sends) reaches the trainer,
     which stops at its next chunk end with a checkpoint; the run is packed, exit 143."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": str(root),
-           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    env.pop("OUT", None)
-    command = [str(root / "experiments" / "device_chunk.sh"), "stroker", "3600", "--preset", "tiny"]
+    env = device_chunk_env()
+    command = [str(DEVICE_CHUNK), "stroker", "3600", "--preset", "tiny"]
     chunk = subprocess.Popen(command, cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
     rows = tmp_path / "runs" / "device" / "stroker" / "metrics.jsonl"
     deadline = time.monotonic() + 300
