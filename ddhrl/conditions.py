@@ -28,10 +28,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from ddhrl import robot
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
 
 MIN_TIMECONST = 0.004
 
@@ -104,37 +102,37 @@ def get(name: str) -> DrawingCondition:
     return CONDITIONS[name]
 
 
-def apply_to_model(model: mujoco.MjModel, condition: DrawingCondition) -> None:
-    """Set ``condition``'s physics on the Stroker scene ``model``, in place."""
+SCENE_FIELDS = ("jnt_stiffness", "geom_friction", "geom_solref", "geom_pos")
+"""The model arrays a condition sets."""
+
+
+def scene_fields(model: mujoco.MjModel, condition: DrawingCondition) -> dict[str, np.ndarray]:
+    """``SCENE_FIELDS`` of the Stroker scene ``model`` with ``condition``'s physics (copies;
+    ``model`` is left alone). MuJoCo and MJX models take them alike: ``apply_to_model`` sets them
+    in place, and the deployed rollout passes them to MJX as arrays, so that every condition runs
+    the same compiled program."""
+    fields = {name: np.array(getattr(model, name)) for name in SCENE_FIELDS}
     tip, surface = model.geom("pen_tip").id, model.geom("surface").id
     contact = [tip, surface]
     if condition.pen_stiffness is not None:
-        model.jnt_stiffness[model.joint("pen_slide").id] = condition.pen_stiffness
+        fields["jnt_stiffness"][model.joint("pen_slide").id] = condition.pen_stiffness
     if condition.contact_friction is not None:
-        model.geom_friction[contact, 0] = condition.contact_friction
+        fields["geom_friction"][contact, 0] = condition.contact_friction
     if condition.contact_timeconst is not None:
-        model.geom_solref[contact, 0] = condition.contact_timeconst
-    model.geom_pos[surface, 2] += condition.surface_height
+        fields["geom_solref"][contact, 0] = condition.contact_timeconst
+    fields["geom_pos"][surface, 2] += condition.surface_height
+    return fields
+
+
+def apply_to_model(model: mujoco.MjModel, condition: DrawingCondition) -> None:
+    """Set ``condition``'s physics on the Stroker scene ``model``, in place."""
+    for name, value in scene_fields(model, condition).items():
+        getattr(model, name)[:] = value
 
 
 def surface_z(condition: DrawingCondition) -> float:
     """Height of the real drawing surface in the world frame."""
     return float(robot.SURFACE_Z + condition.surface_height)
-
-
-def make_stroker_env(config: StrokerConfig, condition: DrawingCondition) -> StrokerEnv:
-    """A Stroker env whose simulated scene has ``condition``'s physics (physics mode); in
-    kinematic mode only a condition that leaves the physics alone is allowed."""
-    if config.mode != "physics":
-        if condition.changes_physics:
-            raise ValueError(
-                "this drawing condition changes the physics; run the Stroker in physics mode"
-            )
-        return StrokerEnv(config)
-    env = StrokerEnv(config)
-    apply_to_model(env.mj_model, condition)
-    env.mjx_model = mjx.put_model(env.mj_model, impl=config.physics.impl)
-    return env
 
 
 def physics_summary(model: mujoco.MjModel) -> dict[str, float]:

@@ -42,6 +42,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -67,8 +68,22 @@ def device_name() -> str:
     return f"{device.platform}:{device.device_kind}"
 
 
+_compiled: dict[tuple, Any] = {}
+"""Compiled rollouts by (rollout config, the pair's configs, batch shape): evaluations in one
+process (``experiments.figures``) compile each once; conditions and sync are arguments."""
+
+
+def compiled_rollout(deployment: rollout.Deployment, commander, stroker, chunk: jax.Array,
+                     setting: rollout.Setting):
+    key = (deployment.config, commander.config, stroker.config, chunk.shape)
+    if key not in _compiled:
+        params = (commander.actor_params, stroker.actor_params)
+        _compiled[key] = deployment.run.lower(*params, chunk, setting).compile()
+    return _compiled[key]
+
+
 def sketch_batches(deployment: rollout.Deployment, commander, stroker, targets: np.ndarray,
-                   batch: int) -> tuple[rollout.Sketches, float]:
+                   batch: int, setting: rollout.Setting) -> tuple[rollout.Sketches, float]:
     """All targets in batches of ``batch`` (the last one padded, so one compile serves all);
     returns the concatenated sketches and the seconds spent running (compile excluded)."""
     n = len(targets)
@@ -76,9 +91,9 @@ def sketch_batches(deployment: rollout.Deployment, commander, stroker, targets: 
     padded = np.concatenate([targets, np.repeat(targets[-1:], -n % batch, axis=0)])
     chunks = jnp.asarray(padded).reshape(-1, batch, *targets.shape[1:])
     params = (commander.actor_params, stroker.actor_params)
-    compiled = deployment.run.lower(*params, chunks[0]).compile()
+    compiled = compiled_rollout(deployment, commander, stroker, chunks[0], setting)
     start = time.perf_counter()
-    outs = [jax.device_get(compiled(*params, chunk)) for chunk in chunks]
+    outs = [jax.device_get(compiled(*params, chunk, setting)) for chunk in chunks]
     seconds = time.perf_counter() - start
     joined = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *outs)
     return joined, seconds
@@ -167,14 +182,15 @@ def evaluate(args: argparse.Namespace) -> int:
     drawings = data.load(args.targets, size=size, limit=args.limit, seed=args.seed)
     condition = conditions.get(args.condition)
     config = rollout.RolloutConfig(
-        sync=args.sync, strokes=args.strokes, n_substeps=args.substeps,
-        mode="kinematic" if args.kinematic else "physics", condition=condition,
-        stop_on_unsafe=args.stop,
+        strokes=args.strokes, n_substeps=args.substeps,
+        mode="kinematic" if args.kinematic else "physics", stop_on_unsafe=args.stop,
     )
     out = args.out or args.ckpt / "eval" / (args.condition + ("" if args.sync else "_nosync"))
     deployment = rollout.make_rollout(commander, stroker, config)
+    setting = deployment.setting(condition, args.sync)
     targets = drawings.images
-    sketches, seconds = sketch_batches(deployment, commander, stroker, targets, args.batch)
+    sketches, seconds = sketch_batches(deployment, commander, stroker, targets, args.batch,
+                                       setting)
     per_target = per_target_metrics(targets, sketches)
     metrics = {
         "n_targets": len(targets),

@@ -26,6 +26,10 @@ surface (within the Stroker's ``contact_tolerance`` of ``conditions.surface_z``)
 condition's line width. A stroke's pieces are united (the ink of a pixel is that of its nearest
 piece, so a dense trace is one line, not a hundred overlapping ones) and the stroke is
 composited onto the canvas like the Commander's strokes are.
+
+The drawing condition (its MJX scene fields, surface height, line width and ink) and sync are
+arrays given to the compiled rollout (a ``Setting``), not constants compiled into it: one
+compile serves every condition, with and without sync.
 """
 
 from __future__ import annotations
@@ -50,10 +54,9 @@ ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg", "unsafe")
 
 @dataclasses.dataclass(frozen=True)
 class RolloutConfig:
-    """How to deploy a Commander/Stroker pair."""
+    """How to compose a Commander/Stroker pair: what is compiled into the rollout. The drawing
+    condition and sync are a ``Setting``, an argument of the compiled rollout."""
 
-    sync: bool = True
-    """Update the imaginary canvas and pen with the reached tip (paper §III-E)."""
     strokes: int | None = None
     """Commander steps per sketch; None: the Commander's episode length (paper: 50)."""
     n_substeps: int | None = None
@@ -62,7 +65,6 @@ class RolloutConfig:
     """"physics" (MJX) or "kinematic" (forward kinematics: fast, no dynamics)."""
     start_pose: int = len(robot.INITIAL_POSES) // 2
     """Index into ``robot.INITIAL_POSES``; the default's tip is over the canvas centre."""
-    condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"]
     stop_on_unsafe: bool = True
     """A protective stop: after the first unsafe stroke (joint limit, pen pushed past its
     travel, a link at the table, non-finite state) the arm and the Commander halt, and the
@@ -80,6 +82,16 @@ class RolloutConfig:
                 f"RolloutConfig.start_pose must be in [0, {len(robot.INITIAL_POSES)}), got "
                 f"{self.start_pose}"
             )
+
+
+class Setting(NamedTuple):
+    """A drawing condition and sync as arrays (``Deployment.setting`` makes one)."""
+
+    sync: jax.Array  # () bool: update the imaginary canvas and pen with the reached tip
+    scene: dict[str, jax.Array]  # the condition's MJX model fields (physics mode; else empty)
+    surface_z: jax.Array  # () m: where the real surface is, for the ink
+    line_width: jax.Array  # () px
+    ink: jax.Array  # () opacity
 
 
 class Sketches(NamedTuple):
@@ -106,14 +118,41 @@ class Deployment(NamedTuple):
     config: RolloutConfig
     commander_env: CommanderEnv
     stroker_env: StrokerEnv
-    run: Callable[[Any, Any, jax.Array], Sketches]
-    """``run(commander_params, stroker_params, targets (N, H, W)) -> Sketches``."""
+    run: Callable[[Any, Any, jax.Array, Setting], Sketches]
+    """``run(commander_params, stroker_params, targets (N, H, W), setting) -> Sketches``."""
 
-    def sketch(self, commander: Policy, stroker: Policy, targets) -> Sketches:
-        """Deploy on ``targets`` (``(N, H, W)`` ink in [0, 1]) with the two policies' params."""
+    def setting(
+        self, condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"],
+        sync: bool = True,
+    ) -> Setting:
+        """``condition`` and ``sync`` as ``run``'s argument; a condition that changes the
+        physics needs physics mode."""
+        physics = self.config.mode == "physics"
+        if condition.changes_physics and not physics:
+            raise ValueError(
+                "this drawing condition changes the physics; run the Stroker in physics mode"
+            )
+        scene = conditions.scene_fields(self.stroker_env.mj_model, condition) if physics else {}
+        width = condition.line_width or self.commander_env.config.pen_width
+        return Setting(
+            sync=jnp.asarray(sync),
+            scene={k: jnp.asarray(v) for k, v in scene.items()},
+            surface_z=jnp.asarray(conditions.surface_z(condition), jnp.float32),
+            line_width=jnp.asarray(width, jnp.float32),
+            ink=jnp.asarray(condition.ink, jnp.float32),
+        )
+
+    def sketch(
+        self, commander: Policy, stroker: Policy, targets,
+        condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"],
+        sync: bool = True,
+    ) -> Sketches:
+        """Deploy on ``targets`` (``(N, H, W)`` ink in [0, 1]) with the two policies' params
+        under ``condition``, with or without sync."""
         size = self.commander_env.config.size
         batch = jnp.asarray(check_targets(targets, size))
-        return self.run(commander.actor_params, stroker.actor_params, batch)
+        return self.run(commander.actor_params, stroker.actor_params, batch,
+                        self.setting(condition, sync))
 
 
 def _select(flag: jax.Array, on_true, on_false):
@@ -157,43 +196,39 @@ def make_rollout(
         n_substeps=config.n_substeps or stroker.config.env.n_substeps,
     )
     cenv = CommanderEnv(np.ones((1, *c_cfg.shape), np.float32), c_cfg)
-    senv = conditions.make_stroker_env(s_cfg, config.condition)
+    senv = StrokerEnv(s_cfg)
     strokes = config.strokes or c_cfg.episode_length
     shape, size = c_cfg.shape, c_cfg.size
-    surface = conditions.surface_z(config.condition)
-    width = config.condition.line_width or c_cfg.pen_width
     q_start = jnp.asarray(robot.INITIAL_POSES[config.start_pose], jnp.float32)
     c_actor, s_actor = commander.networks.actor, stroker.networks.actor
 
     def to_px(tip: jax.Array) -> jax.Array:
         return robot.world_to_canvas(tip[..., :2], s_cfg.canvas_px, s_cfg.metres_per_px)
 
-    def start(target):
-        s_state = senv.reset(jax.random.PRNGKey(0))
+    def start(env, setting, target):
+        s_state = env.reset(jax.random.PRNGKey(0))
         # The block's pose is ours to choose; the env's reset picks one at random.
-        s_state = s_state.replace(pipeline_state=senv.init_pipeline(q_start))
+        s_state = s_state.replace(pipeline_state=env.init_pipeline(q_start))
         c_state = cenv.reset_to(target)
-        if config.sync:
-            sketch = c_state.pipeline_state.replace(
-                pen=jnp.clip(to_px(senv.pen_tip(s_state.pipeline_state)), 0.0, size)
-            )
-            c_state = c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
-        return c_state, s_state
+        tip_px = jnp.clip(to_px(env.pen_tip(s_state.pipeline_state)), 0.0, size)
+        sketch = c_state.pipeline_state
+        sketch = sketch.replace(pen=jnp.where(setting.sync, tip_px, sketch.pen))
+        return c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch)), s_state
 
-    def stroke(c_params, s_params, carry, _):
+    def stroke(env, setting, c_params, s_params, carry, _):
         c_prev, s_prev, real_prev, active = carry
         sketch = c_prev.pipeline_state
         c_loc, _ = c_actor.apply(c_params, c_prev.obs)
         goal = paper_action(deterministic_action(c_loc))
-        q_prev = senv.joint_angles(s_prev.pipeline_state)
+        q_prev = env.joint_angles(s_prev.pipeline_state)
         s_obs = jnp.concatenate([q_prev, goal])
         s_loc, _ = s_actor.apply(s_params, s_obs)
-        s_state = senv.step(s_prev.replace(obs=s_obs), deterministic_action(s_loc))
+        s_state = env.step(s_prev.replace(obs=s_obs), deterministic_action(s_loc))
 
         start_tip, trace = s_state.info["stroke_start"], s_state.info["tip_trace"]
         reached = to_px(trace[-1])
         commanded, down = canvas.stroke_end(sketch.pen, goal, c_cfg.half_size, shape)
-        end = jnp.clip(reached, 0.0, size) if config.sync else commanded
+        end = jnp.where(setting.sync, jnp.clip(reached, 0.0, size), commanded)
         sketch = sketch.replace(
             canvas=canvas.draw_segment(sketch.canvas, sketch.pen, end, down, c_cfg.pen_width),
             pen=end,
@@ -202,12 +237,12 @@ def make_rollout(
         c_state = c_prev.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
 
         tips = jnp.concatenate([start_tip[None], trace])
-        touching = trace_contact(tips, surface, s_cfg.contact_tolerance)
-        real = draw_trace(real_prev, to_px(tips), touching, width, config.condition.ink)
+        touching = trace_contact(tips, setting.surface_z, s_cfg.contact_tolerance)
+        real = draw_trace(real_prev, to_px(tips), touching, setting.line_width, setting.ink)
         errors = {k: s_state.metrics[k] for k in ERROR_KEYS}
         errors["drift_mm"] = 1000.0 * s_cfg.metres_per_px * jnp.linalg.norm(end - reached)
         out = {
-            "q": senv.joint_angles(s_state.pipeline_state),
+            "q": env.joint_angles(s_state.pipeline_state),
             "pen": end,
             "commanded": commanded,
             "reached": reached,
@@ -231,12 +266,13 @@ def make_rollout(
             active = active & (s_state.metrics["unsafe"] < 0.5)
         return (c_state, s_state, real, active), out
 
-    def one(c_params, s_params, target):
-        c_state, s_state = start(target)
-        q0 = senv.joint_angles(s_state.pipeline_state)
+    def one(c_params, s_params, target, setting):
+        env = senv.with_scene(setting.scene) if config.mode == "physics" else senv
+        c_state, s_state = start(env, setting, target)
+        q0 = env.joint_angles(s_state.pipeline_state)
         pen0 = c_state.pipeline_state.pen
         carry = (c_state, s_state, jnp.zeros(shape, jnp.float32), jnp.ones((), bool))
-        body = lambda carry, x: stroke(c_params, s_params, carry, x)  # noqa: E731
+        body = lambda carry, x: stroke(env, setting, c_params, s_params, carry, x)  # noqa: E731
         (c_state, _, real, _), out = jax.lax.scan(body, carry, length=strokes)
         imaginary = c_state.pipeline_state.canvas
         return Sketches(
@@ -255,5 +291,5 @@ def make_rollout(
             errors=out["errors"],
         )
 
-    run = jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
+    run = jax.jit(jax.vmap(one, in_axes=(None, None, 0, None)))
     return Deployment(config=config, commander_env=cenv, stroker_env=senv, run=run)

@@ -14,8 +14,8 @@
   evaluations, earliest at the top;
 * ``fig8_unseen.png``: target | imaginary | real rows for unseen hand drawings
   (``../shared/data/eval``: UNIPEN digits and capitals, Omniglot), through ``ddhrl.eval``;
-* ``fig9_conditions.png``: the same for one set of targets under each drawing condition, and
-  the no-sync ablation;
+* ``fig9_conditions.png``: the same for one set of targets under each drawing condition (the
+  training scene and the paper's three pairings), each with and without sync (the ablation);
 
 and ``results.json`` (every number behind the figures, with device and commit), whose table
 ``results.md`` goes into the README. Figures 8 and 9 run the composed rollout with physics
@@ -49,8 +49,7 @@ UNSEEN = {
     "UNIPEN capitals": "eval/unipen_uppercase.npz",
     "Omniglot": "eval/omniglot_stroke3.npz",
 }
-FIG9_CONDITIONS = ("marker_whiteboard", "ballpoint_a4", "crayon_paper")
-FIG9_NO_SYNC = "ballpoint_a4"  # the condition of the no-sync row
+FIG9_CONDITIONS = ("sim", "marker_whiteboard", "ballpoint_a4", "crayon_paper")
 FIG9_TARGETS = "eval/unipen_digits.npz"
 
 
@@ -141,8 +140,9 @@ def run_eval(ckpt: Path, targets: str, out: Path, args, *extra: str) -> dict:
 
 
 def summary(metrics: dict) -> dict:
-    keys = ("n_targets", "rel_l2_imaginary", "rel_l2_real", "pos_error_mm", "angle_error_deg",
-            "euler_error_deg", "stopped", "sketches_per_s", "device")
+    keys = ("n_targets", "rel_l2_imaginary", "rel_l2_real", "rel_l2_gap", "pos_error_mm",
+            "angle_error_deg", "euler_error_deg", "drift_mm", "strokes_executed", "stopped",
+            "sketches_per_s", "device")
     return {k: metrics[k] for k in keys if k in metrics}
 
 
@@ -163,9 +163,10 @@ def fig8(ckpt: Path, out: Path, args) -> dict:
 
 def fig9(ckpt: Path, out: Path, args) -> dict:
     spec = str(SHARED / FIG9_TARGETS)
-    runs = [(c, c, ("--condition", c)) for c in FIG9_CONDITIONS]
-    runs.append((f"{FIG9_NO_SYNC} no sync", f"{FIG9_NO_SYNC}_nosync",
-                 ("--condition", FIG9_NO_SYNC, "--no-sync")))
+    runs = []
+    for c in FIG9_CONDITIONS:
+        runs += [(c, c, ("--condition", c)),
+                 (f"{c} no sync", f"{c}_nosync", ("--condition", c, "--no-sync"))]
     results, images, labels = {}, [], []
     for name, folder, extra in runs:
         metrics = run_eval(ckpt, spec, out / "eval" / folder, args, *extra)

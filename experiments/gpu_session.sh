@@ -3,8 +3,9 @@
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
 #   experiments/gpu_session.sh train SECONDS JOB...  # JOBs side by side: paper, ego, stroker
-#   experiments/gpu_session.sh eval RUN...   # deployments (sync, no sync, UNIPEN), exports
-#   experiments/gpu_session.sh figures RUN...  # experiments/figures.py (RUN: device, ego_pair)
+#   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
+#   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
+# CKPT: pretrained (the shipped pair) or a run under runs/ (device, ego_pair).
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
 # paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
@@ -45,29 +46,40 @@ train)
 eval | figures)
   shift
   for parts in runs/*/*.tar.gz.aa; do  # a new machine: unpack the carried runs
+    [ -f "$parts" ] || continue
     run=${parts%/*} name=${parts##*/}
     [ -d "$run/${name%%.*}" ] || cat "${parts%aa}"?? | tar -xz -C "$run"
   done
   mkdir -p runs/ego_pair "$out/$phase"
   ln -sfn ../ego/commander runs/ego_pair/commander  # the ego Commander with the one Stroker
   ln -sfn ../s5m/stroker runs/ego_pair/stroker
-  for run in "$@"; do
+  for ckpt in "$@"; do
+    [ "$ckpt" = pretrained ] || ckpt=runs/$ckpt
+    work=runs/${ckpt##*/}  # outputs; for the shipped pair runs/pretrained
     if [ "$phase" = eval ]; then
+      # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
+      # (the condition and sync are its arguments; the compilation cache is shared).
       for sync in "" --no-sync; do
-        timeout 150 python3 -m ddhrl.eval --ckpt "runs/$run" --targets "$qd:test" --limit 1024 \
-          --batch 1024 $sync --out "runs/$run/eval/sim${sync:+_nosync}" 2>&1 | tail -n 3
+        timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 $sync \
+          --out "$work/eval/quickdraw_test${sync:+_nosync}" 2>&1 | tail -n 3
       done
-      timeout 120 python3 -m ddhrl.eval --ckpt "runs/$run" --targets shared/data/unipen_digits.npz \
-        --limit 1024 --batch 1024 --out "runs/$run/eval/unipen_digits" 2>&1 | tail -n 3
-      timeout 60 python3 -m ddhrl.policy export "runs/$run" "runs/$run/export" 2>&1 | tail -n 1
-      tar -czf "$out/eval/$run.tar.gz" --exclude='*/targets/*' -C "runs/$run" eval export
+      # Throughput: 1,024 targets in one batch.
+      timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets shared/data/unipen_digits.npz \
+        --limit 1024 --batch 1024 --out "$work/eval/unipen_digits_1024" 2>&1 | tail -n 3
+      if [ "$ckpt" != pretrained ]; then
+        timeout 60 python3 -m ddhrl.policy export "$ckpt" "$work/export" 2>&1 | tail -n 1
+      fi
+      tar -czf "$out/eval/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" eval \
+        $([ -d "$work/export" ] && echo export)
     else
       # experiments/figures.py reads the unseen sets from ../shared/data/eval, absent there.
       [ -d ../shared/data/eval ] || { mkdir -p ../shared/data/eval &&
-        cp shared/data/{unipen,omniglot,hershey}*.npz ../shared/data/eval/; }
-      timeout 200 python3 -m experiments.figures --ckpt "runs/$run" --out "runs/$run/figures" \
-        --limit 256 2>&1 | tail -n 5
-      tar -czf "$out/figures/$run.tar.gz" -C "runs/$run" figures
+        cp shared/data/{unipen,omniglot}*.npz ../shared/data/eval/; }
+      only=4,5,8,9
+      [ "$ckpt" = pretrained ] && only=8,9  # the shipped models have no training logs
+      timeout 400 python3 -m experiments.figures --ckpt "$ckpt" --out "$work/figures" \
+        --only "$only" --limit "${LIMIT:-512}" 2>&1 | tail -n 5
+      tar -czf "$out/figures/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" figures
     fi
   done
   ;;

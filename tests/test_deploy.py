@@ -22,13 +22,14 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from ddhrl import canvas, conditions, data, policy, robot, rollout, training
 from ddhrl import eval as eval_cli
 from ddhrl import train_commander as tc
 from ddhrl import train_stroker as ts
 from ddhrl.checkpoint import CheckpointError, from_jsonable, to_jsonable
-from ddhrl.envs.stroker import XML_PATH
+from ddhrl.envs.stroker import XML_PATH, StrokerEnv
 
 pytestmark = [
     pytest.mark.xdist_group("deploy"),
@@ -277,9 +278,9 @@ def test_sync_moves_the_commanders_pen_to_the_reached_tip(pair, targets):
 
 def test_without_sync_the_commander_draws_as_if_alone(pair, targets):
     commander, stroker = pair
-    config = rollout.RolloutConfig(sync=False, mode="kinematic", stop_on_unsafe=False)
+    config = rollout.RolloutConfig(mode="kinematic", stop_on_unsafe=False)
     deployment = rollout.make_rollout(commander, stroker, config)
-    out = deployment.sketch(commander, stroker, targets)
+    out = deployment.sketch(commander, stroker, targets, sync=False)
     sketcher = tc.make_sketcher(deployment.commander_env, commander.networks.actor)
     alone, rel = sketcher(commander.actor_params, jnp.asarray(targets))
     np.testing.assert_allclose(out.imaginary, alone, atol=1e-6)
@@ -308,15 +309,9 @@ def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets):
         "test", pen_stiffness=300.0, contact_friction=0.5, contact_timeconst=0.01,
         surface_height=0.003, line_width=2.0, ink=0.9,
     )
-    config = rollout.RolloutConfig(mode="physics", strokes=3, n_substeps=25, condition=condition,
-                                   stop_on_unsafe=False)
+    config = rollout.RolloutConfig(mode="physics", strokes=3, n_substeps=25, stop_on_unsafe=False)
     deployment = rollout.make_rollout(commander, pressing, config)
-    summary = conditions.physics_summary(deployment.stroker_env.mj_model)
-    assert summary == pytest.approx(
-        {"pen_stiffness": 300.0, "contact_friction": 0.5, "contact_timeconst": 0.01,
-         "surface_height": 0.003}
-    )
-    out = deployment.sketch(commander, pressing, targets[:1])
+    out = deployment.sketch(commander, pressing, targets[:1], condition)
     tips_z = np.asarray(out.tip_trace[..., 2])
     assert np.all(np.isfinite(tips_z))
     # Pressed down, the pen comes to rest on the raised surface (MuJoCo's soft contact lets
@@ -327,7 +322,7 @@ def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets):
     assert float(out.real.max()) > 0.5
 
 
-def test_conditions_presets_and_validation():
+def test_conditions_presets_and_validation(pair):
     assert set(conditions.CONDITIONS) == {"sim", "marker_whiteboard", "ballpoint_a4",
                                           "crayon_paper"}
     assert not conditions.get("sim").changes_physics
@@ -337,15 +332,37 @@ def test_conditions_presets_and_validation():
     assert conditions.physics_summary(model) == before
     for name in ("marker_whiteboard", "ballpoint_a4", "crayon_paper"):
         assert conditions.get(name).changes_physics
+    crayon = conditions.get("crayon_paper")
+    conditions.apply_to_model(model, crayon)
+    assert conditions.physics_summary(model) == pytest.approx({
+        "pen_stiffness": crayon.pen_stiffness, "contact_friction": crayon.contact_friction,
+        "contact_timeconst": crayon.contact_timeconst,
+        "surface_height": before["surface_height"] + crayon.surface_height,
+    })
     with pytest.raises(ValueError, match="unknown drawing condition"):
         conditions.get("chalk")
     with pytest.raises(ValueError, match="contact_timeconst"):
         conditions.DrawingCondition(contact_timeconst=0.001)
+    kinematic = rollout.make_rollout(*pair, rollout.RolloutConfig(mode="kinematic"))
     with pytest.raises(ValueError, match="physics mode"):
-        conditions.make_stroker_env(
-            dataclasses.replace(_stroker_config().env, mode="kinematic"),
-            conditions.get("crayon_paper"),
-        )
+        kinematic.setting(crayon)
+
+
+@pytest.mark.parametrize("name", ["marker_whiteboard", "crayon_paper"])
+def test_a_condition_as_arrays_is_the_condition_compiled_in(name):
+    # The rollout gives MJX a condition's scene fields as arrays; the model must be the one
+    # MJX builds from the MuJoCo model with the condition set (nothing derived left stale).
+    condition = conditions.get(name)
+    env = StrokerEnv(dataclasses.replace(_stroker_config().env, mode="physics"))
+    as_arrays = env.with_scene(conditions.scene_fields(env.mj_model, condition)).mjx_model
+    conditions.apply_to_model(env.mj_model, condition)
+    compiled_in = mjx.put_model(env.mj_model, impl=env.config.physics.impl)
+    leaves, tree = jax.tree.flatten(as_arrays)
+    expected, expected_tree = jax.tree.flatten(compiled_in)
+    assert tree == expected_tree
+    for got, want in zip(leaves, expected, strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert not np.array_equal(as_arrays.geom_friction, env.mjx_model.geom_friction)
 
 
 # ----------------------------------------------------------------------------- CLIs
@@ -422,12 +439,10 @@ def test_figures_from_a_run(runs, tmp_path, monkeypatch):
     assert np.isfinite(results["fig4"]["eval/rel_l2"])
     assert np.isfinite(results["fig4"]["eval/tip_error_mm"])
     assert set(figures.FIG9_CONDITIONS) <= set(conditions.CONDITIONS)
-    assert figures.FIG9_NO_SYNC in conditions.CONDITIONS
     # Figure 9's evaluations through ddhrl.eval: kinematic (so only the "sim" condition) and on
     # builtin targets here.
     monkeypatch.setattr(figures, "FIG9_TARGETS", "builtin:test")
     monkeypatch.setattr(figures, "FIG9_CONDITIONS", ("sim",))
-    monkeypatch.setattr(figures, "FIG9_NO_SYNC", "sim")
     monkeypatch.setattr(figures, "SHARED", Path("."))
     assert figures.main(["--ckpt", str(runs), "--out", str(out), "--only", "9", "--limit", "2",
                          "--kinematic"]) == 0

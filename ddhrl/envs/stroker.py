@@ -66,7 +66,9 @@ canvas is drawn.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -312,6 +314,17 @@ class StrokerEnv(Env):
             self._data0 = mjx.make_data(self.mj_model, impl=impl)
             self._tip_site = self.mj_model.site("pen_tip").id
             self._pen_qpos = self.mj_model.joint("pen_slide").qposadr[0]
+
+    def with_scene(self, fields: Mapping[str, jax.Array]) -> StrokerEnv:
+        """This env (physics mode) simulating its scene with the MJX model's ``fields``
+        replaced, e.g. a drawing condition's (``ddhrl.conditions.scene_fields``); the arrays may
+        be traced, so one compiled function serves many scenes."""
+        model = self.mjx_model
+        env = copy.copy(self)
+        env.mjx_model = model.replace(
+            **{k: jnp.asarray(v, getattr(model, k).dtype) for k, v in fields.items()}
+        )
+        return env
 
     @property
     def observation_size(self) -> int:
