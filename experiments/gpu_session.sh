@@ -59,13 +59,13 @@ eval | figures)
     if [ "$phase" = eval ]; then
       # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
       # (the condition and sync are its arguments; the compilation cache is shared).
-      for sync in "" --no-sync; do
-        timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 $sync \
-          --out "$work/eval/quickdraw_test${sync:+_nosync}" 2>&1 | tail -n 3
-      done
+      timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
+        --out "$work/eval/quickdraw_test" 2>&1 | tail -n 3
       # Throughput: 1,024 targets in one batch.
       timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets shared/data/unipen_digits.npz \
         --limit 1024 --batch 1024 --out "$work/eval/unipen_digits_1024" 2>&1 | tail -n 3
+      timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
+        --no-sync --out "$work/eval/quickdraw_test_nosync" 2>&1 | tail -n 3
       if [ "$ckpt" != pretrained ]; then
         timeout 60 python3 -m ddhrl.policy export "$ckpt" "$work/export" 2>&1 | tail -n 1
       fi
@@ -75,7 +75,7 @@ eval | figures)
       # experiments/figures.py reads the unseen sets from ../shared/data/eval, absent there.
       [ -d ../shared/data/eval ] || { mkdir -p ../shared/data/eval &&
         cp shared/data/{unipen,omniglot}*.npz ../shared/data/eval/; }
-      only=4,5,8,9
+      only=${ONLY:-4,5,8,9}
       [ "$ckpt" = pretrained ] && only=8,9  # the shipped models have no training logs
       timeout 400 python3 -m experiments.figures --ckpt "$ckpt" --out "$work/figures" \
         --only "$only" --limit "${LIMIT:-512}" 2>&1 | tail -n 5
