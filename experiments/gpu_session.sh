@@ -5,9 +5,9 @@
 #   experiments/gpu_session.sh train SECONDS JOB...  # JOBs side by side: paper, ego, stroker
 #   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
-# CKPT: pretrained (the shipped pair) or a run under runs/ (device, ego_pair).
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
+# CKPT: pretrained (the shipped pair) or a run under runs/ (device, ego_pair).
 # paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
 # with the L2 reward (runs/ego/commander); stroker: the paper Stroker (runs/s5m/stroker; the
 # earlier 512-arm one is runs/device/stroker).
