@@ -5,9 +5,10 @@ stroke:
 
 1. the Commander acts (deterministically) on its imaginary canvas, pen position and target;
 2. its action in paper units ``(down, dx, dy)`` is the Stroker's goal: the Stroker's
-   observation is ``[q, goal]`` with ``q`` the arm's joint state, carried over from the
-   previous stroke (the arm starts at ``robot.INITIAL_POSES[start_pose]``, by default the
-   pose above the canvas centre, where the Commander's pen starts);
+   observation is ``[q, goal]`` (``StrokerEnv.observe``, with its features if the Stroker was
+   trained with them) with ``q`` the arm's joint state, carried over from the previous stroke
+   (the arm starts at ``robot.INITIAL_POSES[start_pose]``, by default the pose above the
+   canvas centre, where the Commander's pen starts);
 3. the Stroker acts (deterministically) and the arm executes the joint deltas: MJX physics
    (``mode="physics"``, with the drawing condition's scene) or forward kinematics;
 4. the Stroker env records the pen tip over the stroke; the reached tip, by forward
@@ -220,8 +221,7 @@ def make_rollout(
         sketch = c_prev.pipeline_state
         c_loc, _ = c_actor.apply(c_params, c_prev.obs)
         goal = paper_action(deterministic_action(c_loc))
-        q_prev = env.joint_angles(s_prev.pipeline_state)
-        s_obs = jnp.concatenate([q_prev, goal])
+        s_obs = env.observe(s_prev.pipeline_state, goal)
         s_loc, _ = s_actor.apply(s_params, s_obs)
         s_state = env.step(s_prev.replace(obs=s_obs), deterministic_action(s_loc))
 
@@ -253,7 +253,7 @@ def make_rollout(
         }
         # After a protective stop, strokes leave everything as it was.
         still = {
-            "q": q_prev,
+            "q": env.joint_angles(s_prev.pipeline_state),
             "pen": c_prev.pipeline_state.pen,
             "reached": to_px(start_tip),
             "tip_trace": jnp.broadcast_to(start_tip, trace.shape),

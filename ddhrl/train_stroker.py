@@ -63,8 +63,11 @@ PRESETS: dict[str, StrokerTrainConfig] = {
     # ran ~16,000 strokes/s while sharing an H200 with a second run), 1 update per 16 strokes,
     # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
     # consecutive goals per arm, a sketch's worth: 12,800 goals, and the drift that 8 hid.
+    # The observation gets the kinematic features (``StrokerEnv.observe``): at the tiny preset's
+    # size they halve the training tip error (~11 mm against ~25 mm after 60k strokes).
     "paper": StrokerTrainConfig(
         eval_strokes=50,
+        env=StrokerConfig(mode="physics", kinematic_features=True),
         sac=_sac(
             num_timesteps=5_000_000, num_envs=4096, updates_per_step=256, batch_size=512,
             hidden=(256, 256), replay_size=1_000_000, min_replay_size=20_000,
@@ -76,7 +79,7 @@ PRESETS: dict[str, StrokerTrainConfig] = {
         eval_envs=8,
         eval_strokes=4,
         save_every=20_000,
-        env=StrokerConfig(mode="kinematic"),
+        env=StrokerConfig(mode="kinematic", kinematic_features=True),
         sac=_sac(
             num_timesteps=60_000, num_envs=64, updates_per_step=8, batch_size=128,
             hidden=(128, 128), replay_size=60_000, min_replay_size=2_000, log_every=2_560,

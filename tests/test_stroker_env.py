@@ -148,6 +148,31 @@ def test_reset_and_step_shapes(env, reset, step):
     assert jax.tree.structure(nxt) == jax.tree.structure(state)
 
 
+def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
+    env = StrokerEnv(dataclasses.replace(CONFIG, kinematic_features=True))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), 4))
+    assert state.obs.shape == (4, env.observation_size) == (4, 24)
+    q, goal, features = state.obs[:, :6], state.obs[:, 6:9], np.asarray(state.obs[:, 9:])
+    # The initial poses hover over the drawing area.
+    centre = np.array([*robot.DRAWING_CENTRE, robot.SURFACE_Z])
+    tip = centre + robot.DRAWING_HALF_SIZE * features[:, :3]
+    np.testing.assert_allclose(tip, jax.vmap(env.pen_tip)(state.pipeline_state), atol=1e-6)
+    assert np.all(np.abs(features[:, :2]) < 1)
+    target = tip + CONFIG.half_size_px * CONFIG.metres_per_px * features[:, 3:6]
+    expected = jax.vmap(lambda t, g: goal_position(t, g, CONFIG))(jnp.asarray(tip), goal)
+    np.testing.assert_allclose(target, expected, atol=1e-6)
+    flanges = jax.vmap(robot.flange_pose)(q)
+    np.testing.assert_allclose(features[:, 6:].reshape(4, 3, 3), flanges[:, :3, :3], atol=1e-6)
+    # The next observation is the reached state's, for the next goal; the paper's env agrees
+    # on the stroke itself.
+    nxt = jax.vmap(env.step)(state, jnp.full((4, 6), 0.3))
+    plain = step(state.replace(obs=state.obs[:, :9]), jnp.full((4, 6), 0.3))
+    np.testing.assert_allclose(nxt.obs[:, :9], plain.obs, atol=1e-6)
+    np.testing.assert_allclose(nxt.reward, plain.reward, atol=1e-5)
+    reached_tip = nxt.obs[:, 9:12] * robot.DRAWING_HALF_SIZE + centre
+    np.testing.assert_allclose(reached_tip, plain.info["tip_trace"][:, -1], atol=1e-6)
+
+
 def test_reset_samples_the_initial_poses(reset):
     state = reset(jax.random.split(jax.random.key(1), 64))
     q = np.asarray(state.obs[:, :6])

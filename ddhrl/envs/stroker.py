@@ -90,6 +90,7 @@ _INTEGRATORS = {
     "rk4": mujoco.mjtIntegrator.mjINT_RK4,
 }
 OBS_SIZE = 9
+FEATURES_SIZE = 15
 ACTION_SIZE = 6
 
 
@@ -176,6 +177,9 @@ class StrokerConfig:
     """A tip within this height of the surface (m) marks the paper (``tip_contact``)."""
     nonfinite_reward: float = -100.0
     """Reward of a stroke whose reached state is not finite (as bad as missing by 10 cm)."""
+    kinematic_features: bool = False
+    """Append ``FEATURES_SIZE`` features of the state to the observation (``observe``).
+    False: the paper's observation."""
     physics: PhysicsOptions = field(default_factory=PhysicsOptions)
     xml_path: str = str(XML_PATH)
 
@@ -328,7 +332,7 @@ class StrokerEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return OBS_SIZE
+        return OBS_SIZE + (FEATURES_SIZE if self.config.kinematic_features else 0)
 
     @property
     def action_size(self) -> int:
@@ -350,6 +354,32 @@ class StrokerEnv(Env):
         if self.config.mode == "physics":
             return pipeline_state.site_xpos[self._tip_site]
         return _kinematic_tip(pipeline_state)[0]
+
+    def observe(self, pipeline_state, goal: jax.Array) -> jax.Array:
+        """``[q, goal]``, and with ``config.kinematic_features`` (15 more): the pen tip relative
+        to the drawing area's centre (in half-sides of the area), the goal's target tip minus
+        the pen tip (in half-sides of the stroke square) and the flange's rotation matrix.
+
+        The features add nothing that the joint angles and the goal do not determine, but the
+        stroke's end depends on them, and an MLP fed raw angles must first learn the arm's
+        forward kinematics and the goal's geometry. Measured with one 256 x 256 MLP trained by
+        gradient through the kinematic stroke (no RL, batch 256, 50-stroke evaluation): from
+        ``[q, goal]`` alone, 4.6 mm mean tip error (p99 43 mm) after 24k updates; with the tip
+        and rotation, 4.1 mm (p99 15 mm) after 3k; with the target too, 0.6 mm (p99 2.1 mm)
+        after 5k.
+        """
+        q = self.joint_angles(pipeline_state)
+        obs = jnp.concatenate([q, goal])
+        if not self.config.kinematic_features:
+            return obs
+        cfg = self.config
+        tip = self.pen_tip(pipeline_state)
+        target = goal_position(tip, goal, cfg)
+        centre = jnp.array([*robot.DRAWING_CENTRE, robot.SURFACE_Z])
+        square = cfg.half_size_px * cfg.metres_per_px
+        rotation = robot.flange_pose(q)[:3, :3].reshape(-1)
+        features = [(tip - centre) / robot.DRAWING_HALF_SIZE, (target - tip) / square, rotation]
+        return jnp.concatenate([obs, *features])
 
     def init_pipeline(self, q: jax.Array):
         """The simulation state at rest in joint configuration ``q`` (joints only, kinematic)."""
@@ -403,8 +433,7 @@ class StrokerEnv(Env):
         }
         zero = jnp.zeros(())
         metrics = {k: zero for k in _METRIC_KEYS}
-        obs = jnp.concatenate([q, goal])
-        return State(pipeline_state, obs, zero, zero, metrics, info)
+        return State(pipeline_state, self.observe(pipeline_state, goal), zero, zero, metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg = self.config
@@ -438,7 +467,7 @@ class StrokerEnv(Env):
 
         rng, goal_key = jax.random.split(state.info["rng"])
         next_goal = jax.random.uniform(goal_key, (3,))
-        obs = jnp.where(finite, jnp.concatenate([q1, next_goal]), 0.0)
+        obs = jnp.where(finite, self.observe(pipeline_state, next_goal), 0.0)
 
         as_float = lambda x: x.astype(jnp.float32)  # noqa: E731
         scores = {
