@@ -126,7 +126,8 @@ def test_load_pair_restores_the_trained_actors(runs, pair):
     obs = jnp.zeros((2, *commander.networks.obs_shape))
     loc, scale = commander.networks.actor.apply(commander.actor_params, obs)
     assert loc.shape == (2, 3) and bool(jnp.all(scale > 0))
-    loc, _ = stroker.networks.actor.apply(stroker.actor_params, jnp.zeros((2, 9)))
+    assert stroker.networks.obs_shape == (24,)  # the tiny preset's kinematic features
+    loc, _ = stroker.networks.actor.apply(stroker.actor_params, jnp.zeros((2, 24)))
     assert loc.shape == (2, 6)
     # Trained, not freshly initialised: biases start at zero and gradient steps move them.
     for actor in (commander, stroker):
