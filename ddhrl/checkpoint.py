@@ -177,6 +177,8 @@ class Checkpointer:
             raise ValueError(f"save_every and keep must be >= 1, got {save_every}, {keep}")
         self.directory = Path(directory).resolve()
         self.config = to_jsonable(config)
+        is_dataclass = dataclasses.is_dataclass(config) and not isinstance(config, type)
+        self._config_type = type(config) if is_dataclass else None
         self.save_every = save_every
         self.mutable = tuple(mutable)
         self.items = tuple(items)
@@ -209,6 +211,14 @@ class Checkpointer:
             saved = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as error:
             raise CheckpointError(f"cannot read {path}: {_first_line(error)}") from error
+        if self._config_type is not None:
+            # A run saved before a field existed ran with the field's default.
+            try:
+                saved = to_jsonable(from_jsonable(self._config_type, saved))
+            except (ValueError, TypeError) as error:
+                raise CheckpointError(
+                    f"checkpoint config in {path} does not fit this run: {_first_line(error)}"
+                ) from error
         diffs = config_differences(saved, self.config, self.mutable)
         if diffs:
             shown = "; ".join(diffs[:3]) + ("; ..." if len(diffs) > 3 else "")

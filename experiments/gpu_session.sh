@@ -2,15 +2,16 @@
 # The GPU runs behind the README's GPU numbers, one PHASE per `device` call (a call lasts at
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
-#   experiments/gpu_session.sh train SECONDS JOB...  # JOBs side by side: paper, ego, stroker
+#   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m
 #   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
 # CKPT: pretrained (the shipped pair) or a run under runs/ (device, ego_pair).
 # paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
-# with the L2 reward (runs/ego/commander); stroker: the paper Stroker (runs/s5m/stroker; the
-# earlier 512-arm one is runs/device/stroker).
+# with the L2 reward (runs/ego/commander); stroker: the paper Stroker, with the kinematic
+# observation features (runs/s6f/stroker); s5m: the shipped Stroker's run, joint angles only
+# (runs/s5m/stroker; the earlier 512-arm one is runs/device/stroker).
 # Expects the Quick, Draw! file and the eval sets under shared/data/ (copied from
 # ../shared/data, which does not travel) and writes everything worth keeping under $OUT
 # (at most 8 files come back: runs are packed into 15 MB tarball parts).
@@ -31,7 +32,11 @@ ego() {
     --set env.pen_start=ink --set keep=1
 }
 stroker() {
-  RUN=runs/s5m experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1
+  RUN=runs/s6f experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1
+}
+s5m() {
+  RUN=runs/s5m experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
+    --set env.kinematic_features=false
 }
 
 case $phase in

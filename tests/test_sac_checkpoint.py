@@ -105,6 +105,24 @@ def test_resume_refuses_other_hyperparameters(half_run):
         run(dataclasses.replace(FULL, batch_size=64), half_run, resume=True)
 
 
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    width: int = 4
+    added: bool = False
+
+
+def test_a_field_added_since_a_run_was_saved_takes_its_default(tmp_path):
+    (tmp_path / "config.json").write_text('{"width": 4}')  # saved before "added" existed
+    tree = {"state": {"w": jnp.zeros(2)}}
+    assert Checkpointer(tmp_path, Settings(), items=("state",)).save(1, tree)
+    (tmp_path / "config.json").write_text('{"width": 4}')
+    with pytest.raises(CheckpointError, match="differs from this run: added: False != True"):
+        Checkpointer(tmp_path, Settings(added=True), items=("state",)).save(2, tree)
+    (tmp_path / "config.json").write_text('{"width": 4, "gone": 1}')
+    with pytest.raises(CheckpointError, match=r"does not fit this run: .*unknown field\(s\) gone"):
+        Checkpointer(tmp_path, Settings(), items=("state",)).save(3, tree)
+
+
 def test_resume_without_checkpoint_is_an_error(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint to resume"):
         run(HALF, tmp_path, resume=True)
