@@ -363,10 +363,11 @@ class StrokerEnv(Env):
         The features add nothing that the joint angles and the goal do not determine, but the
         stroke's end depends on them, and an MLP fed raw angles must first learn the arm's
         forward kinematics and the goal's geometry. Measured with one 256 x 256 MLP trained by
-        gradient through the kinematic stroke (no RL, batch 256, 50-stroke evaluation): from
-        ``[q, goal]`` alone, 4.6 mm mean tip error (p99 43 mm) after 24k updates; with the tip
-        and rotation, 4.1 mm (p99 15 mm) after 3k; with the target too, 0.6 mm (p99 2.1 mm)
-        after 5k.
+        gradient through the kinematic stroke (no RL, batch 256, 50-stroke evaluation; the
+        first version of ``experiments/stroker_features.py``, with these features scaled a
+        little differently): from ``[q, goal]`` alone, 4.6 mm mean tip error (p99 43 mm) after
+        24k updates; with the tip and rotation, 4.1 mm (p99 15 mm) after 3k; with the target
+        too, 0.6 mm (p99 2.1 mm) after 5k.
         """
         q = self.joint_angles(pipeline_state)
         obs = jnp.concatenate([q, goal])
