@@ -19,57 +19,50 @@ import sys
 import time
 from pathlib import Path
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
 
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
+from ddhrl.sac.networks import MLP
+from ddhrl.sac.wrappers import AutoResetWrapper
 from experiments.common import git_commit
 
 BATCH, EVAL_ARMS, EVAL_STROKES = 256, 256, 50
 
 
-class Policy(nn.Module):
-    @nn.compact
-    def __call__(self, obs):
-        x = obs
-        for width in (256, 256):
-            x = nn.relu(nn.Dense(width)(x))
-        return jnp.tanh(nn.Dense(6)(x))
-
-
 def measure(features: bool, updates: int, seed: int) -> list[dict]:
     # Two substeps: the reward depends on the reached state only, not on the trace.
     env = StrokerEnv(StrokerConfig(mode="kinematic", n_substeps=2, kinematic_features=features))
-    reset, step = jax.vmap(env.reset), jax.vmap(env.step)
-    policy, optimiser = Policy(), optax.adam(3e-4)
+    # Training restarts blocks as the trainer does; the evaluation lets each arm run on.
+    training = AutoResetWrapper(env, env.config.goals_per_block)
+    reset, step = jax.vmap(training.reset), jax.vmap(training.step)
+    mlp, optimiser = MLP((256, 256, env.action_size)), optax.adam(3e-4)
+
+    def act(params, obs):
+        return jnp.tanh(mlp.apply(params, obs))
+
     key = jax.random.PRNGKey(seed)
-    params = policy.init(key, jnp.zeros((1, env.observation_size)))
+    params = mlp.init(key, jnp.zeros((1, env.observation_size)))
     opt_state = optimiser.init(params)
 
     def loss(params, state):
-        nxt = step(state, policy.apply(params, state.obs))
+        nxt = step(state, act(params, state.obs))
         return -jnp.mean(nxt.reward), nxt
 
     @jax.jit
-    def update(params, opt_state, state, key):
-        (value, nxt), grads = jax.value_and_grad(loss, has_aux=True)(params, state)
+    def update(params, opt_state, state):
+        (_, nxt), grads = jax.value_and_grad(loss, has_aux=True)(params, state)
         changes, opt_state = optimiser.update(grads, opt_state)
-        fresh = reset(jax.random.split(key, BATCH))
-        done = nxt.done > 0
-        nxt = jax.tree.map(
-            lambda f, n: jnp.where(done.reshape(-1, *(1,) * (n.ndim - 1)), f, n), fresh, nxt
-        )
-        return optax.apply_updates(params, changes), opt_state, nxt, value
+        return optax.apply_updates(params, changes), opt_state, nxt
 
     @jax.jit
     def evaluate(params):
         def stroke(state, _):
-            nxt = step(state, policy.apply(params, state.obs))
+            nxt = jax.vmap(env.step)(state, act(params, state.obs))
             return nxt, nxt.metrics
 
-        start = reset(jax.random.split(jax.random.PRNGKey(seed + 1), EVAL_ARMS))
+        start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed + 1), EVAL_ARMS))
         return jax.lax.scan(stroke, start, None, length=EVAL_STROKES)[1]
 
     state, rows, t0 = reset(jax.random.split(key, BATCH)), [], time.time()
@@ -86,8 +79,7 @@ def measure(features: bool, updates: int, seed: int) -> list[dict]:
             }
             rows.append(row)
             print(json.dumps(row), flush=True)
-        key, sub = jax.random.split(key)
-        params, opt_state, state, _ = update(params, opt_state, state, sub)
+        params, opt_state, state = update(params, opt_state, state)
     return rows
 
 
