@@ -156,12 +156,16 @@ def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     # The initial poses hover over the drawing area.
     centre = np.array([*robot.DRAWING_CENTRE, robot.SURFACE_Z])
     tip = centre + robot.DRAWING_HALF_SIZE * features[:, :3]
-    np.testing.assert_allclose(tip, jax.vmap(env.pen_tip)(state.pipeline_state), atol=1e-6)
+    pen = jax.vmap(env.pen_tip)(state.pipeline_state)
+    flanges = jax.vmap(robot.flange_pose)(q)
+    free = jax.vmap(robot.nominal_tip)(flanges)
+    # The tip as the reward scores it: the pen's xy, the free tip's height.
+    np.testing.assert_allclose(tip[:, :2], pen[:, :2], atol=1e-6)
+    np.testing.assert_allclose(tip[:, 2], free[:, 2], atol=1e-6)
     assert np.all(np.abs(features[:, :2]) < 1)
     target = tip + CONFIG.half_size_px * CONFIG.metres_per_px * features[:, 3:6]
-    expected = jax.vmap(lambda t, g: goal_position(t, g, CONFIG))(jnp.asarray(tip), goal)
+    expected = jax.vmap(lambda t, g: goal_position(t, g, CONFIG))(pen, goal)
     np.testing.assert_allclose(target, expected, atol=1e-6)
-    flanges = jax.vmap(robot.flange_pose)(q)
     np.testing.assert_allclose(features[:, 6:].reshape(4, 3, 3), flanges[:, :3, :3], atol=1e-6)
     # The next observation is the reached state's, for the next goal; the paper's env agrees
     # on the stroke itself.
@@ -170,7 +174,14 @@ def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     np.testing.assert_allclose(nxt.obs[:, :9], plain.obs, atol=1e-6)
     np.testing.assert_allclose(nxt.reward, plain.reward, atol=1e-5)
     reached_tip = nxt.obs[:, 9:12] * robot.DRAWING_HALF_SIZE + centre
-    np.testing.assert_allclose(reached_tip, plain.info["tip_trace"][:, -1], atol=1e-6)
+    np.testing.assert_allclose(reached_tip[:, :2], plain.info["tip_trace"][:, -1, :2], atol=1e-6)
+    # A pen pushed into the paper shows how deep: the pressed tip rests on the surface, the
+    # observed height is the free tip's, ~5 mm below it here.
+    q_pressed = jnp.asarray(robot.INITIAL_POSES[0]).at[1].add(0.05)
+    pressed = env.init_pipeline(q_pressed)
+    height = env.observe(pressed, goal[0])[11] * robot.DRAWING_HALF_SIZE
+    assert abs(float(env.pen_tip(pressed)[2]) - robot.SURFACE_Z) < 1e-6
+    assert -0.007 < float(height) < -0.004
 
 
 def test_reset_samples_the_initial_poses(reset):

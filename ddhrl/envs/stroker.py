@@ -362,12 +362,9 @@ class StrokerEnv(Env):
 
         The features add nothing that the joint angles and the goal do not determine, but the
         stroke's end depends on them, and an MLP fed raw angles must first learn the arm's
-        forward kinematics and the goal's geometry. Measured with one 256 x 256 MLP trained by
-        gradient through the kinematic stroke (no RL, batch 256, 50-stroke evaluation; the
-        first version of ``experiments/stroker_features.py``, with these features scaled a
-        little differently): from ``[q, goal]`` alone, 4.6 mm mean tip error (p99 43 mm) after
-        24k updates; with the tip and rotation, 4.1 mm (p99 15 mm) after 3k; with the target
-        too, 0.6 mm (p99 2.1 mm) after 5k.
+        forward kinematics and the goal's geometry. ``experiments/stroker_features.py`` trains
+        the actor's MLP by gradient through the kinematic stroke (no RL) with and without them;
+        its numbers are in ``experiments/results/stroker_features.json`` and the README.
         """
         q = self.joint_angles(pipeline_state)
         obs = jnp.concatenate([q, goal])
@@ -375,12 +372,17 @@ class StrokerEnv(Env):
             return obs
         cfg = self.config
         tip = self.pen_tip(pipeline_state)
+        flange = robot.flange_pose(q)
+        # The tip as the reward scores it: its xy, and the free tip's height. The pressed tip's
+        # height is the surface's however deep the pen is pushed, so a pressed pen would look
+        # like a touching one and the policy could not learn how far not to push it.
+        scored = jnp.concatenate([tip[:2], robot.nominal_tip(flange)[2:]])
         target = goal_position(tip, goal, cfg)
         centre = jnp.array([*robot.DRAWING_CENTRE, robot.SURFACE_Z])
         square = cfg.half_size_px * cfg.metres_per_px
-        rotation = robot.flange_pose(q)[:3, :3].reshape(-1)
-        features = [(tip - centre) / robot.DRAWING_HALF_SIZE, (target - tip) / square, rotation]
-        return jnp.concatenate([obs, *features])
+        rotation = flange[:3, :3].reshape(-1)
+        position = (scored - centre) / robot.DRAWING_HALF_SIZE
+        return jnp.concatenate([obs, position, (target - scored) / square, rotation])
 
     def init_pipeline(self, q: jax.Array):
         """The simulation state at rest in joint configuration ``q`` (joints only, kinematic)."""
