@@ -64,7 +64,7 @@ PRESETS: dict[str, StrokerTrainConfig] = {
     # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
     # consecutive goals per arm, a sketch's worth: 12,800 goals, and the drift that 8 hid.
     # The observation gets the kinematic features (``StrokerEnv.observe``): at the tiny preset's
-    # size they cut the physics evaluation's tip error from 12.0 to 3.8 mm (seed 0).
+    # size they cut the physics evaluation's tip error from 12.0 to 2.7 mm (seed 0).
     "paper": StrokerTrainConfig(
         eval_strokes=50,
         env=StrokerConfig(mode="physics", kinematic_features=True),
@@ -86,7 +86,7 @@ PRESETS: dict[str, StrokerTrainConfig] = {
             eval_every=60_000, num_eval_envs=16, fused_passes=False,
             # Faster learning rates and a small initial temperature: the defaults (3e-4, 1)
             # left the tip error at ~28 mm after 20k steps; these reach ~12 mm after 60k
-            # (~4 mm with the kinematic features).
+            # (~3 mm with the kinematic features).
             actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, init_alpha=0.1,
         ),
     ),
