@@ -4,11 +4,12 @@
 
 No RL: the actor's MLP (256 x 256, tanh output) is trained by gradient ascent on Eq. 2's
 reward straight through the kinematic stroke (forward kinematics is differentiable), from
-states that carry over as in training (unsafe strokes restart from an initial pose). What it
-reaches bounds what SAC can learn from the same observation, without exploration noise or
-critic error. Every 1,000 updates: 256 arms x 50 consecutive random goals, mean and p99 tip
-error, angle and Euler error (``StrokerEnv`` metrics), for ``kinematic_features`` off (the
-paper's ``[q, goal]``) and on.
+states that carry over as in training (unsafe strokes restart from an initial pose). Its tip
+error is what the network learns from the observation without exploration noise or critic
+error; Eq. 2 gives no gradient for safety and little for the pen's tilt, so those two it
+leaves worse than SAC does. Every 1,000 updates: 256 arms x 50 consecutive random goals,
+mean and p99 tip error, angle and Euler error (``StrokerEnv`` metrics), for
+``kinematic_features`` off (the paper's ``[q, goal]``) and on.
 """
 
 from __future__ import annotations
