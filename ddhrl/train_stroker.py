@@ -93,9 +93,15 @@ PRESETS: dict[str, StrokerTrainConfig] = {
 }
 
 
-def make_stroke_evaluator(env: StrokerEnv, actor, num_envs: int, strokes: int):
-    """``evaluate(actor_params, key) -> metrics``: ``num_envs`` arms from random initial poses
-    draw ``strokes`` random goals each with the deterministic policy; jitted.
+def deterministic_policy(actor):
+    """``policy(actor_params, obs) -> action`` of a trained actor: the evaluation's policy."""
+    return lambda params, obs: deterministic_action(actor.apply(params, obs)[0])
+
+
+def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
+    """``evaluate(params, key) -> metrics``: ``num_envs`` arms from random initial poses draw
+    ``strokes`` random goals each with ``policy(params, obs) -> action`` (e.g.
+    ``deterministic_policy(actor)``); jitted.
 
     Returns per-stroke means of ``ERROR_KEYS`` over safe strokes, the p99 tip error, and the
     unsafe fraction (an unsafe stroke restarts its arm from an initial pose).
@@ -107,8 +113,7 @@ def make_stroke_evaluator(env: StrokerEnv, actor, num_envs: int, strokes: int):
         states = jax.vmap(wrapped.reset)(jax.random.split(key, num_envs))
 
         def stroke(states, _):
-            loc, _ = actor.apply(params, states.obs)
-            nxt = jax.vmap(wrapped.step)(states, deterministic_action(loc))
+            nxt = jax.vmap(wrapped.step)(states, policy(params, states.obs))
             return nxt, nxt.metrics
 
         _, m = jax.lax.scan(stroke, states, length=strokes)
@@ -134,7 +139,8 @@ def make_on_eval(config: StrokerTrainConfig):
 
     def for_sac(sac):
         evaluate = make_stroke_evaluator(
-            physics_env, sac.networks.actor, config.eval_envs, config.eval_strokes
+            physics_env, deterministic_policy(sac.networks.actor), config.eval_envs,
+            config.eval_strokes,
         )
         key = jax.random.PRNGKey(config.seed + 1)  # the same goals at every evaluation
 

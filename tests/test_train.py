@@ -94,7 +94,8 @@ def test_tiny_stroker_improves_tip_error(tmp_path):
     result = train_stroker.run(config, training.RunOptions(out=tmp_path, progress=False))
     physics = StrokerEnv(dataclasses.replace(config.env, mode="physics"))
     evaluate = train_stroker.make_stroke_evaluator(
-        physics, result.sac.networks.actor, config.eval_envs, config.eval_strokes
+        physics, train_stroker.deterministic_policy(result.sac.networks.actor),
+        config.eval_envs, config.eval_strokes,
     )
     key = jax.random.PRNGKey(config.seed + 1)
     untrained = result.sac.init(jax.random.PRNGKey(config.seed)).learner.actor_params
