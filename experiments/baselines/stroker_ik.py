@@ -1,0 +1,103 @@
+"""An analytic Stroker to read the learned one against: damped Gauss-Newton inverse kinematics.
+
+    python -m experiments.baselines.stroker_ik [--kinematic 256x50] [--physics 16x8] [--out F]
+
+Each stroke solves, by forward kinematics from the joint angles, for the joint change that puts
+what Eq. 2 scores (the pressed tip's xy, the free tip's height, the pen's Euler angles) on the
+goal's, in Eq. 2's units (centimetres, the height weighted by ``sqrt(z_weight)``, radians):
+``iterations`` damped Gauss-Newton steps, the change clipped to the action box after each. It
+is evaluated exactly as the trained Stroker is (``train_stroker.make_stroke_evaluator``: arms
+from random initial poses, consecutive random goals, the same metrics), in forward kinematics
+and in MJX physics. What it reaches is what the arm, its servos and the action box allow, so the
+learned Stroker's remaining error is the learner's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from ddhrl import robot
+from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, goal_position
+from ddhrl.train_stroker import make_stroke_evaluator, summarise_strokes
+from experiments.common import machine_info, print_table, write_json
+
+
+def scored(q: jax.Array, config: StrokerConfig) -> jax.Array:
+    """What Eq. 2 scores at joint angles ``q``, in its units (5,): pressed tip xy and free tip
+    height (cm, the height times ``sqrt(z_weight)``), pen Euler angles (rad)."""
+    flange = robot.flange_pose(q)
+    axis = robot.pen_axis(flange)
+    free = robot.nominal_tip(flange)
+    pressed, _ = robot.pressed_tip(free, axis)
+    return jnp.concatenate([_in_units(pressed[:2], free[2:], config), robot.pen_angles(axis)])
+
+
+def _in_units(xy: jax.Array, z: jax.Array, config: StrokerConfig) -> jax.Array:
+    return jnp.concatenate([xy, jnp.sqrt(config.z_weight) * z]) / config.distance_unit_m
+
+
+def ik_action(q: jax.Array, goal: jax.Array, config: StrokerConfig, iterations: int = 4,
+              damping: float = 1e-4) -> jax.Array:
+    """The action (6,) in [-1, 1] for the Commander's ``goal`` from joint angles ``q``."""
+    # The stroke starts where the pressed tip is: its xy, and (as the env) its height.
+    flange = robot.flange_pose(q)
+    tip, _ = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
+    target = goal_position(tip, goal, config)
+    want = jnp.concatenate([_in_units(target[:2], target[2:], config),
+                            jnp.asarray(config.preferred_pen_angles)])
+    box, dq = config.max_joint_delta, jnp.zeros_like(q)
+    for _ in range(iterations):
+        jac = jax.jacfwd(scored)(q + dq, config)
+        error = want - scored(q + dq, config)
+        step = jac.T @ jnp.linalg.solve(jac @ jac.T + damping * jnp.eye(len(want)), error)
+        dq = jnp.clip(dq + step, -box, box)
+    return dq / box
+
+
+def ik_policy(config: StrokerConfig, iterations: int = 4, damping: float = 1e-4):
+    """``policy(params, obs) -> actions`` for ``make_stroke_evaluator`` (``params`` unused)."""
+
+    def policy(_, obs):
+        return jax.vmap(lambda o: ik_action(o[:6], o[6:9], config, iterations, damping))(obs)
+
+    return policy
+
+
+def evaluate(mode: str, arms: int, strokes: int, seed: int = 0, iterations: int = 4) -> dict:
+    env = StrokerEnv(StrokerConfig(mode=mode))
+    run = make_stroke_evaluator(env, ik_policy(env.config, iterations), arms, strokes)
+    t0 = time.time()
+    row = summarise_strokes(jax.device_get(run(None, jax.random.PRNGKey(seed + 1))))
+    return {"mode": mode, "arms": arms, "strokes_per_arm": strokes, "iterations": iterations,
+            **{k.removeprefix("eval/"): v for k, v in row.items()}, "wall_s": time.time() - t0}
+
+
+def _size(text: str) -> tuple[int, int]:
+    arms, strokes = text.split("x")
+    return int(arms), int(strokes)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.baselines.stroker_ik")
+    ap.add_argument("--kinematic", type=_size, default=(256, 50), help="ARMSxSTROKES")
+    ap.add_argument("--physics", type=_size, default=(16, 8), help="ARMSxSTROKES (MJX)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("experiments/results/stroker_ik.json"))
+    args = ap.parse_args(argv)
+    rows = [evaluate("kinematic", *args.kinematic, args.seed),
+            evaluate("physics", *args.physics, args.seed)]
+    print_table(rows, ["mode", "arms", "strokes_per_arm", "tip_error_mm", "tip_error_mm_p99",
+                       "angle_error_deg", "euler_error_deg", "unsafe", "wall_s"])
+    write_json(args.out, {"meta": machine_info(), "rows": rows})
+    print(f"stroker_ik: wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
