@@ -1,4 +1,5 @@
-"""Non-learned Commander baselines for the side-by-side table: random policy and greedy search.
+"""Non-learned Commander baselines for the side-by-side table: random policy and greedy search
+(``stroker_ik`` is the Stroker's: analytic inverse kinematics).
 
 Each baseline is a pure ``sketch(env, target, key, ...) -> State`` that plays one full episode
 of ``env`` (a ``CommanderEnv``) on one target and returns the final state, whose
