@@ -11,15 +11,22 @@ stroke:
    canvas centre, where the Commander's pen starts);
 3. the Stroker acts (deterministically) and the arm executes the joint deltas: MJX physics
    (``mode="physics"``, with the drawing condition's scene) or forward kinematics;
-4. the Stroker env records the pen tip over the stroke; the reached tip, by forward
-   kinematics of the reached state (the MuJoCo site), maps to canvas pixels
-   (``robot.world_to_canvas``);
-5. **sync** (the paper's synchronisation): the Commander's pen moves to the reached tip
-   (clipped to the canvas) and its imaginary canvas gets the stroke from its previous pen to
-   there, so it plans the next stroke from where the pen really is; the Stroker's goal is
+4. the Stroker env records the pen tip over the stroke (the MuJoCo site: the real pen) and the
+   arm's joint angles after every substep (what the encoders report);
+5. **sync** (the paper's synchronisation, "tracking the pentip position [...] using forward
+   kinematics"): the robot estimates its tip over the stroke from the joint trace alone
+   (``stroker.kinematic_tip``: the quasi-static spring pen on the nominal surface, no camera,
+   no knowledge of the drawing condition), and the Commander's imaginary canvas gets the ink of
+   that estimated trace wherever it touches the surface, and its pen moves to the estimated
+   end (clipped to the canvas). So it plans the next stroke on what is on the paper as far as
+   the robot can tell: including a pen-down stroke that starts lifted, whose pen lands only
+   part of the way along, and a pen-up stroke that leaves the paper only part of the way along
+   (joint-space interpolation lowers and lifts the pen on a slant), where a canvas updated
+   with the end point alone would draw the whole segment or nothing. The Stroker's goal is
    relative to its real tip, so the two agree from stroke to stroke. **no sync** (the
-   ablation): the Commander's pen moves to its commanded end point as in training; the
-   Stroker still aims from its real tip, so its errors accumulate unseen.
+   ablation): the Commander draws its commanded segment and its pen moves to the commanded
+   end point, as in training; the Stroker still aims from its real tip, so its errors
+   accumulate unseen.
 
 The real canvas is what the pen leaves on the paper: the recorded tip trace (the stroke's start
 and every substep's tip) is a polyline, and each of its pieces whose two ends touch the real
@@ -45,7 +52,7 @@ import numpy as np
 
 from ddhrl import canvas, conditions, robot
 from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, relative_l2
-from ddhrl.envs.stroker import MODES, StrokerEnv
+from ddhrl.envs.stroker import MODES, StrokerEnv, kinematic_tip
 from ddhrl.policy import Policy, check_pair
 from ddhrl.sac.networks import deterministic_action
 
@@ -228,10 +235,19 @@ def make_rollout(
         start_tip, trace = s_state.info["stroke_start"], s_state.info["tip_trace"]
         reached = to_px(trace[-1])
         commanded, down = canvas.stroke_end(sketch.pen, goal, c_cfg.half_size, shape)
-        end = jnp.where(setting.sync, jnp.clip(reached, 0.0, size), commanded)
+        joints = jnp.concatenate([env.joint_angles(s_prev.pipeline_state)[None],
+                                  s_state.info["joint_trace"]])
+        estimated_tips = jax.vmap(kinematic_tip)(joints)[0]
+        estimate = to_px(estimated_tips)
+        estimated_touch = trace_contact(estimated_tips, robot.SURFACE_Z, s_cfg.contact_tolerance)
+        estimated = draw_trace(sketch.canvas, estimate, estimated_touch, c_cfg.pen_width)
         sketch = sketch.replace(
-            canvas=canvas.draw_segment(sketch.canvas, sketch.pen, end, down, c_cfg.pen_width),
-            pen=end,
+            canvas=jnp.where(
+                setting.sync,
+                estimated,
+                canvas.draw_segment(sketch.canvas, sketch.pen, commanded, down, c_cfg.pen_width),
+            ),
+            pen=jnp.where(setting.sync, jnp.clip(estimate[-1], 0.0, size), commanded),
             step=sketch.step + 1,
         )
         c_state = c_prev.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
@@ -240,10 +256,10 @@ def make_rollout(
         touching = trace_contact(tips, setting.surface_z, s_cfg.contact_tolerance)
         real = draw_trace(real_prev, to_px(tips), touching, setting.line_width, setting.ink)
         errors = {k: s_state.metrics[k] for k in ERROR_KEYS}
-        errors["drift_mm"] = 1000.0 * s_cfg.metres_per_px * jnp.linalg.norm(end - reached)
+        errors["drift_mm"] = 1000.0 * s_cfg.metres_per_px * jnp.linalg.norm(sketch.pen - reached)
         out = {
             "q": env.joint_angles(s_state.pipeline_state),
-            "pen": end,
+            "pen": sketch.pen,
             "commanded": commanded,
             "reached": reached,
             "pen_down": down,

@@ -88,13 +88,20 @@ def targets():
     return data.load("builtin:test", limit=2).images
 
 
-def _driving(stroker: policy.Policy, joint: int, action: float) -> policy.Policy:
-    """The Stroker with its actor replaced by a constant: ``action`` on one joint, 0 else."""
-    params = jax.tree.map(lambda x: x, stroker.actor_params)
+def _constant(agent: policy.Policy, action) -> policy.Policy:
+    """The policy with its actor replaced by a constant: the deterministic ``action`` in
+    [-1, 1] (the first outputs of the last layer are the mean before tanh)."""
+    params = jax.tree.map(lambda x: x, agent.actor_params)
     last = params["params"]["MLP_0"]["dense_2"]
-    bias = jnp.zeros_like(last["bias"]).at[joint].set(jnp.arctanh(action))
+    action = jnp.asarray(action, jnp.float32)
+    bias = jnp.zeros_like(last["bias"]).at[: len(action)].set(jnp.arctanh(action))
     params["params"]["MLP_0"]["dense_2"] = {"kernel": jnp.zeros_like(last["kernel"]), "bias": bias}
-    return stroker._replace(actor_params=params)
+    return agent._replace(actor_params=params)
+
+
+def _driving(stroker: policy.Policy, joint: int, action: float) -> policy.Policy:
+    """The Stroker acting ``action`` on one joint and 0 on the others, whatever it sees."""
+    return _constant(stroker, jnp.zeros(6).at[joint].set(action))
 
 
 # ----------------------------------------------------------------------------- configs
@@ -268,13 +275,30 @@ def test_sync_moves_the_commanders_pen_to_the_reached_tip(pair, targets):
     np.testing.assert_allclose(
         out.reached, robot.world_to_canvas(out.tip_trace[:, :, -1, :2], 42, 0.005), atol=1e-4
     )
-    # The imaginary canvas is the Commander's strokes from pen to pen.
-    for i in range(n):
-        redrawn = canvas.render_segments(out.pen[i, :-1], out.pen[i, 1:], out.pen_down[i],
-                                         (42, 42), commander.config.env.pen_width)
-        np.testing.assert_allclose(out.imaginary[i], redrawn, atol=1e-5)
+    # The imaginary canvas is the ink of the tip the robot tracks by forward kinematics of its
+    # joints; in kinematic mode that is the real pen, so the two canvases are one.
+    np.testing.assert_allclose(out.imaginary, out.real, atol=1e-5)
     assert set(out.errors) == {*rollout.ERROR_KEYS, "drift_mm"}
     assert bool(jnp.all(out.executed == 1.0))
+
+
+def test_sync_inks_a_landing_stroke_only_where_the_pen_is_down(pair, targets):
+    """The Commander always draws (pen down, 3 px right); the arm lowers its lifted pen, which
+    lands part of the way along the first stroke: the synced canvas is the real one, without
+    the start of that stroke, which a canvas of segments would ink."""
+    commander, stroker = pair
+    drawing = _constant(commander, [0.9, 0.6, 0.0])
+    pressing = _driving(stroker, joint=1, action=0.35)
+    config = rollout.RolloutConfig(mode="kinematic", stop_on_unsafe=False)
+    deployment = rollout.make_rollout(drawing, pressing, config)
+    out = deployment.sketch(drawing, pressing, targets[:1])
+    assert bool(jnp.all(out.pen_down == 1.0))
+    np.testing.assert_allclose(out.imaginary, out.real, atol=1e-5)
+    segments = canvas.render_segments(out.pen[0, :-1], out.pen[0, 1:], out.pen_down[0],
+                                      (42, 42), commander.config.env.pen_width)
+    landed = float(jnp.sum(out.imaginary))
+    assert 1.0 < landed < float(jnp.sum(segments)) - 1.0
+    assert float(out.tip_contact[0, 0, 0]) == 0.0 and float(out.tip_contact[0, 0, -1]) == 1.0
 
 
 def test_without_sync_the_commander_draws_as_if_alone(pair, targets):

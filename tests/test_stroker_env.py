@@ -16,6 +16,7 @@ from ddhrl.envs.stroker import (
     StrokerEnv,
     combine_reward,
     goal_position,
+    kinematic_tip,
     mode_disagreement,
     reward_terms,
     stroke_both_modes,
@@ -144,6 +145,8 @@ def test_reset_and_step_shapes(env, reset, step):
     assert nxt.reward.shape == nxt.done.shape == (3,)
     assert nxt.info["tip_trace"].shape == (3, N_SUBSTEPS, 3)
     assert nxt.info["tip_contact"].shape == (3, N_SUBSTEPS)
+    assert nxt.info["joint_trace"].shape == (3, N_SUBSTEPS, 6)
+    np.testing.assert_allclose(nxt.info["joint_trace"][:, -1], env.joint_angles(nxt.pipeline_state))
     assert set(nxt.metrics) == set(state.metrics)
     assert jax.tree.structure(nxt) == jax.tree.structure(state)
 
@@ -295,3 +298,9 @@ def test_physics_stroke_presses_the_pen_and_agrees_with_kinematics():
     np.testing.assert_array_equal(diffs["safe"], [1, 1])
     assert np.all(diffs["tip"] < 5e-4), diffs["tip"]
     assert np.all(diffs["joint"] < 1e-3), diffs["joint"]
+    # The encoders' trace ends at the reached joints, and the tip the robot estimates from it
+    # (deployment's sync) is the MuJoCo site's, pressed pen included.
+    trace = phys.info["joint_trace"]
+    np.testing.assert_allclose(trace[:, -1], phys.pipeline_state.qpos[:, :6], atol=1e-6)
+    estimated = jax.vmap(kinematic_tip)(trace[:, -1])[0]
+    np.testing.assert_allclose(estimated, phys.info["tip_trace"][:, -1], atol=5e-4)

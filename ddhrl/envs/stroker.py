@@ -61,7 +61,9 @@ RNG, the block counter (reset by ``step`` itself) and the stroke's record.
 ``info["stroke_start"]`` (3,) and ``info["tip_trace"]`` (n_substeps, 3) record the pen tip over
 the stroke (``tip_trace[k]`` after substep k + 1, the last one the reached tip), and
 ``info["tip_contact"]`` (n_substeps,) flags where it touches the surface, from which the real
-canvas is drawn.
+canvas is drawn. ``info["joint_trace"]`` (n_substeps, 6) holds the arm's joint angles after
+each substep: what a robot's encoders report, from which deployment's sync estimates the tip
+(``kinematic_tip``) without seeing the paper.
 """
 
 from __future__ import annotations
@@ -286,8 +288,9 @@ def stroke_errors(
     }
 
 
-def _kinematic_tip(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """``(tip, retraction, pen axis)`` of the quasi-static spring pen at joint angles ``q``."""
+def kinematic_tip(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(tip, retraction, pen axis)`` of the quasi-static spring pen at joint angles ``q`` on
+    the nominal surface: the kinematic mode's pen, and the robot's own estimate of its tip."""
     flange = robot.flange_pose(q)
     axis = robot.pen_axis(flange)
     tip, retraction = robot.pressed_tip(robot.nominal_tip(flange), axis)
@@ -353,7 +356,7 @@ class StrokerEnv(Env):
         """Current pen tip (3,): the MuJoCo site, or the spring-pen model at the joints."""
         if self.config.mode == "physics":
             return pipeline_state.site_xpos[self._tip_site]
-        return _kinematic_tip(pipeline_state)[0]
+        return kinematic_tip(pipeline_state)[0]
 
     def observe(self, pipeline_state, goal: jax.Array) -> jax.Array:
         """``[q, goal]``, and with ``config.kinematic_features`` (15 more): the pen tip relative
@@ -393,10 +396,11 @@ class StrokerEnv(Env):
 
     def _kinematic_stroke(self, q0: jax.Array, q1: jax.Array):
         qs = q0 + self._fractions[:, None] * (q1 - q0)
-        tips, retractions, _ = jax.vmap(_kinematic_tip)(qs)
+        tips, retractions, _ = jax.vmap(kinematic_tip)(qs)
         flange = robot.flange_pose(q1)
         free_tip = robot.nominal_tip(flange)
-        return q1, tips, free_tip, jnp.max(retractions), robot.pen_angles(robot.pen_axis(flange))
+        angles = robot.pen_angles(robot.pen_axis(flange))
+        return q1, qs, tips, free_tip, jnp.max(retractions), angles
 
     def _physics_stroke(self, data, q1: jax.Array):
         ctrl0 = data.ctrl
@@ -404,9 +408,9 @@ class StrokerEnv(Env):
         def substep(d, fraction):
             d = mjx.step(self.mjx_model, d.replace(ctrl=ctrl0 + fraction * (q1 - ctrl0)))
             # mjx.step leaves the positions it computed before integrating: one substep behind.
-            return d, (d.site_xpos[self._tip_site], d.qpos[self._pen_qpos])
+            return d, (d.site_xpos[self._tip_site], d.qpos[self._pen_qpos], d.qpos[:6])
 
-        data, (lagged_tips, retractions) = jax.lax.scan(substep, data, self._fractions)
+        data, (lagged_tips, retractions, joints) = jax.lax.scan(substep, data, self._fractions)
         data = mjx.kinematics(self.mjx_model, data)
         tip = data.site_xpos[self._tip_site]
         tips = jnp.concatenate([lagged_tips[1:], tip[None]])
@@ -415,7 +419,7 @@ class StrokerEnv(Env):
         axis = -data.site_xmat[self._tip_site][:, 2]
         # The compressed tip sits ``compression`` up the pen axis from where it would be free.
         free_tip = tip - compression * axis
-        return data, tips, free_tip, retraction, robot.pen_angles(axis)
+        return data, joints, tips, free_tip, retraction, robot.pen_angles(axis)
 
     # -- protocol ----------------------------------------------------------------------------
 
@@ -432,6 +436,7 @@ class StrokerEnv(Env):
             "stroke_start": tip,
             "tip_trace": jnp.broadcast_to(tip, (n, 3)),
             "tip_contact": jnp.zeros(n),
+            "joint_trace": jnp.broadcast_to(q, (n, 6)),
             "truncation": jnp.zeros(()),
         }
         zero = jnp.zeros(())
@@ -446,11 +451,11 @@ class StrokerEnv(Env):
         q_target = q0 + cfg.max_joint_delta * jnp.clip(action, -1.0, 1.0)
 
         if cfg.mode == "physics":
-            pipeline_state, tips, free_tip, retraction, angles = self._physics_stroke(
+            pipeline_state, joints, tips, free_tip, retraction, angles = self._physics_stroke(
                 state.pipeline_state, q_target
             )
         else:
-            pipeline_state, tips, free_tip, retraction, angles = self._kinematic_stroke(
+            pipeline_state, joints, tips, free_tip, retraction, angles = self._kinematic_stroke(
                 q0, q_target
             )
         q1 = self.joint_angles(pipeline_state)
@@ -491,6 +496,7 @@ class StrokerEnv(Env):
             "stroke_start": start_tip,
             "tip_trace": tips,
             "tip_contact": as_float(tips[:, 2] - robot.SURFACE_Z < cfg.contact_tolerance),
+            "joint_trace": joints,
             "truncation": as_float(block_end & ~unsafe),
         }
         return state.replace(
