@@ -2,7 +2,7 @@
 
     python -m ddhrl.eval --ckpt DIR --targets SPEC [--out DIR] [--no-sync]
         [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
-        [--batch N] [--kinematic] [--no-stop]
+        [--timestep S] [--batch N] [--kinematic] [--no-stop]
 
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
 shipped in ``checkpoints/pretrained``); ``SPEC`` is any
@@ -166,6 +166,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--video", action="store_true", help="GIF of the arm drawing target 0")
     ap.add_argument("--strokes", type=int, help="Commander steps (default: its episode length)")
     ap.add_argument("--substeps", type=int, help="physics steps per stroke (default: Stroker's)")
+    ap.add_argument("--timestep", type=float, help="physics timestep in s (default: the scene's)")
     ap.add_argument("--batch", type=int, default=256, help="targets per jitted call")
     ap.add_argument("--kinematic", action="store_true", help="forward kinematics, no physics")
     ap.add_argument("--no-stop", dest="stop", action="store_false",
@@ -182,7 +183,7 @@ def evaluate(args: argparse.Namespace) -> int:
     drawings = data.load(args.targets, size=size, limit=args.limit, seed=args.seed)
     condition = conditions.get(args.condition)
     config = rollout.RolloutConfig(
-        strokes=args.strokes, n_substeps=args.substeps,
+        strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
         mode="kinematic" if args.kinematic else "physics", stop_on_unsafe=args.stop,
     )
     out = args.out or args.ckpt / "eval" / (args.condition + ("" if args.sync else "_nosync"))
@@ -201,6 +202,8 @@ def evaluate(args: argparse.Namespace) -> int:
         "protective_stop": config.stop_on_unsafe,
         "strokes": int(sketches.executed.shape[1]),
         "substeps": int(sketches.tip_contact.shape[-1]),
+        "timestep": float(deployment.stroker_env.mj_model.opt.timestep)
+        if config.mode == "physics" else None,
         "sketches_per_s": len(targets) / seconds,
         "device": device_name(),
         "ckpt": str(args.ckpt),

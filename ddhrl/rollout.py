@@ -69,6 +69,9 @@ class RolloutConfig:
     """Commander steps per sketch; None: the Commander's episode length (paper: 50)."""
     n_substeps: int | None = None
     """Physics steps per stroke; None: the Stroker's (100, i.e. 0.2 s)."""
+    timestep: float | None = None
+    """Physics timestep (s); None: the Stroker's scene's (2 ms). With ``n_substeps`` it sets a
+    stroke's duration: 50 x 4 ms is the training's 0.2 s in half the MJX steps."""
     mode: str = "physics"
     """"physics" (MJX) or "kinematic" (forward kinematics: fast, no dynamics)."""
     start_pose: int = len(robot.INITIAL_POSES) // 2
@@ -83,6 +86,8 @@ class RolloutConfig:
             raise ValueError(f"RolloutConfig.strokes must be >= 1, got {self.strokes}")
         if self.n_substeps is not None and self.n_substeps < 1:
             raise ValueError(f"RolloutConfig.n_substeps must be >= 1, got {self.n_substeps}")
+        if self.timestep is not None and not self.timestep > 0:
+            raise ValueError(f"RolloutConfig.timestep must be > 0, got {self.timestep}")
         if self.mode not in MODES:
             raise ValueError(f"RolloutConfig.mode must be one of {MODES}, got {self.mode!r}")
         if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
@@ -198,10 +203,14 @@ def make_rollout(
     config = config or RolloutConfig()
     check_pair(commander.config, stroker.config)
     c_cfg = commander.config.env
+    s_cfg = stroker.config.env
     s_cfg = dataclasses.replace(
-        stroker.config.env,
+        s_cfg,
         mode=config.mode,
-        n_substeps=config.n_substeps or stroker.config.env.n_substeps,
+        n_substeps=config.n_substeps or s_cfg.n_substeps,
+        physics=dataclasses.replace(
+            s_cfg.physics, timestep=config.timestep or s_cfg.physics.timestep
+        ),
     )
     cenv = CommanderEnv(np.ones((1, *c_cfg.shape), np.float32), c_cfg)
     senv = StrokerEnv(s_cfg)

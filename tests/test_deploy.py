@@ -345,6 +345,12 @@ def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets):
     assert resting.any()
     assert np.all(tips_z[..., -1][resting] > 0.003 - 1.5e-3)
     assert float(out.real.max()) > 0.5
+    # A stroke's 0.2 s in fewer, longer physics steps: the scene's timestep is overridden.
+    assert deployment.stroker_env.mj_model.opt.timestep == pytest.approx(0.002)
+    coarse = rollout.make_rollout(commander, pressing, dataclasses.replace(config, timestep=0.004))
+    assert coarse.stroker_env.mj_model.opt.timestep == pytest.approx(0.004)
+    with pytest.raises(ValueError, match="timestep"):
+        rollout.RolloutConfig(timestep=0.0)
 
 
 def test_conditions_presets_and_validation(pair):

@@ -4,6 +4,7 @@ import dataclasses
 
 import jax
 import numpy as np
+import optax
 
 from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_pure_train, make_train
@@ -74,3 +75,21 @@ def test_same_seed_same_numbers_and_seeds_vmap():
         jax.tree.leaves(solo.learner.actor_params)[0],
         rtol=1e-4, atol=1e-5,
     )
+
+
+def test_learning_rates_decay_to_their_final_fraction_at_the_last_update():
+    config = dataclasses.replace(TINY, final_lr_fraction=0.25)
+    state, _ = jax.jit(make_pure_train(PointMass(), config))(jax.random.key(0))
+    schedules = [s for s in jax.tree.leaves(
+        state.learner.actor_opt_state, is_leaf=lambda x: isinstance(x, optax.ScaleByScheduleState)
+    ) if isinstance(s, optax.ScaleByScheduleState)]
+    assert len(schedules) == 1
+    steps = int(schedules[0].count)
+    iterations = -(-config.num_timesteps // config.num_envs)
+    prefill = -(-config.min_replay_size // config.num_envs)
+    expected = (iterations - prefill) * config.updates_per_step
+    assert steps == int(state.learner.grad_steps) == expected > 0
+    # Constant rates keep the optimiser state without a schedule (checkpoints stay loadable).
+    plain, _ = jax.eval_shape(make_pure_train(PointMass(), TINY), jax.random.key(0))
+    assert not any(isinstance(s, optax.ScaleByScheduleState) for s in jax.tree.leaves(
+        plain.learner.actor_opt_state, is_leaf=lambda x: isinstance(x, optax.ScaleByScheduleState)))

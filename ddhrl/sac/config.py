@@ -50,6 +50,9 @@ class SACConfig:
     """Adam learning rate of the twin critics (SAC paper)."""
     alpha_lr: float = 3e-4
     """Adam learning rate of log(alpha) (SAC paper)."""
+    final_lr_fraction: float = 1.0
+    """The actor's and critics' learning rates fall linearly from ``*_lr`` to this fraction of
+    it over the run's gradient steps; 1 keeps them constant (the SAC paper)."""
     init_alpha: float = 1.0
     """Initial entropy temperature (SAC paper's implementation)."""
     target_entropy: float | None = None
@@ -122,6 +125,8 @@ class SACConfig:
             raise ValueError(f"SACConfig.gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"SACConfig.tau must be in (0, 1], got {self.tau}")
+        if not 0.0 < self.final_lr_fraction <= 1.0:
+            raise ValueError(f"final_lr_fraction must be in (0, 1], got {self.final_lr_fraction}")
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "min_std"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SACConfig.{name} must be > 0, got {getattr(self, name)}")

@@ -130,8 +130,13 @@ def _spec_prefix() -> TrainingState:
     )
 
 
-def _make_optimizer(learning_rate: float, max_grad_norm: float | None):
+def _make_optimizer(learning_rate: float, config: SACConfig, gradient_steps: int):
+    if config.final_lr_fraction < 1.0:
+        learning_rate = optax.linear_schedule(
+            learning_rate, learning_rate * config.final_lr_fraction, max(1, gradient_steps)
+        )
     adam = optax.adam(learning_rate)
+    max_grad_norm = config.max_grad_norm
     if max_grad_norm is None:
         return adam
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
@@ -172,7 +177,11 @@ class SAC(NamedTuple):
 
     @property
     def total_iterations(self) -> int:
-        return -(-self.config.num_timesteps // self.config.num_envs)
+        return _total_iterations(self.config)
+
+
+def _total_iterations(config: SACConfig) -> int:
+    return -(-config.num_timesteps // config.num_envs)
 
 
 def make_sac(
@@ -209,8 +218,11 @@ def make_sac(
     action_size = int(env.action_size)
     networks = make_networks(obs_shape, action_size, config)
     actor_critic_loss_fn, alpha_loss_fn = make_losses(networks, config)
-    actor_opt = _make_optimizer(config.actor_lr, config.max_grad_norm)
-    critic_opt = _make_optimizer(config.critic_lr, config.max_grad_norm)
+    # Iterations after the prefill each take ``updates_per_step`` gradient steps.
+    prefill = -(-config.min_replay_size // config.num_envs)
+    gradient_steps = (_total_iterations(config) - prefill) * config.updates_per_step
+    actor_opt = _make_optimizer(config.actor_lr, config, gradient_steps)
+    critic_opt = _make_optimizer(config.critic_lr, config, gradient_steps)
     alpha_opt = optax.adam(config.alpha_lr)
 
     rows = config.replay_size // config.num_envs
