@@ -244,21 +244,23 @@ def make_rollout(
         start_tip, trace = s_state.info["stroke_start"], s_state.info["tip_trace"]
         reached = to_px(trace[-1])
         commanded, down = canvas.stroke_end(sketch.pen, goal, c_cfg.half_size, shape)
-        joints = jnp.concatenate([env.joint_angles(s_prev.pipeline_state)[None],
-                                  s_state.info["joint_trace"]])
-        estimated_tips = jax.vmap(kinematic_tip)(joints)[0]
-        estimate = to_px(estimated_tips)
-        estimated_touch = trace_contact(estimated_tips, robot.SURFACE_Z, s_cfg.contact_tolerance)
-        estimated = draw_trace(sketch.canvas, estimate, estimated_touch, c_cfg.pen_width)
-        sketch = sketch.replace(
-            canvas=jnp.where(
-                setting.sync,
-                estimated,
-                canvas.draw_segment(sketch.canvas, sketch.pen, commanded, down, c_cfg.pen_width),
-            ),
-            pen=jnp.where(setting.sync, jnp.clip(estimate[-1], 0.0, size), commanded),
-            step=sketch.step + 1,
-        )
+        def synced():
+            joints = jnp.concatenate([env.joint_angles(s_prev.pipeline_state)[None],
+                                      s_state.info["joint_trace"]])
+            tips = jax.vmap(kinematic_tip)(joints)[0]
+            touching = trace_contact(tips, robot.SURFACE_Z, s_cfg.contact_tolerance)
+            px = to_px(tips)
+            return draw_trace(sketch.canvas, px, touching, c_cfg.pen_width), jnp.clip(
+                px[-1], 0.0, size)
+
+        def as_commanded():
+            drawn = canvas.draw_segment(sketch.canvas, sketch.pen, commanded, down,
+                                        c_cfg.pen_width)
+            return drawn, commanded
+
+        # ``setting`` is not batched, so under vmap this stays a branch: one update is computed.
+        drawn, pen = jax.lax.cond(setting.sync, synced, as_commanded)
+        sketch = sketch.replace(canvas=drawn, pen=pen, step=sketch.step + 1)
         c_state = c_prev.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
 
         tips = jnp.concatenate([start_tip[None], trace])

@@ -136,10 +136,9 @@ def _make_optimizer(learning_rate: float, config: SACConfig, gradient_steps: int
             learning_rate, learning_rate * config.final_lr_fraction, max(1, gradient_steps)
         )
     adam = optax.adam(learning_rate)
-    max_grad_norm = config.max_grad_norm
-    if max_grad_norm is None:
+    if config.max_grad_norm is None:
         return adam
-    return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -172,8 +171,7 @@ class SAC(NamedTuple):
 
     def prefill_iterations(self, stored_transitions: int) -> int:
         """Iterations of collection needed before ``min_replay_size`` transitions are stored."""
-        missing = max(0, self.config.min_replay_size - stored_transitions)
-        return -(-missing // self.config.num_envs)
+        return _prefill_iterations(self.config, stored_transitions)
 
     @property
     def total_iterations(self) -> int:
@@ -182,6 +180,11 @@ class SAC(NamedTuple):
 
 def _total_iterations(config: SACConfig) -> int:
     return -(-config.num_timesteps // config.num_envs)
+
+
+def _prefill_iterations(config: SACConfig, stored_transitions: int) -> int:
+    missing = max(0, config.min_replay_size - stored_transitions)
+    return -(-missing // config.num_envs)
 
 
 def make_sac(
@@ -219,8 +222,8 @@ def make_sac(
     networks = make_networks(obs_shape, action_size, config)
     actor_critic_loss_fn, alpha_loss_fn = make_losses(networks, config)
     # Iterations after the prefill each take ``updates_per_step`` gradient steps.
-    prefill = -(-config.min_replay_size // config.num_envs)
-    gradient_steps = (_total_iterations(config) - prefill) * config.updates_per_step
+    iterations = _total_iterations(config) - _prefill_iterations(config, 0)
+    gradient_steps = iterations * config.updates_per_step
     actor_opt = _make_optimizer(config.actor_lr, config, gradient_steps)
     critic_opt = _make_optimizer(config.critic_lr, config, gradient_steps)
     alpha_opt = optax.adam(config.alpha_lr)
