@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddhrl import robot
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, goal_position
+from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, goal_position, kinematic_tip
 from ddhrl.train_stroker import make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, print_table, write_json
 
@@ -50,15 +50,15 @@ def ik_action(q: jax.Array, goal: jax.Array, config: StrokerConfig, iterations: 
               damping: float = 1e-4) -> jax.Array:
     """The action (6,) in [-1, 1] for the Commander's ``goal`` from joint angles ``q``."""
     # The stroke starts where the pressed tip is: its xy, and (as the env) its height.
-    flange = robot.flange_pose(q)
-    tip, _ = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
-    target = goal_position(tip, goal, config)
+    target = goal_position(kinematic_tip(q)[0], goal, config)
     want = jnp.concatenate([_in_units(target[:2], target[2:], config),
                             jnp.asarray(config.preferred_pen_angles)])
     box, dq = config.max_joint_delta, jnp.zeros_like(q)
+    # One forward-kinematics pass per iteration gives both the Jacobian and the value.
+    scored_and_value = jax.jacfwd(lambda x: (scored(x, config),) * 2, has_aux=True)
     for _ in range(iterations):
-        jac = jax.jacfwd(scored)(q + dq, config)
-        error = want - scored(q + dq, config)
+        jac, value = scored_and_value(q + dq)
+        error = want - value
         step = jac.T @ jnp.linalg.solve(jac @ jac.T + damping * jnp.eye(len(want)), error)
         dq = jnp.clip(dq + step, -box, box)
     return dq / box
