@@ -2,7 +2,8 @@
 # The GPU runs behind the README's GPU numbers, one PHASE per `device` call (a call lasts at
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
-#   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m
+#   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m,
+#                                                    # decay, box12
 #   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
@@ -11,7 +12,10 @@
 # paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
 # with the L2 reward (runs/ego/commander); stroker: the paper Stroker, with the kinematic
 # observation features (runs/s6f/stroker); s5m: the shipped Stroker's run, joint angles only
-# (runs/s5m/stroker; the earlier 512-arm one is runs/device/stroker).
+# (runs/s5m/stroker; the earlier 512-arm one is runs/device/stroker). For issue 5's p99: decay,
+# the paper Stroker with its learning rates decayed linearly to 10% (runs/decay/stroker), and
+# box12, the same at a 0.12 rad action box (runs/box12/stroker), where the analytic IK Stroker
+# misses 0.125% of goals by more than half a pixel against 1.35% at 0.1 rad.
 # Expects the Quick, Draw! file and the eval sets under shared/data/ (copied from
 # ../shared/data, which does not travel) and writes everything worth keeping under $OUT
 # (at most 8 files come back: runs are packed into 15 MB tarball parts).
@@ -37,6 +41,14 @@ stroker() {
 s5m() {
   RUN=runs/s5m experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
     --set env.kinematic_features=false
+}
+decay() {
+  RUN=runs/decay experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
+    --set sac.final_lr_fraction=0.1
+}
+box12() {
+  RUN=runs/box12 experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
+    --set sac.final_lr_fraction=0.1 --set env.max_joint_delta=0.12
 }
 
 case $phase in
