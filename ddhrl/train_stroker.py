@@ -64,7 +64,8 @@ PRESETS: dict[str, StrokerTrainConfig] = {
     # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
     # consecutive goals per arm, a sketch's worth: 12,800 goals, and the drift that 8 hid.
     # The observation gets the kinematic features (``StrokerEnv.observe``): at the tiny preset's
-    # size they cut the physics evaluation's tip error from 12.0 to 2.7 mm (seed 0).
+    # size they cut the physics evaluation's tip error from 12.0 to 2.7 mm (seed 0, fbedfbf; the
+    # same run gives 3.3 mm since at least 1e6bb71).
     "paper": StrokerTrainConfig(
         eval_strokes=50,
         env=StrokerConfig(mode="physics", kinematic_features=True),
