@@ -1,0 +1,89 @@
+"""Where a Stroker's tip-error tail comes from: its errors by stroke index along a sketch.
+
+    python -m experiments.stroker_drift [--ckpt pretrained] [--physics] [--arms 256]
+        [--strokes 100] [--window 10] [--out experiments/results/stroker_drift.json]
+
+``--ckpt`` is a Stroker run directory (``runs/X/stroker``) or a pair (``pretrained``, ``runs/X``,
+whose ``stroker/`` is used). ``--arms`` arms start from random initial poses and reach
+``--strokes`` consecutive random goals each, as the trainer's evaluation does
+(``train_stroker.make_stroke_evaluator``; an unsafe stroke restarts its arm), in forward
+kinematics unless ``--physics``. For each window of ``--window`` strokes: mean and p99 tip
+error, the share of strokes off by more than half a pixel (2.5 mm), angle and pen Euler error
+over safe strokes, and the unsafe share. A Stroker whose joint state drifts into poses it
+handles worse shows its tail growing with the stroke index.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ddhrl.envs.stroker import StrokerEnv
+from ddhrl.policy import STROKER, load_stroker, resolve_checkpoint
+from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator
+from experiments.common import git_commit
+
+HALF_PIXEL_MM = 2.5
+
+
+def window_rows(per_stroke: dict[str, np.ndarray], window: int) -> list[dict]:
+    """``per_stroke[k]`` is (strokes, arms); one row per ``window`` strokes, safe strokes only."""
+    rows = []
+    for start in range(0, per_stroke["tip_error_mm"].shape[0], window):
+        part = {k: v[start:start + window].reshape(-1) for k, v in per_stroke.items()}
+        safe = part["unsafe"] < 0.5
+        tips = part["tip_error_mm"][safe]
+        rows.append({
+            "strokes": f"{start}-{start + window - 1}",
+            "tip_error_mm": float(tips.mean()),
+            "tip_error_mm_p99": float(np.percentile(tips, 99)),
+            "over_half_pixel": float((tips > HALF_PIXEL_MM).mean()),
+            "angle_error_deg": float(part["angle_error_deg"][safe].mean()),
+            "euler_error_deg": float(part["euler_error_deg"][safe].mean()),
+            "unsafe": float(1.0 - safe.mean()),
+        })
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.stroker_drift")
+    ap.add_argument("--ckpt", default="pretrained")
+    ap.add_argument("--physics", action="store_true", help="MJX physics (slow on a CPU)")
+    ap.add_argument("--arms", type=int, default=256)
+    ap.add_argument("--strokes", type=int, default=100)
+    ap.add_argument("--window", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--out", type=Path, default=Path("experiments/results/stroker_drift.json"))
+    args = ap.parse_args(argv)
+
+    ckpt = resolve_checkpoint(args.ckpt)
+    policy = load_stroker(ckpt / STROKER if (ckpt / STROKER).is_dir() else ckpt)
+    env_config = policy.config.env
+    if not args.physics:  # the reward needs the reached state only, not the trace
+        env_config = dataclasses.replace(env_config, mode="kinematic", n_substeps=2)
+    evaluate = make_stroke_evaluator(
+        StrokerEnv(env_config), deterministic_policy(policy.networks.actor), args.arms,
+        args.strokes,
+    )
+    flat = jax.device_get(evaluate(policy.actor_params, jax.random.PRNGKey(args.seed)))
+    per_stroke = {k: np.asarray(v).reshape(args.strokes, args.arms) for k, v in flat.items()}
+    rows = window_rows(per_stroke, args.window)
+    for row in rows:
+        print(json.dumps(row))
+    meta = {"ckpt": str(args.ckpt), "mode": env_config.mode, "arms": args.arms,
+            "strokes": args.strokes, "seed": args.seed, "device": str(jax.devices()[0]),
+            "commit": git_commit()}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    print(f"stroker_drift: wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""experiments.stroker_drift: per-window error summaries, and a tiny run on the shipped Stroker."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ddhrl import policy
+from experiments import stroker_drift
+
+
+def test_window_rows_summarise_safe_strokes_per_window():
+    tips = np.array([[1.0, 3.0], [2.0, 100.0], [4.0, 6.0], [0.5, 0.5]])  # (strokes, arms)
+    unsafe = np.zeros_like(tips)
+    unsafe[1, 1] = 1.0  # excluded from the first window's errors, counted as unsafe
+    per_stroke = {"tip_error_mm": tips, "angle_error_deg": tips, "euler_error_deg": 2 * tips,
+                  "unsafe": unsafe}
+    first, second = stroker_drift.window_rows(per_stroke, window=2)
+    assert first["strokes"] == "0-1" and second["strokes"] == "2-3"
+    assert first["tip_error_mm"] == pytest.approx(2.0)
+    assert first["over_half_pixel"] == pytest.approx(1 / 3)
+    assert first["euler_error_deg"] == pytest.approx(4.0)
+    assert first["unsafe"] == pytest.approx(0.25) and second["unsafe"] == 0.0
+    assert second["tip_error_mm"] == pytest.approx(2.75)
+    assert second["tip_error_mm_p99"] == pytest.approx(np.percentile([4.0, 6.0, 0.5, 0.5], 99))
+
+
+@pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained")
+def test_drift_runs_on_the_shipped_stroker(tmp_path):
+    out = tmp_path / "drift.json"
+    assert stroker_drift.main(["--arms", "4", "--strokes", "4", "--window", "2",
+                               "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["meta"]["mode"] == "kinematic" and len(result["rows"]) == 2
+    for row in result["rows"]:
+        assert 0.0 <= row["tip_error_mm"] < 50.0 and 0.0 <= row["unsafe"] <= 1.0
