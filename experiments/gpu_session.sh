@@ -6,6 +6,7 @@
 #                                                    # decay, box12
 #   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
+#   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each of $SUBSTEPS
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
 # CKPT: pretrained (the shipped pair) or a run under runs/ (device, ego_pair).
@@ -15,7 +16,8 @@
 # (runs/s5m/stroker; the earlier 512-arm one is runs/device/stroker). For issue 5's p99: decay,
 # the paper Stroker with its learning rates decayed linearly to 10% (runs/decay/stroker), and
 # box12, the same at a 0.12 rad action box (runs/box12/stroker), where the analytic IK Stroker
-# misses 0.125% of goals by more than half a pixel against 1.35% at 0.1 rad.
+# misses 0.125% of goals by more than half a pixel against 1.35% at 0.1 rad (box12 ran on
+# 2026-12-17: better tip errors, earlier protective stops; README).
 # Expects the Quick, Draw! file and the eval sets under shared/data/ (copied from
 # ../shared/data, which does not travel) and writes everything worth keeping under $OUT
 # (at most 8 files come back: runs are packed into 15 MB tarball parts).
@@ -51,6 +53,18 @@ box12() {
     --set sac.final_lr_fraction=0.1 --set env.max_joint_delta=0.12
 }
 
+# The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics steps per
+# stroke (default: the Stroker's 100), into DIR/unipen_digits_1024[_<substeps>].
+throughput() {
+  local ckpt=$1 dir=$2 s suffix
+  for s in ${SUBSTEPS:-100}; do
+    suffix=$([ "$s" = 100 ] || echo "_$s")
+    timeout "${TP_S:-200}" python3 -m ddhrl.eval --ckpt "$ckpt" --targets shared/data/unipen_digits.npz \
+      --limit 1024 --batch 1024 --substeps "$s" --out "$dir/unipen_digits_1024$suffix" 2>&1 |
+      tail -n 1
+  done
+}
+
 case $phase in
 train)
   seconds=${2:?usage: gpu_session.sh train SECONDS JOB...}
@@ -60,7 +74,7 @@ train)
   wait
   tail -n 3 "$out"/*.log
   ;;
-eval | figures)
+eval | figures | throughput)
   shift
   for parts in runs/*/*.tar.gz.aa; do  # a new machine: unpack the carried runs
     [ -f "$parts" ] || continue
@@ -73,14 +87,17 @@ eval | figures)
   for ckpt in "$@"; do
     [ "$ckpt" = pretrained ] || ckpt=runs/$ckpt
     work=runs/${ckpt##*/}  # outputs; for the shipped pair runs/pretrained
-    if [ "$phase" = eval ]; then
+    if [ "$phase" = throughput ]; then
+      mkdir -p "$work/throughput"
+      throughput "$ckpt" "$work/throughput"
+      tar -czf "$out/throughput/${work##*/}.tar.gz" --exclude='*/targets/*' \
+        --exclude='target_*.png' -C "$work" throughput
+    elif [ "$phase" = eval ]; then
       # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
       # (the condition and sync are its arguments; the compilation cache is shared).
       timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
         --out "$work/eval/quickdraw_test" 2>&1 | tail -n 3
-      # Throughput: 1,024 targets in one batch.
-      timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets shared/data/unipen_digits.npz \
-        --limit 1024 --batch 1024 --out "$work/eval/unipen_digits_1024" 2>&1 | tail -n 3
+      SUBSTEPS=100 throughput "$ckpt" "$work/eval"
       timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
         --no-sync --out "$work/eval/quickdraw_test_nosync" 2>&1 | tail -n 3
       if [ "$ckpt" != pretrained ]; then
@@ -94,7 +111,7 @@ eval | figures)
         cp shared/data/{unipen,omniglot}*.npz ../shared/data/eval/; }
       only=${ONLY:-4,5,8,9}
       [ "$ckpt" = pretrained ] && only=8,9  # the shipped models have no training logs
-      timeout 400 python3 -m experiments.figures --ckpt "$ckpt" --out "$work/figures" \
+      timeout "${FIG_S:-400}" python3 -m experiments.figures --ckpt "$ckpt" --out "$work/figures" \
         --only "$only" --limit "${LIMIT:-512}" 2>&1 | tail -n 5
       tar -czf "$out/figures/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" figures
     fi
