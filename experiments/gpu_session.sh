@@ -110,7 +110,7 @@ eval | figures | throughput)
       [ -d ../shared/data/eval ] || { mkdir -p ../shared/data/eval &&
         cp shared/data/{unipen,omniglot}*.npz ../shared/data/eval/; }
       only=${ONLY:-4,5,8,9}
-      [ "$ckpt" = pretrained ] && only=8,9  # the shipped models have no training logs
+      [ "$ckpt" = pretrained ] && only=${ONLY:-8,9}  # the shipped models have no training logs
       timeout "${FIG_S:-400}" python3 -m experiments.figures --ckpt "$ckpt" --out "$work/figures" \
         --only "$only" --limit "${LIMIT:-512}" 2>&1 | tail -n 5
       tar -czf "$out/figures/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" figures
