@@ -27,7 +27,7 @@ import numpy as np
 from ddhrl.envs.stroker import StrokerEnv
 from ddhrl.policy import STROKER, load_stroker, resolve_checkpoint
 from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator
-from experiments.common import git_commit
+from experiments.common import machine_info, write_json
 
 HALF_PIXEL_MM = 2.5
 
@@ -76,12 +76,9 @@ def main(argv=None) -> int:
     rows = window_rows(per_stroke, args.window)
     for row in rows:
         print(json.dumps(row))
-    meta = {"ckpt": str(args.ckpt), "mode": env_config.mode, "arms": args.arms,
-            "strokes": args.strokes, "seed": args.seed, "device": str(jax.devices()[0]),
-            "commit": git_commit()}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    print(f"stroker_drift: wrote {args.out}")
+    meta = {**machine_info(), "ckpt": str(args.ckpt), "mode": env_config.mode,
+            "arms": args.arms, "strokes": args.strokes, "seed": args.seed}
+    print(f"stroker_drift: wrote {write_json(args.out, {'meta': meta, 'rows': rows})}")
     return 0
 
 

@@ -27,7 +27,7 @@ import optax
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
 from ddhrl.sac.networks import MLP
 from ddhrl.sac.wrappers import AutoResetWrapper
-from experiments.common import git_commit
+from experiments.common import git_commit, write_json
 
 BATCH, EVAL_ARMS, EVAL_STROKES = 256, 256, 50
 
@@ -94,9 +94,7 @@ def main(argv=None) -> int:
     rows = [r for features in (False, True) for r in measure(features, args.updates, args.seed)]
     meta = {"device": str(jax.devices()[0]), "commit": git_commit(), "seed": args.seed,
             "batch": BATCH, "eval": f"{EVAL_ARMS} arms x {EVAL_STROKES} strokes"}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    print(f"stroker_features: wrote {args.out}")
+    print(f"stroker_features: wrote {write_json(args.out, {'meta': meta, 'rows': rows})}")
     return 0
 
 
