@@ -9,6 +9,8 @@
 #   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each of $SUBSTEPS
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
+# Environment: figures take ONLY (figure numbers), LIMIT (targets each) and FIG_S (its time
+# limit, s); throughput takes SUBSTEPS (e.g. "100 50") and TP_S (each evaluation's limit).
 # CKPT: pretrained (the shipped pair) or a run under runs/ (device, ego_pair).
 # paper: the Commander's paper preset (runs/device/commander); ego: the ego-encoder Commander
 # with the L2 reward (runs/ego/commander); stroker: the paper Stroker, with the kinematic
