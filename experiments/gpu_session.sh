@@ -3,7 +3,7 @@
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
 #   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m,
-#                                                    # decay, box12
+#                                                    # decay, box12, kin, lr3
 #   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
 #   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each of $SUBSTEPS
@@ -53,6 +53,18 @@ decay() {
 box12() {
   RUN=runs/box12 experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
     --set sac.final_lr_fraction=0.1 --set env.max_joint_delta=0.12
+}
+# The tail of box12's and the shipped Stroker's tip error is not the tilt drift alone: CPU
+# Strokers of the tiny recipe (300k kinematic strokes) drift as far and keep a 3-5 mm p99
+# (README). What differs from the paper preset: kinematic training (kin) and 1e-3 learning
+# rates (lr3), each alone here.
+kin() {
+  RUN=runs/kin experiments/device_chunk.sh stroker "$1" --mode kinematic --set save_replay=false \
+    --set keep=1
+}
+lr3() {
+  RUN=runs/lr3 experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
+    --set sac.actor_lr=0.001 --set sac.critic_lr=0.001 --set sac.alpha_lr=0.001
 }
 
 # The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics steps per
