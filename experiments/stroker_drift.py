@@ -26,27 +26,24 @@ import numpy as np
 
 from ddhrl.envs.stroker import StrokerEnv
 from ddhrl.policy import STROKER, load_stroker, resolve_checkpoint
-from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator
+from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, write_json
 
 HALF_PIXEL_MM = 2.5
 
 
 def window_rows(per_stroke: dict[str, np.ndarray], window: int) -> list[dict]:
-    """``per_stroke[k]`` is (strokes, arms); one row per ``window`` strokes, safe strokes only."""
+    """``per_stroke[k]`` is (strokes, arms); one row per ``window`` strokes: the trainer's
+    evaluation summary (``summarise_strokes``) of that window, plus the half-pixel share."""
     rows = []
     for start in range(0, per_stroke["tip_error_mm"].shape[0], window):
         part = {k: v[start:start + window].reshape(-1) for k, v in per_stroke.items()}
-        safe = part["unsafe"] < 0.5
-        tips = part["tip_error_mm"][safe]
+        summary = summarise_strokes(part)
+        tips = part["tip_error_mm"][part["unsafe"] < 0.5]
         rows.append({
             "strokes": f"{start}-{start + window - 1}",
-            "tip_error_mm": float(tips.mean()),
-            "tip_error_mm_p99": float(np.percentile(tips, 99)),
+            **{k.removeprefix("eval/"): v for k, v in summary.items() if k != "eval/strokes"},
             "over_half_pixel": float((tips > HALF_PIXEL_MM).mean()),
-            "angle_error_deg": float(part["angle_error_deg"][safe].mean()),
-            "euler_error_deg": float(part["euler_error_deg"][safe].mean()),
-            "unsafe": float(1.0 - safe.mean()),
         })
     return rows
 
