@@ -3,7 +3,7 @@
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
 #   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m,
-#                                                    # decay, box12, kin, lr3
+#                                                    # decay, box12, kin, lr3, kinlr3
 #   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
 #   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each of $SUBSTEPS
@@ -57,13 +57,18 @@ box12() {
 # The tail of box12's and the shipped Stroker's tip error is not the tilt drift alone: CPU
 # Strokers of the tiny recipe (300k kinematic strokes) drift as far and keep a 3-5 mm p99
 # (README). What differs from the paper preset: kinematic training (kin) and 1e-3 learning
-# rates (lr3), each alone here.
+# rates (lr3), each alone here, and both (kinlr3: the tiny recipe at the paper's size).
 kin() {
   RUN=runs/kin experiments/device_chunk.sh stroker "$1" --mode kinematic --set save_replay=false \
     --set keep=1
 }
 lr3() {
   RUN=runs/lr3 experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
+    --set sac.actor_lr=0.001 --set sac.critic_lr=0.001 --set sac.alpha_lr=0.001
+}
+kinlr3() {
+  RUN=runs/kinlr3 experiments/device_chunk.sh stroker "$1" --mode kinematic \
+    --set save_replay=false --set keep=1 \
     --set sac.actor_lr=0.001 --set sac.critic_lr=0.001 --set sac.alpha_lr=0.001
 }
 
