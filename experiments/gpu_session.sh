@@ -58,18 +58,18 @@ box12() {
 # Strokers of the tiny recipe (300k kinematic strokes) drift as far and keep a 3-5 mm p99
 # (README). What differs from the paper preset: kinematic training (kin) and 1e-3 learning
 # rates (lr3), each alone here, and both (kinlr3: the tiny recipe at the paper's size).
+lr1e3=(--set sac.actor_lr=0.001 --set sac.critic_lr=0.001 --set sac.alpha_lr=0.001)
 kin() {
   RUN=runs/kin experiments/device_chunk.sh stroker "$1" --mode kinematic --set save_replay=false \
     --set keep=1
 }
 lr3() {
   RUN=runs/lr3 experiments/device_chunk.sh stroker "$1" --set save_replay=false --set keep=1 \
-    --set sac.actor_lr=0.001 --set sac.critic_lr=0.001 --set sac.alpha_lr=0.001
+    "${lr1e3[@]}"
 }
 kinlr3() {
   RUN=runs/kinlr3 experiments/device_chunk.sh stroker "$1" --mode kinematic \
-    --set save_replay=false --set keep=1 \
-    --set sac.actor_lr=0.001 --set sac.critic_lr=0.001 --set sac.alpha_lr=0.001
+    --set save_replay=false --set keep=1 "${lr1e3[@]}"
 }
 
 # The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics steps per
