@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl.envs.stroker import StrokerEnv
+from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
 from ddhrl.policy import STROKER, load_stroker, resolve_checkpoint
 from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, write_json
@@ -48,6 +48,15 @@ def window_rows(per_stroke: dict[str, np.ndarray], window: int) -> list[dict]:
     return rows
 
 
+def evaluation_config(trained: StrokerConfig, physics: bool) -> StrokerConfig:
+    """The Stroker's scene as trained, simulated as asked: a Stroker trained in forward
+    kinematics is evaluated in physics all the same when ``physics``."""
+    if physics:
+        return dataclasses.replace(trained, mode="physics")
+    # The reward needs the reached state only, not the trace.
+    return dataclasses.replace(trained, mode="kinematic", n_substeps=2)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.stroker_drift")
     ap.add_argument("--ckpt", default="pretrained")
@@ -61,9 +70,7 @@ def main(argv=None) -> int:
 
     ckpt = resolve_checkpoint(args.ckpt)
     policy = load_stroker(ckpt / STROKER if (ckpt / STROKER).is_dir() else ckpt)
-    env_config = policy.config.env
-    if not args.physics:  # the reward needs the reached state only, not the trace
-        env_config = dataclasses.replace(env_config, mode="kinematic", n_substeps=2)
+    env_config = evaluation_config(policy.config.env, args.physics)
     evaluate = make_stroke_evaluator(
         StrokerEnv(env_config), deterministic_policy(policy.networks.actor), args.arms,
         args.strokes,

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ddhrl import policy
+from ddhrl.envs.stroker import StrokerConfig
 from experiments import stroker_drift
 
 
@@ -25,6 +26,15 @@ def test_window_rows_summarise_safe_strokes_per_window():
     assert first["unsafe"] == pytest.approx(0.25) and second["unsafe"] == 0.0
     assert second["tip_error_mm"] == pytest.approx(2.75)
     assert second["tip_error_mm_p99"] == pytest.approx(np.percentile([4.0, 6.0, 0.5, 0.5], 99))
+
+
+def test_physics_evaluates_a_kinematically_trained_stroker_in_physics():
+    trained = StrokerConfig(mode="kinematic", n_substeps=100)
+    physics = stroker_drift.evaluation_config(trained, physics=True)
+    assert physics.mode == "physics" and physics.n_substeps == 100
+    assert stroker_drift.evaluation_config(trained, physics=False).mode == "kinematic"
+    shipped = StrokerConfig(mode="physics", n_substeps=100)
+    assert stroker_drift.evaluation_config(shipped, physics=False).mode == "kinematic"
 
 
 @pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained")
