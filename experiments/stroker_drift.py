@@ -9,8 +9,8 @@ whose ``stroker/`` is used). ``--arms`` arms start from random initial poses and
 (``train_stroker.make_stroke_evaluator``; an unsafe stroke restarts its arm), in forward
 kinematics unless ``--physics``. For each window of ``--window`` strokes: mean and p99 tip
 error, the share of strokes off by more than half a pixel (2.5 mm), angle and pen Euler error
-over safe strokes, and the unsafe share. A Stroker whose joint state drifts into poses it
-handles worse shows its tail growing with the stroke index.
+over safe strokes, and the unsafe share; ``all``: the same over every goal. A Stroker whose
+joint state drifts into poses it handles worse shows its tail growing with the stroke index.
 """
 
 from __future__ import annotations
@@ -78,11 +78,13 @@ def main(argv=None) -> int:
     flat = jax.device_get(evaluate(policy.actor_params, jax.random.PRNGKey(args.seed)))
     per_stroke = {k: np.asarray(v).reshape(args.strokes, args.arms) for k, v in flat.items()}
     rows = window_rows(per_stroke, args.window)
-    for row in rows:
+    (overall,) = window_rows(per_stroke, args.strokes)  # every goal: the issue's headline numbers
+    for row in (*rows, overall):
         print(json.dumps(row))
     meta = {**machine_info(), "ckpt": str(args.ckpt), "mode": env_config.mode,
             "arms": args.arms, "strokes": args.strokes, "seed": args.seed}
-    print(f"stroker_drift: wrote {write_json(args.out, {'meta': meta, 'rows': rows})}")
+    result = {"meta": meta, "rows": rows, "all": overall}
+    print(f"stroker_drift: wrote {write_json(args.out, result)}")
     return 0
 
 

@@ -44,5 +44,8 @@ def test_drift_runs_on_the_shipped_stroker(tmp_path):
                                "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     assert result["meta"]["mode"] == "kinematic" and len(result["rows"]) == 2
+    assert result["all"]["strokes"] == "0-3"
+    means = [row["tip_error_mm"] for row in result["rows"]]
+    assert min(means) <= result["all"]["tip_error_mm"] <= max(means)
     for row in result["rows"]:
         assert 0.0 <= row["tip_error_mm"] < 50.0 and 0.0 <= row["unsafe"] <= 1.0
