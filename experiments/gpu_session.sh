@@ -4,7 +4,8 @@
 #
 #   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m,
 #                                                    # decay, box12, kin, lr3, kinlr3
-#   experiments/gpu_session.sh eval CKPT...     # deployments (sync, no sync, 1,024 UNIPEN)
+#   experiments/gpu_session.sh eval CKPT...     # physics drift, deployments (sync, no sync,
+#                                               # 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
 #   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each of $SUBSTEPS
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
@@ -112,6 +113,9 @@ eval | figures | throughput)
       tar -czf "$out/throughput/${work##*/}.tar.gz" --exclude='*/targets/*' \
         --exclude='target_*.png' -C "$work" throughput
     elif [ "$phase" = eval ]; then
+      mkdir -p "$work/eval"  # the Stroker alone first: 256 arms x 50 goals in physics
+      timeout 150 python3 -m experiments.stroker_drift --physics --ckpt "$ckpt" --strokes 50 \
+        --out "$work/eval/stroker_drift_physics.json" 2>&1 | tail -n 2
       # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
       # (the condition and sync are its arguments; the compilation cache is shared).
       timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
