@@ -3,7 +3,8 @@
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
 #   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m,
-#                                                    # decay, box12, kin, lr3, kinlr3
+#                                                    # decay, box12, kin, lr3, kinlr3, tiny1d,
+#                                                    # tiny3d, tiny4d
 #   experiments/gpu_session.sh eval CKPT...     # physics drift, deployments (sync, no sync,
 #                                               # 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
@@ -72,6 +73,17 @@ kinlr3() {
   RUN=runs/kinlr3 experiments/device_chunk.sh stroker "$1" --mode kinematic \
     --set save_replay=false --set keep=1 "${lr1e3[@]}"
 }
+# The tiny recipe at the paper preset's 256 x 256 network (CPU Strokers under the goal's mean;
+# README), seeds 1, 3, 4 with decayed learning rates, each evaluated in physics on 256 x 50 goals.
+tinyd() {
+  RUN=runs/tiny_s${1}d experiments/device_chunk.sh stroker "$2" --preset tiny --seed "$1" \
+    --steps 1000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1 \
+    --set save_replay=false --set keep=1 --set save_every=100000000 --set eval_envs=256 \
+    --set eval_strokes=50 --set sac.eval_every=500000
+}
+tiny1d() { tinyd 1 "$1"; }
+tiny3d() { tinyd 3 "$1"; }
+tiny4d() { tinyd 4 "$1"; }
 
 # The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics steps per
 # stroke (default: the Stroker's 100), into DIR/unipen_digits_1024[_<substeps>].
