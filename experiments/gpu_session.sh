@@ -74,11 +74,12 @@ kinlr3() {
     --set save_replay=false --set keep=1 "${lr1e3[@]}"
 }
 # The tiny recipe at the paper preset's 256 x 256 network (CPU Strokers under the goal's mean;
-# README), seeds 1, 3, 4 with decayed learning rates, each evaluated in physics on 256 x 50 goals.
+# README), seeds 1, 3, 4, 2M strokes with decayed learning rates (seed 1 met the goal on the CPU),
+# each evaluated in physics on 256 x 50 goals.
 tinyd() {
   RUN=runs/tiny_s${1}d experiments/device_chunk.sh stroker "$2" --preset tiny --seed "$1" \
-    --steps 1000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1 \
-    --set save_replay=false --set keep=1 --set save_every=100000000 --set eval_envs=256 \
+    --steps 2000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1 \
+    --set keep=1 --set save_every=100000000 --set eval_envs=256 \
     --set eval_strokes=50 --set sac.eval_every=500000
 }
 tiny1d() { tinyd 1 "$1"; }
