@@ -4,7 +4,7 @@
 #
 #   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m,
 #                                                    # decay, box12, kin, lr3, kinlr3, tiny1d,
-#                                                    # tiny3d, tiny4d
+#                                                    # tiny3d, tiny4d, tinyp1, tinyp2
 #   experiments/gpu_session.sh eval CKPT...     # physics drift, deployments (sync, no sync,
 #                                               # 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
@@ -85,6 +85,18 @@ tinyd() {
 tiny1d() { tinyd 1 "$1"; }
 tiny3d() { tinyd 3 "$1"; }
 tiny4d() { tinyd 4 "$1"; }
+# The same recipe trained in MJX physics (the "trained in physics mode"): 512 arms with 64
+# updates per step keep the tiny preset's 8 strokes per update and its 250k updates, where 64
+# arms would leave the GPU waiting on each substep's launches (~30 min for 2M strokes).
+tinyp() {
+  RUN=runs/tiny_p${1} experiments/device_chunk.sh stroker "$2" --preset tiny --mode physics \
+    --seed "$1" --steps 2000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1 \
+    --set sac.num_envs=512 --set sac.updates_per_step=64 --set keep=1 \
+    --set save_every=100000000 --set eval_envs=256 --set eval_strokes=50 \
+    --set sac.eval_every=500000
+}
+tinyp1() { tinyp 1 "$1"; }
+tinyp2() { tinyp 2 "$1"; }
 
 # The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics steps per
 # stroke (default: the Stroker's 100), into DIR/unipen_digits_1024[_<substeps>].
