@@ -86,8 +86,9 @@ tiny1d() { tinyd 1 "$1"; }
 tiny3d() { tinyd 3 "$1"; }
 tiny4d() { tinyd 4 "$1"; }
 # The same recipe trained in MJX physics (the "trained in physics mode"): 512 arms with 64
-# updates per step keep the tiny preset's 8 strokes per update and its 250k updates, where 64
-# arms would leave the GPU waiting on each substep's launches (~30 min for 2M strokes).
+# updates per step keep the tiny preset's 8 strokes per update and its 250k updates; at 64 arms
+# the GPU would wait on each substep's launches (launch-bound even at 512: the paper preset's
+# ~9,300 strokes/s there). In forward kinematics on the CPU this size learns as well (README).
 tinyp() {
   RUN=runs/tiny_p${1} experiments/device_chunk.sh stroker "$2" --preset tiny --mode physics \
     --seed "$1" --steps 2000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1 \
