@@ -76,12 +76,10 @@ kinlr3() {
 # The tiny recipe at the paper preset's 256 x 256 network (CPU Strokers under the goal's mean;
 # README), seeds 1, 3, 4, 2M strokes with decayed learning rates (seed 1 met the goal on the CPU),
 # each evaluated in physics on 256 x 50 goals.
-tinyd() {
-  RUN=runs/tiny_s${1}d experiments/device_chunk.sh stroker "$2" --preset tiny --seed "$1" \
-    --steps 2000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1 \
-    --set keep=1 --set save_every=100000000 --set eval_envs=256 \
-    --set eval_strokes=50 --set sac.eval_every=500000
-}
+tiny2m=(--preset tiny --steps 2000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1
+  --set keep=1 --set save_every=100000000 --set eval_envs=256 --set eval_strokes=50
+  --set sac.eval_every=500000)
+tinyd() { RUN=runs/tiny_s${1}d experiments/device_chunk.sh stroker "$2" --seed "$1" "${tiny2m[@]}"; }
 tiny1d() { tinyd 1 "$1"; }
 tiny3d() { tinyd 3 "$1"; }
 tiny4d() { tinyd 4 "$1"; }
@@ -90,11 +88,8 @@ tiny4d() { tinyd 4 "$1"; }
 # the GPU would wait on each substep's launches (launch-bound even at 512: the paper preset's
 # ~9,300 strokes/s there). In forward kinematics on the CPU this size learns as well (README).
 tinyp() {
-  RUN=runs/tiny_p${1} experiments/device_chunk.sh stroker "$2" --preset tiny --mode physics \
-    --seed "$1" --steps 2000000 --set "sac.hidden=[256,256]" --set sac.final_lr_fraction=0.1 \
-    --set sac.num_envs=512 --set sac.updates_per_step=64 --set keep=1 \
-    --set save_every=100000000 --set eval_envs=256 --set eval_strokes=50 \
-    --set sac.eval_every=500000
+  RUN=runs/tiny_p${1} experiments/device_chunk.sh stroker "$2" --mode physics --seed "$1" \
+    "${tiny2m[@]}" --set sac.num_envs=512 --set sac.updates_per_step=64
 }
 tinyp1() { tinyp 1 "$1"; }
 tinyp2() { tinyp 2 "$1"; }
