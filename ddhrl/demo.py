@@ -1,5 +1,5 @@
 """End-to-end demo: ``python -m ddhrl.demo [--out DIR] [--seed S] [--data DIR] [--ckpt DIR]
-[--train-tiny] [--sketches N] [--kinematic | --physics] [--no-video] [--no-sketch]``.
+[--train-tiny] [--sketches N] [--sim mjx|mujoco|kinematic] [--no-video] [--no-sketch]``.
 
 Stage 1 (data): writes ``builtin_targets.png``, a grid of builtin target drawings, and, when the
 shared data folder is present, ``shared_data.png`` with one row of drawings per format found
@@ -9,8 +9,8 @@ Stage 2 (sketching; ``--no-sketch`` skips it): without ``--ckpt``, uses the mode
 ``checkpoints/pretrained`` (``--train-tiny``, or no shipped models: trains the ``tiny``
 Commander and Stroker presets into ``<out>/run`` instead, ~20 minutes on 2 CPU cores; a run
 already there is reused, never overwritten), then deploys them on ``--sketches`` builtin test
-targets through the composed rollout (``ddhrl.eval``; MJX physics on an accelerator, forward
-kinematics on CPU unless ``--physics``): ``<out>/sketch/`` gets ``metrics.json``,
+targets through the composed rollout (``ddhrl.eval``, in physics: MJX on a GPU, native MuJoCo
+on a CPU; ``--sim`` chooses): ``<out>/sketch/`` gets ``metrics.json``,
 ``sketches.png`` (target | imaginary | real), one PNG per target and ``video.gif`` of the arm
 drawing the first one.
 
@@ -31,6 +31,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ddhrl import data, training, viz  # noqa: E402
+from ddhrl.envs.stroker import SIMS  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 SHARED_ROWS = (
@@ -106,10 +107,7 @@ def sketch_stage(args: argparse.Namespace) -> int:
         train_tiny(ckpt)
     argv = ["--ckpt", str(ckpt), "--targets", "builtin:test", "--limit", str(args.sketches),
             "--seed", str(args.seed), "--out", str(args.out / "sketch")]
-    import jax
-
-    kinematic = args.kinematic if args.kinematic is not None else jax.default_backend() == "cpu"
-    argv += ["--kinematic"] * kinematic + ["--video"] * args.video
+    argv += ["--sim", args.sim] * (args.sim is not None) + ["--video"] * args.video
     return deploy.evaluate(deploy.parse_args(argv))
 
 
@@ -124,12 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-tiny", action="store_true",
                         help="train the tiny presets even where shipped models exist")
     parser.add_argument("--sketches", type=int, default=4, help="targets to sketch")
-    mode = parser.add_mutually_exclusive_group()
-    # MJX on CPU is ~1,700x slower than native MuJoCo: physics there takes many minutes.
-    mode.add_argument("--kinematic", action="store_true", default=None,
-                      help="forward kinematics, no physics (the default on CPU)")
-    mode.add_argument("--physics", dest="kinematic", action="store_false",
-                      help="MJX physics (the default on GPU)")
+    parser.add_argument("--sim", choices=SIMS,
+                        help="simulator (default: mjx on a GPU, native mujoco elsewhere)")
+    parser.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
+                        help="the same as --sim kinematic")
     parser.add_argument("--no-video", dest="video", action="store_false")
     parser.add_argument("--no-sketch", dest="sketch", action="store_false",
                         help="stage 1 (data grids) only")

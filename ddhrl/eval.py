@@ -2,13 +2,15 @@
 
     python -m ddhrl.eval --ckpt DIR --targets SPEC [--out DIR] [--no-sync]
         [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
-        [--timestep S] [--batch N] [--kinematic] [--no-stop]
+        [--timestep S] [--batch N] [--sim mjx|mujoco|kinematic] [--no-stop]
 
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
 shipped in ``checkpoints/pretrained``); ``SPEC`` is any
 ``ddhrl.data.load`` spec (``--seed`` seeds the builtin set, ``--limit`` keeps that many
-targets). Every target is sketched by ``ddhrl.rollout`` with MJX physics (``--kinematic``:
-forward kinematics instead) under a drawing condition of ``ddhrl.conditions``. Writes into
+targets). Every target is sketched by ``ddhrl.rollout`` under a drawing condition of
+``ddhrl.conditions``, simulated by ``--sim``: MJX (the default where JAX has a GPU), native
+MuJoCo on the host's cores (the default elsewhere) or forward kinematics (``--kinematic`` is
+``--sim kinematic``). Writes into
 ``--out`` (default ``DIR/eval/<condition>[_nosync]``):
 
 * ``metrics.json``: ``n_targets``; ``l2_blank``, ``l2_imaginary``, ``l2_real`` (mean L2 to
@@ -50,6 +52,7 @@ import numpy as np  # noqa: E402
 
 from ddhrl import conditions, data, policy, rollout, training, viz  # noqa: E402
 from ddhrl.envs.commander import l2_distance  # noqa: E402
+from ddhrl.envs.stroker import SIMS  # noqa: E402
 from ddhrl.video import VideoError, render_sketch  # noqa: E402
 
 GRID_TARGETS = 16
@@ -76,8 +79,11 @@ process (``experiments.figures``) compile each once; conditions and sync are arg
 def compiled_rollout(deployment: rollout.Deployment, commander, stroker, chunk: jax.Array,
                      setting: rollout.Setting):
     key = (deployment.config, commander.config, stroker.config, chunk.shape)
+    params = (commander.actor_params, stroker.actor_params)
+    if deployment.config.sim == "mujoco":  # a host loop: one stroke compiles its pieces
+        jax.block_until_ready(deployment.run(*params, chunk, setting, strokes_=1))
+        return deployment.run
     if key not in _compiled:
-        params = (commander.actor_params, stroker.actor_params)
         _compiled[key] = deployment.run.lower(*params, chunk, setting).compile()
     return _compiled[key]
 
@@ -119,7 +125,23 @@ def per_target_metrics(targets: np.ndarray, sketches: rollout.Sketches) -> dict[
         **{name: stroke_mean(errors[key]) for name, key in STROKE_ERRORS.items()},
         "strokes_executed": counts,
         "stopped": (executed[:, -1] < 0.5).astype(np.float64),
+        **{f"stopped_by_{cause}": stopped_by(sketches, cause) for cause in STOP_CAUSES},
     }
+
+
+STOP_CAUSES = ("joint_limit", "pen_travel", "clearance", "nonfinite")
+"""``StrokerEnv``'s unsafe checks, what a real UR5e would stop for: a joint past its limit; the
+pen pushed past its spring's travel (the case then hits the paper: a contact force the spring
+no longer absorbs); a link or the gripper's fingertips below their clearance over the table;
+a non-finite state. A stroke may fail several."""
+
+
+def stopped_by(sketches: rollout.Sketches, cause: str) -> np.ndarray:
+    """1.0 for the sketches whose last executed stroke was unsafe for ``cause``."""
+    executed = np.asarray(sketches.executed)
+    last = np.maximum(executed.sum(axis=1).astype(int) - 1, 0)
+    flags = np.asarray(sketches.errors[f"unsafe/{cause}"])[np.arange(len(last)), last]
+    return ((executed[:, -1] < 0.5) & (flags > 0.5)).astype(np.float64)
 
 
 def summarise(per_target: dict[str, np.ndarray], executed: np.ndarray) -> dict[str, float]:
@@ -168,7 +190,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--substeps", type=int, help="physics steps per stroke (default: Stroker's)")
     ap.add_argument("--timestep", type=float, help="physics timestep in s (default: the scene's)")
     ap.add_argument("--batch", type=int, default=256, help="targets per jitted call")
-    ap.add_argument("--kinematic", action="store_true", help="forward kinematics, no physics")
+    ap.add_argument("--sim", choices=SIMS, help="simulator (default: mjx on a GPU, else mujoco)")
+    ap.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
+                    help="the same as --sim kinematic")
     ap.add_argument("--no-stop", dest="stop", action="store_false",
                     help="keep simulating after an unsafe stroke (no protective stop)")
     return ap.parse_args(argv)
@@ -184,7 +208,7 @@ def evaluate(args: argparse.Namespace) -> int:
     condition = conditions.get(args.condition)
     config = rollout.RolloutConfig(
         strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
-        mode="kinematic" if args.kinematic else "physics", stop_on_unsafe=args.stop,
+        sim=args.sim, stop_on_unsafe=args.stop,
     )
     out = args.out or args.ckpt / "eval" / (args.condition + ("" if args.sync else "_nosync"))
     deployment = rollout.make_rollout(commander, stroker, config)
@@ -198,12 +222,12 @@ def evaluate(args: argparse.Namespace) -> int:
         **summarise(per_target, np.asarray(sketches.executed)),
         "sync": args.sync,
         "condition": args.condition,
-        "mode": config.mode,
+        "sim": deployment.config.sim,
         "protective_stop": config.stop_on_unsafe,
         "strokes": int(sketches.executed.shape[1]),
         "substeps": int(sketches.tip_contact.shape[-1]),
         "timestep": float(deployment.stroker_env.mj_model.opt.timestep)
-        if config.mode == "physics" else None,
+        if deployment.config.sim != "kinematic" else None,
         "sketches_per_s": len(targets) / seconds,
         "device": device_name(),
         "ckpt": str(args.ckpt),

@@ -1,7 +1,8 @@
 """The deployed sketching agent (paper §III-E): Commander -> Stroker -> physics -> canvases.
 
-One jitted function, vmapped over a batch of targets, scans the Commander's strokes. Each
-stroke:
+One jitted function, vmapped over a batch of targets, scans the Commander's strokes (with
+native MuJoCo, ``RolloutConfig.sim="mujoco"``, the same pieces run jitted around a host loop
+whose physics is ``ddhrl.native``). Each stroke:
 
 1. the Commander acts (deterministically) on its imaginary canvas, pen position and target;
 2. its action in paper units ``(down, dx, dy)`` is the Stroker's goal: the Stroker's
@@ -9,8 +10,9 @@ stroke:
    trained with them) with ``q`` the arm's joint state, carried over from the previous stroke
    (the arm starts at ``robot.INITIAL_POSES[start_pose]``, by default the pose above the
    canvas centre, where the Commander's pen starts);
-3. the Stroker acts (deterministically) and the arm executes the joint deltas: MJX physics
-   (``mode="physics"``, with the drawing condition's scene) or forward kinematics;
+3. the Stroker acts (deterministically) and the arm executes the joint deltas: physics (MJX,
+   or native MuJoCo on the host's cores, with the drawing condition's scene) or forward
+   kinematics;
 4. the Stroker env records the pen tip over the stroke (the MuJoCo site: the real pen) and the
    arm's joint angles after every substep (what the encoders report);
 5. **sync** (the paper's synchronisation, "tracking the pentip position [...] using forward
@@ -44,7 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -52,12 +54,14 @@ import numpy as np
 
 from ddhrl import canvas, conditions, robot
 from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, relative_l2
-from ddhrl.envs.stroker import MODES, StrokerEnv, kinematic_tip
+from ddhrl.envs.stroker import SIMS, StrokerEnv, default_sim, kinematic_tip
 from ddhrl.policy import Policy, check_pair
 from ddhrl.sac.networks import deterministic_action
 
-ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg", "unsafe")
-"""Per-stroke Stroker metrics kept from its env (paper Fig. 4b-d, and unsafe strokes)."""
+ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg", "unsafe",
+              "unsafe/joint_limit", "unsafe/pen_travel", "unsafe/clearance", "unsafe/nonfinite")
+"""Per-stroke Stroker metrics kept from its env (paper Fig. 4b-d, and unsafe strokes by
+cause)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,8 +76,11 @@ class RolloutConfig:
     timestep: float | None = None
     """Physics timestep (s); None: the Stroker's scene's (2 ms). With ``n_substeps`` it sets a
     stroke's duration: 50 x 4 ms is the training's 0.2 s in half the MJX steps."""
-    mode: str = "physics"
-    """"physics" (MJX) or "kinematic" (forward kinematics: fast, no dynamics)."""
+    sim: str | None = None
+    """Who simulates the arm (``ddhrl.envs.stroker.SIMS``): "mjx" (the whole rollout one
+    jitted function), "mujoco" (native MuJoCo on the host's cores, a host loop over strokes:
+    ``ddhrl.native``) or "kinematic" (forward kinematics: no dynamics); None: ``default_sim()``,
+    MJX on a GPU and native MuJoCo otherwise."""
     start_pose: int = len(robot.INITIAL_POSES) // 2
     """Index into ``robot.INITIAL_POSES``; the default's tip is over the canvas centre."""
     stop_on_unsafe: bool = True
@@ -88,8 +95,8 @@ class RolloutConfig:
             raise ValueError(f"RolloutConfig.n_substeps must be >= 1, got {self.n_substeps}")
         if self.timestep is not None and not self.timestep > 0:
             raise ValueError(f"RolloutConfig.timestep must be > 0, got {self.timestep}")
-        if self.mode not in MODES:
-            raise ValueError(f"RolloutConfig.mode must be one of {MODES}, got {self.mode!r}")
+        if self.sim is not None and self.sim not in SIMS:
+            raise ValueError(f"RolloutConfig.sim must be one of {SIMS}, got {self.sim!r}")
         if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
             raise ValueError(
                 f"RolloutConfig.start_pose must be in [0, {len(robot.INITIAL_POSES)}), got "
@@ -101,7 +108,7 @@ class Setting(NamedTuple):
     """A drawing condition and sync as arrays (``Deployment.setting`` makes one)."""
 
     sync: jax.Array  # () bool: update the imaginary canvas and pen with the reached tip
-    scene: dict[str, jax.Array]  # the condition's MJX model fields (physics mode; else empty)
+    scene: dict[str, jax.Array]  # the condition's MuJoCo model fields (physics; else empty)
     surface_z: jax.Array  # () m: where the real surface is, for the ink
     line_width: jax.Array  # () px
     ink: jax.Array  # () opacity
@@ -131,8 +138,10 @@ class Deployment(NamedTuple):
     config: RolloutConfig
     commander_env: CommanderEnv
     stroker_env: StrokerEnv
-    run: Callable[[Any, Any, jax.Array, Setting], Sketches]
-    """``run(commander_params, stroker_params, targets (N, H, W), setting) -> Sketches``."""
+    run: Callable[..., Sketches]
+    """``run(commander_params, stroker_params, targets (N, H, W), setting) -> Sketches``:
+    jitted, except for native MuJoCo (``config.sim == "mujoco"``), whose host loop also takes
+    ``strokes_`` (a shorter sketch, e.g. 1 to compile its pieces)."""
 
     def setting(
         self, condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"],
@@ -140,7 +149,7 @@ class Deployment(NamedTuple):
     ) -> Setting:
         """``condition`` and ``sync`` as ``run``'s argument; a condition that changes the
         physics needs physics mode."""
-        physics = self.config.mode == "physics"
+        physics = self.config.sim != "kinematic"
         if condition.changes_physics and not physics:
             raise ValueError(
                 "this drawing condition changes the physics; run the Stroker in physics mode"
@@ -202,18 +211,20 @@ def make_rollout(
     """Compose ``commander`` and ``stroker`` (``ddhrl.policy`` loads them) for deployment."""
     config = config or RolloutConfig()
     check_pair(commander.config, stroker.config)
+    sim = config.sim or default_sim()
     c_cfg = commander.config.env
     s_cfg = stroker.config.env
     s_cfg = dataclasses.replace(
         s_cfg,
-        mode=config.mode,
+        mode="kinematic" if sim == "kinematic" else "physics",
         n_substeps=config.n_substeps or s_cfg.n_substeps,
         physics=dataclasses.replace(
             s_cfg.physics, timestep=config.timestep or s_cfg.physics.timestep
         ),
     )
+    config = dataclasses.replace(config, sim=sim)
     cenv = CommanderEnv(np.ones((1, *c_cfg.shape), np.float32), c_cfg)
-    senv = StrokerEnv(s_cfg)
+    senv = StrokerEnv(s_cfg, sim=sim)
     strokes = config.strokes or c_cfg.episode_length
     shape, size = c_cfg.shape, c_cfg.size
     q_start = jnp.asarray(robot.INITIAL_POSES[config.start_pose], jnp.float32)
@@ -230,16 +241,27 @@ def make_rollout(
         tip_px = jnp.clip(to_px(env.pen_tip(s_state.pipeline_state)), 0.0, size)
         sketch = c_state.pipeline_state
         sketch = sketch.replace(pen=jnp.where(setting.sync, tip_px, sketch.pen))
-        return c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch)), s_state
+        carry = (c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch)), s_state,
+                 jnp.zeros(shape, jnp.float32), jnp.ones((), bool))
+        return carry, env.joint_angles(s_state.pipeline_state), sketch.pen
 
-    def stroke(env, setting, c_params, s_params, carry, _):
-        c_prev, s_prev, real_prev, active = carry
-        sketch = c_prev.pipeline_state
+    def plan(env, c_params, s_params, carry):
+        """The stroke both policies choose: the Commander's goal, the Stroker's state with it
+        as its observation, and the Stroker's command."""
+        c_prev, s_prev = carry[:2]
         c_loc, _ = c_actor.apply(c_params, c_prev.obs)
         goal = paper_action(deterministic_action(c_loc))
         s_obs = env.observe(s_prev.pipeline_state, goal)
         s_loc, _ = s_actor.apply(s_params, s_obs)
-        s_state = env.step(s_prev.replace(obs=s_obs), deterministic_action(s_loc))
+        s_posed = s_prev.replace(obs=s_obs)
+        command = env.command(s_posed, deterministic_action(s_loc))
+        return goal, s_posed, command
+
+    def advance(env, setting, carry, goal, s_posed, command, result):
+        """The canvases, pens and records after the planned stroke ended in ``result``."""
+        c_prev, s_prev, real_prev, active = carry
+        sketch = c_prev.pipeline_state
+        s_state = env.conclude(s_posed, command, result)
 
         start_tip, trace = s_state.info["stroke_start"], s_state.info["tip_trace"]
         reached = to_px(trace[-1])
@@ -293,14 +315,8 @@ def make_rollout(
             active = active & (s_state.metrics["unsafe"] < 0.5)
         return (c_state, s_state, real, active), out
 
-    def one(c_params, s_params, target, setting):
-        env = senv.with_scene(setting.scene) if config.mode == "physics" else senv
-        c_state, s_state = start(env, setting, target)
-        q0 = env.joint_angles(s_state.pipeline_state)
-        pen0 = c_state.pipeline_state.pen
-        carry = (c_state, s_state, jnp.zeros(shape, jnp.float32), jnp.ones((), bool))
-        body = lambda carry, x: stroke(env, setting, c_params, s_params, carry, x)  # noqa: E731
-        (c_state, _, real, _), out = jax.lax.scan(body, carry, length=strokes)
+    def finish(target, carry, q0, pen0, out):
+        c_state, _, real, _ = carry
         imaginary = c_state.pipeline_state.canvas
         return Sketches(
             imaginary=imaginary,
@@ -318,5 +334,56 @@ def make_rollout(
             errors=out["errors"],
         )
 
+    if sim == "mujoco":
+        return Deployment(config, cenv, senv, _native_run(
+            senv, strokes, start, plan, advance, finish))
+
+    def one(c_params, s_params, target, setting):
+        env = senv.with_scene(setting.scene) if sim == "mjx" else senv
+
+        def body(carry, _):
+            goal, s_posed, command = plan(env, c_params, s_params, carry)
+            result = env.execute(s_posed.pipeline_state, command.q_target)
+            return advance(env, setting, carry, goal, s_posed, command, result)
+
+        carry, q0, pen0 = start(env, setting, target)
+        carry, out = jax.lax.scan(body, carry, length=strokes)
+        return finish(target, carry, q0, pen0, out)
+
     run = jax.jit(jax.vmap(one, in_axes=(None, None, 0, None)))
     return Deployment(config=config, commander_env=cenv, stroker_env=senv, run=run)
+
+
+def _native_run(env: StrokerEnv, strokes: int, start, plan, advance, finish):
+    """``run`` for native MuJoCo: the rollout's pieces jitted and vmapped, the physics of each
+    stroke on the host (``ddhrl.native``), the loop over strokes in Python. ``strokes`` may be
+    overridden per call (``strokes=1`` compiles every piece at the cost of one stroke)."""
+    from ddhrl.native import NativeStrokes
+
+    start_ = jax.jit(jax.vmap(lambda target, setting: start(env, setting, target),
+                              in_axes=(0, None)))
+    plan_ = jax.jit(jax.vmap(lambda c, s, carry: plan(env, c, s, carry), in_axes=(None, None, 0)))
+    advance_ = jax.jit(jax.vmap(
+        lambda setting, carry, goal, posed, command, result: advance(
+            env, setting, carry, goal, posed, command, result),
+        in_axes=(None, 0, 0, 0, 0, 0)))
+    finish_ = jax.jit(jax.vmap(finish))
+    simulators: dict[tuple, NativeStrokes] = {}
+
+    def run(c_params, s_params, targets, setting: Setting, strokes_: int | None = None):
+        scene = {k: np.asarray(v) for k, v in setting.scene.items()}
+        key = tuple((k, v.tobytes()) for k, v in sorted(scene.items()))
+        if key not in simulators:
+            simulators[key] = NativeStrokes(env, scene)
+        physics = simulators[key]
+        carry, q0, pen0 = start_(targets, setting)
+        outs = []
+        for _ in range(strokes_ or strokes):
+            goal, posed, command = plan_(c_params, s_params, carry)
+            result = physics.execute(posed.pipeline_state, command.q_target, active=carry[3])
+            carry, out = advance_(setting, carry, goal, posed, command, result)
+            outs.append(out)
+        out = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *outs)
+        return finish_(targets, carry, q0, pen0, out)
+
+    return run

@@ -23,9 +23,11 @@ import sys
 
 import jax
 import numpy as np
+from brax.envs.base import Wrapper
 
 from ddhrl import training
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
+from ddhrl.envs.base import State
+from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, default_sim
 from ddhrl.sac import SACConfig
 from ddhrl.sac.networks import deterministic_action
 from ddhrl.sac.wrappers import AutoResetWrapper
@@ -99,14 +101,28 @@ def deterministic_policy(actor):
     return lambda params, obs: deterministic_action(actor.apply(params, obs)[0])
 
 
+class _Concluding(Wrapper):
+    """The Stroker whose ``step`` takes ``(action, result)``: a stroke executed elsewhere
+    (``ddhrl.native``), concluded as ``StrokerEnv.step`` would."""
+
+    def step(self, state: State, action_and_result) -> State:
+        action, result = action_and_result
+        return self.env.conclude(state, self.env.command(state, action), result)
+
+
 def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
     """``evaluate(params, key) -> metrics``: ``num_envs`` arms from random initial poses draw
     ``strokes`` random goals each with ``policy(params, obs) -> action`` (e.g.
-    ``deterministic_policy(actor)``); jitted.
+    ``deterministic_policy(actor)``); jitted, or for native MuJoCo (``env.sim == "mujoco"``)
+    jitted pieces around a host loop with the same goals and resets.
 
-    Returns per-stroke means of ``ERROR_KEYS`` over safe strokes, the p99 tip error, and the
-    unsafe fraction (an unsafe stroke restarts its arm from an initial pose).
+    Returns per-stroke values of ``ERROR_KEYS`` and ``unsafe``, stroke-major (``strokes *
+    num_envs``); ``summarise_strokes`` makes the means over safe strokes, the p99 tip error and
+    the unsafe fraction of them (an unsafe stroke restarts its arm from an initial pose).
     """
+    keys = (*ERROR_KEYS, "unsafe")
+    if env.sim == "mujoco":
+        return _native_stroke_evaluator(env, policy, num_envs, strokes, keys)
     wrapped = AutoResetWrapper(env, env.config.goals_per_block)
 
     @jax.jit
@@ -118,7 +134,33 @@ def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
             return nxt, nxt.metrics
 
         _, m = jax.lax.scan(stroke, states, length=strokes)
-        return {k: m[k].reshape(-1) for k in (*ERROR_KEYS, "unsafe")}
+        return {k: m[k].reshape(-1) for k in keys}
+
+    return evaluate
+
+
+def _native_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int, keys):
+    from ddhrl.native import NativeStrokes
+
+    native = NativeStrokes(env)
+    wrapped = AutoResetWrapper(_Concluding(env), env.config.goals_per_block)
+    reset = jax.jit(lambda key: jax.vmap(wrapped.reset)(jax.random.split(key, num_envs)))
+
+    @jax.jit
+    def act(params, states):
+        action = policy(params, states.obs)
+        return action, jax.vmap(env.command)(states, action).q_target
+
+    conclude = jax.jit(jax.vmap(wrapped.step))
+
+    def evaluate(params, key):
+        states, metrics = reset(key), []
+        for _ in range(strokes):
+            action, q_target = act(params, states)
+            result = native.execute(states.pipeline_state, q_target)
+            states = conclude(states, (action, result))
+            metrics.append({k: states.metrics[k] for k in keys})
+        return {k: np.stack([m[k] for m in metrics]).reshape(-1) for k in keys}
 
     return evaluate
 
@@ -135,8 +177,9 @@ def summarise_strokes(per_stroke: dict[str, np.ndarray]) -> dict[str, float]:
 
 
 def make_on_eval(config: StrokerTrainConfig):
-    # Evaluation always simulates physics, whatever mode training used.
-    physics_env = StrokerEnv(dataclasses.replace(config.env, mode="physics"))
+    # Evaluation always simulates physics, whatever mode training used: MJX on a GPU, native
+    # MuJoCo on a CPU (the same strokes to a micrometre, a thousand times faster there).
+    physics_env = StrokerEnv(dataclasses.replace(config.env, mode="physics"), sim=default_sim())
 
     def for_sac(sac):
         evaluate = make_stroke_evaluator(

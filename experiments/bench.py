@@ -16,6 +16,7 @@ BENCHES = {
     "canvas": ("experiments.bench_canvas", ["--out", f"{RESULTS}/bench_canvas.json"], False),
     "sac": ("experiments.bench_sac", ["--out", f"{RESULTS}/bench_sac.json"], True),
     "mjx": ("experiments.bench_mjx", ["--out", f"{RESULTS}/bench_mjx.json"], True),
+    "native": ("experiments.bench_native", ["--out", f"{RESULTS}/bench_native.json"], True),
 }
 
 

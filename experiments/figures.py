@@ -1,7 +1,7 @@
 """Regenerate the paper's figures from our own logs and checkpoints, and a results table.
 
     python -m experiments.figures --ckpt RUN [--out experiments/results] [--only 4,5,8,9]
-        [--limit N] [--kinematic] [--substeps N]
+        [--limit N] [--sim mjx|mujoco|kinematic] [--substeps N]
 
 ``RUN`` is a run directory with ``commander/`` and ``stroker/`` (or ``pretrained``, see
 ``ddhrl.policy.resolve_checkpoint``). Writes PNGs into ``--out``:
@@ -19,7 +19,7 @@
 
 and ``results.json`` (every number behind the figures, with device and commit), whose table
 ``results.md`` goes into the README. Figures 8 and 9 run the composed rollout with physics
-(``--kinematic``: forward kinematics, for a quick look on a CPU).
+(``--sim``: MJX on a GPU and native MuJoCo on a CPU unless told).
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from PIL import Image, ImageDraw  # noqa: E402
 
 from ddhrl import eval as deploy_eval  # noqa: E402
 from ddhrl.checkpoint import CheckpointError  # noqa: E402
+from ddhrl.envs.stroker import SIMS  # noqa: E402
 from ddhrl.metrics import read_metrics  # noqa: E402
 from ddhrl.policy import resolve_checkpoint  # noqa: E402
 from experiments.common import git_commit  # noqa: E402
@@ -130,8 +131,8 @@ def fig5(run: Path, out: Path, max_rows: int = 6) -> dict:
 def run_eval(ckpt: Path, targets: str, out: Path, args, *extra: str) -> dict:
     argv = ["--ckpt", str(ckpt), "--targets", targets, "--out", str(out), "--limit",
             str(args.limit), *extra]
-    if args.kinematic:
-        argv.append("--kinematic")
+    if args.sim:
+        argv += ["--sim", args.sim]
     if args.substeps:
         argv += ["--substeps", str(args.substeps)]
     if deploy_eval.main(argv) != 0:
@@ -197,7 +198,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("experiments/results"))
     ap.add_argument("--only", default="4,5,8,9", help="comma-separated figure numbers")
     ap.add_argument("--limit", type=int, default=256, help="targets per evaluation")
-    ap.add_argument("--kinematic", action="store_true", help="no physics in figures 8 and 9")
+    ap.add_argument("--sim", choices=SIMS,
+                    help="simulator of figures 8 and 9 (default: mjx on a GPU, else mujoco)")
     ap.add_argument("--substeps", type=int, help="physics steps per stroke (default: Stroker's)")
     args = ap.parse_args(argv)
     try:

@@ -1,13 +1,14 @@
 """Where a Stroker's tip-error tail comes from: its errors by stroke index along a sketch.
 
-    python -m experiments.stroker_drift [--ckpt pretrained] [--physics] [--arms 256]
-        [--strokes 100] [--window 10] [--out experiments/results/stroker_drift.json]
+    python -m experiments.stroker_drift [--ckpt pretrained] [--sim mjx|mujoco|kinematic]
+        [--arms 256] [--strokes 100] [--window 10] [--out experiments/results/stroker_drift.json]
 
 ``--ckpt`` is a Stroker run directory (``runs/X/stroker``) or a pair (``pretrained``, ``runs/X``,
 whose ``stroker/`` is used). ``--arms`` arms start from random initial poses and reach
 ``--strokes`` consecutive random goals each, as the trainer's evaluation does
-(``train_stroker.make_stroke_evaluator``; an unsafe stroke restarts its arm), in forward
-kinematics unless ``--physics``. For each window of ``--window`` strokes: mean and p99 tip
+(``train_stroker.make_stroke_evaluator``; an unsafe stroke restarts its arm), simulated by
+``--sim`` (default forward kinematics; ``mujoco``: native MuJoCo physics on the host's cores,
+``mjx``: MJX, slow on a CPU). For each window of ``--window`` strokes: mean and p99 tip
 error, the share of strokes off by more than half a pixel (2.5 mm), angle and pen Euler error
 over safe strokes, and the unsafe share; ``all``: the same over every goal. A Stroker whose
 joint state drifts into poses it handles worse shows its tail growing with the stroke index.
@@ -24,7 +25,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
+from ddhrl.envs.stroker import SIMS, StrokerConfig, StrokerEnv
 from ddhrl.policy import STROKER, load_stroker, resolve_checkpoint
 from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, write_json
@@ -48,19 +49,20 @@ def window_rows(per_stroke: dict[str, np.ndarray], window: int) -> list[dict]:
     return rows
 
 
-def evaluation_config(trained: StrokerConfig, physics: bool) -> StrokerConfig:
-    """The Stroker's scene as trained, simulated as asked: a Stroker trained in forward
-    kinematics is evaluated in physics all the same when ``physics``."""
-    if physics:
-        return dataclasses.replace(trained, mode="physics")
+def evaluation_env(trained: StrokerConfig, sim: str) -> StrokerEnv:
+    """The Stroker's scene as trained, simulated by ``sim``: a Stroker trained in forward
+    kinematics is evaluated in physics all the same, and the other way round."""
+    if sim != "kinematic":
+        return StrokerEnv(dataclasses.replace(trained, mode="physics"), sim=sim)
     # The reward needs the reached state only, not the trace.
-    return dataclasses.replace(trained, mode="kinematic", n_substeps=2)
+    return StrokerEnv(dataclasses.replace(trained, mode="kinematic", n_substeps=2))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.stroker_drift")
     ap.add_argument("--ckpt", default="pretrained")
-    ap.add_argument("--physics", action="store_true", help="MJX physics (slow on a CPU)")
+    ap.add_argument("--sim", choices=SIMS, default="kinematic",
+                    help="simulator (mujoco: native physics on the CPU; mjx: slow on a CPU)")
     ap.add_argument("--arms", type=int, default=256)
     ap.add_argument("--strokes", type=int, default=100)
     ap.add_argument("--window", type=int, default=10)
@@ -70,10 +72,9 @@ def main(argv=None) -> int:
 
     ckpt = resolve_checkpoint(args.ckpt)
     policy = load_stroker(ckpt / STROKER if (ckpt / STROKER).is_dir() else ckpt)
-    env_config = evaluation_config(policy.config.env, args.physics)
+    env = evaluation_env(policy.config.env, args.sim)
     evaluate = make_stroke_evaluator(
-        StrokerEnv(env_config), deterministic_policy(policy.networks.actor), args.arms,
-        args.strokes,
+        env, deterministic_policy(policy.networks.actor), args.arms, args.strokes
     )
     flat = jax.device_get(evaluate(policy.actor_params, jax.random.PRNGKey(args.seed)))
     per_stroke = {k: np.asarray(v).reshape(args.strokes, args.arms) for k, v in flat.items()}
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
     (overall,) = window_rows(per_stroke, args.strokes)  # every goal: the issue's headline numbers
     for row in (*rows, overall):
         print(json.dumps(row))
-    meta = {**machine_info(), "ckpt": str(args.ckpt), "mode": env_config.mode,
+    meta = {**machine_info(), "ckpt": str(args.ckpt), "sim": env.sim,
             "arms": args.arms, "strokes": args.strokes, "seed": args.seed}
     result = {"meta": meta, "rows": rows, "all": overall}
     print(f"stroker_drift: wrote {write_json(args.out, result)}")

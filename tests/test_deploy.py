@@ -29,7 +29,7 @@ from ddhrl import eval as eval_cli
 from ddhrl import train_commander as tc
 from ddhrl import train_stroker as ts
 from ddhrl.checkpoint import CheckpointError, from_jsonable, to_jsonable
-from ddhrl.envs.stroker import XML_PATH, StrokerEnv
+from ddhrl.envs.stroker import XML_PATH, StrokerEnv, default_sim
 
 pytestmark = [
     pytest.mark.xdist_group("deploy"),
@@ -260,7 +260,7 @@ def test_draw_trace_unites_a_dense_trace_into_one_line():
 
 def test_sync_moves_the_commanders_pen_to_the_reached_tip(pair, targets):
     commander, stroker = pair
-    config = rollout.RolloutConfig(mode="kinematic", stop_on_unsafe=False)
+    config = rollout.RolloutConfig(sim="kinematic", stop_on_unsafe=False)
     deployment = rollout.make_rollout(commander, stroker, config)
     out = deployment.sketch(commander, stroker, targets)
     n = len(targets)
@@ -289,7 +289,7 @@ def test_sync_inks_a_landing_stroke_only_where_the_pen_is_down(pair, targets):
     commander, stroker = pair
     drawing = _constant(commander, [0.9, 0.6, 0.0])
     pressing = _driving(stroker, joint=1, action=0.35)
-    config = rollout.RolloutConfig(mode="kinematic", stop_on_unsafe=False)
+    config = rollout.RolloutConfig(sim="kinematic", stop_on_unsafe=False)
     deployment = rollout.make_rollout(drawing, pressing, config)
     out = deployment.sketch(drawing, pressing, targets[:1])
     assert bool(jnp.all(out.pen_down == 1.0))
@@ -303,7 +303,7 @@ def test_sync_inks_a_landing_stroke_only_where_the_pen_is_down(pair, targets):
 
 def test_without_sync_the_commander_draws_as_if_alone(pair, targets):
     commander, stroker = pair
-    config = rollout.RolloutConfig(mode="kinematic", stop_on_unsafe=False)
+    config = rollout.RolloutConfig(sim="kinematic", stop_on_unsafe=False)
     deployment = rollout.make_rollout(commander, stroker, config)
     out = deployment.sketch(commander, stroker, targets, sync=False)
     sketcher = tc.make_sketcher(deployment.commander_env, commander.networks.actor)
@@ -318,7 +318,7 @@ def test_without_sync_the_commander_draws_as_if_alone(pair, targets):
 def test_an_unsafe_stroke_is_a_protective_stop(pair, targets):
     commander, stroker = pair
     diving = _driving(stroker, joint=1, action=0.99)  # shoulder down: the pen into the table
-    deployment = rollout.make_rollout(commander, diving, rollout.RolloutConfig(mode="kinematic"))
+    deployment = rollout.make_rollout(commander, diving, rollout.RolloutConfig(sim="kinematic"))
     out = deployment.sketch(commander, diving, targets)
     np.testing.assert_array_equal(out.executed, np.array([[1.0, 0, 0, 0]] * len(targets)))
     assert bool(jnp.all(out.errors["unsafe"][:, 0] == 1.0))
@@ -327,14 +327,15 @@ def test_an_unsafe_stroke_is_a_protective_stop(pair, targets):
     assert float(out.tip_contact[:, 1:].sum()) == 0.0
 
 
-def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets):
+@pytest.mark.parametrize("sim", ["mjx", "mujoco"])
+def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets, sim):
     commander, stroker = pair
     pressing = _driving(stroker, joint=1, action=0.35)  # lowers the pen ~1 cm a stroke
     condition = conditions.DrawingCondition(
         "test", pen_stiffness=300.0, contact_friction=0.5, contact_timeconst=0.01,
         surface_height=0.003, line_width=2.0, ink=0.9,
     )
-    config = rollout.RolloutConfig(mode="physics", strokes=3, n_substeps=25, stop_on_unsafe=False)
+    config = rollout.RolloutConfig(sim=sim, strokes=3, n_substeps=25, stop_on_unsafe=False)
     deployment = rollout.make_rollout(commander, pressing, config)
     out = deployment.sketch(commander, pressing, targets[:1], condition)
     tips_z = np.asarray(out.tip_trace[..., 2])
@@ -374,7 +375,7 @@ def test_conditions_presets_and_validation(pair):
         conditions.get("chalk")
     with pytest.raises(ValueError, match="contact_timeconst"):
         conditions.DrawingCondition(contact_timeconst=0.001)
-    kinematic = rollout.make_rollout(*pair, rollout.RolloutConfig(mode="kinematic"))
+    kinematic = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="kinematic"))
     with pytest.raises(ValueError, match="physics mode"):
         kinematic.setting(crayon)
 
@@ -413,7 +414,7 @@ def test_eval_cli_writes_metrics_images_and_video(runs, tmp_path):
                 "condition", "sketches_per_s", "device"):
         assert key in metrics, key
     assert metrics["n_targets"] == 2 and metrics["sync"] is True
-    assert metrics["condition"] == "ballpoint_a4" and metrics["mode"] == "physics"
+    assert metrics["condition"] == "ballpoint_a4" and metrics["sim"] == default_sim()
     assert metrics["strokes"] == STROKES and metrics["substeps"] == SUBSTEPS
     assert metrics["l2_blank"] > 0 and metrics["sketches_per_s"] > 0
     rows = (out / "per_target.csv").read_text().splitlines()
@@ -455,7 +456,7 @@ def test_demo_sketches_with_an_existing_checkpoint(runs, tmp_path, capsys):
                       "--no-video"]) == 0
     assert (out / "builtin_targets.png").is_file()
     metrics = json.loads((out / "sketch" / "metrics.json").read_text())
-    assert metrics["n_targets"] == 2 and metrics["mode"] == "kinematic"
+    assert metrics["n_targets"] == 2 and metrics["sim"] == "kinematic"
     assert (out / "sketch" / "sketches.png").is_file()
 
 
@@ -488,7 +489,7 @@ def test_notebook_runs_headless(runs, tmp_path):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     notebook = nbformat.read(ROOT / "experiments" / "sketch_demo.ipynb", as_version=4)
-    env = {"DDHRL_CKPT": str(runs), "DDHRL_TARGETS": "2", "DDHRL_MODE": "kinematic"}
+    env = {"DDHRL_CKPT": str(runs), "DDHRL_TARGETS": "2", "DDHRL_SIM": "kinematic"}
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:

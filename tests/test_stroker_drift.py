@@ -30,11 +30,13 @@ def test_window_rows_summarise_safe_strokes_per_window():
 
 def test_physics_evaluates_a_kinematically_trained_stroker_in_physics():
     trained = StrokerConfig(mode="kinematic", n_substeps=100)
-    physics = stroker_drift.evaluation_config(trained, physics=True)
-    assert physics.mode == "physics" and physics.n_substeps == 100
-    assert stroker_drift.evaluation_config(trained, physics=False).mode == "kinematic"
+    for sim in ("mujoco", "mjx"):
+        physics = stroker_drift.evaluation_env(trained, sim)
+        assert physics.sim == sim and physics.config.mode == "physics"
+        assert physics.config.n_substeps == 100
+    assert stroker_drift.evaluation_env(trained, "kinematic").config.mode == "kinematic"
     shipped = StrokerConfig(mode="physics", n_substeps=100)
-    assert stroker_drift.evaluation_config(shipped, physics=False).mode == "kinematic"
+    assert stroker_drift.evaluation_env(shipped, "kinematic").sim == "kinematic"
 
 
 @pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained")
@@ -43,7 +45,7 @@ def test_drift_runs_on_the_shipped_stroker(tmp_path):
     assert stroker_drift.main(["--arms", "4", "--strokes", "4", "--window", "2",
                                "--out", str(out)]) == 0
     result = json.loads(out.read_text())
-    assert result["meta"]["mode"] == "kinematic" and len(result["rows"]) == 2
+    assert result["meta"]["sim"] == "kinematic" and len(result["rows"]) == 2
     assert result["all"]["strokes"] == "0-3"
     means = [row["tip_error_mm"] for row in result["rows"]]
     assert min(means) <= result["all"]["tip_error_mm"] <= max(means)

@@ -73,6 +73,7 @@ import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -85,6 +86,15 @@ from ddhrl.envs.base import Env, State
 
 XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
 MODES = ("kinematic", "physics")
+SIMS = ("mjx", "mujoco", "kinematic")
+"""Who executes a stroke: MJX (jitted, vmapped; any device), native MuJoCo (``ddhrl.native``:
+the host's cores, a host loop over strokes) or forward kinematics (no dynamics)."""
+
+
+def default_sim() -> str:
+    """The physics simulator for this process: MJX where JAX has a GPU, native MuJoCo
+    otherwise (MJX on a CPU is about a thousand times slower than MuJoCo's C engine)."""
+    return "mjx" if jax.default_backend() == "gpu" else "mujoco"
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _INTEGRATORS = {
     "euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -243,6 +253,41 @@ def load_mj_model(config: StrokerConfig) -> mujoco.MjModel:
 # ----------------------------------------------------------------------------- pure pieces
 
 
+class StrokeCommand(NamedTuple):
+    """What a stroke asks for (``StrokerEnv.command``)."""
+
+    start_tip: jax.Array  # (3,) the pen tip before the stroke (m)
+    goal_tip: jax.Array  # (3,) where the goal puts it (m)
+    q_target: jax.Array  # (6,) the servos' joint targets (rad)
+
+
+class StrokeResult(NamedTuple):
+    """How a stroke ended (``StrokerEnv.execute`` or ``ddhrl.native``)."""
+
+    pipeline_state: Any  # the simulator's state after the stroke
+    joints: jax.Array  # (n_substeps, 6) joint angles after each substep
+    tips: jax.Array  # (n_substeps, 3) the pen tip after each substep (m)
+    free_tip: jax.Array  # (3,) the reached tip were the surface not there
+    retraction: jax.Array  # () the deepest spring compression over the stroke (m)
+    angles: jax.Array  # (2,) the pen's Euler angles at the end (rad)
+
+
+class NativeState(NamedTuple):
+    """The arm's state between strokes simulated by native MuJoCo (``ddhrl.native``): all that
+    the scene's dynamics carry from one stroke to the next (no activations, no mocap)."""
+
+    qpos: jax.Array  # (7,) six arm joints and the pen's slide
+    qvel: jax.Array  # (7,)
+    ctrl: jax.Array  # (6,) the servos' targets
+
+
+def scene_tip(qpos: jax.Array) -> jax.Array:
+    """The scene's pen-tip site (``xml/ur5e_pen.xml``) at ``qpos`` (arm joints and the pen's
+    slide into its case): ``TIP_OFFSET`` minus the slide out along the flange's z axis."""
+    flange = robot.flange_pose(qpos[:6])
+    return flange[:3, 3] + (robot.TIP_OFFSET - qpos[6]) * flange[:3, 2]
+
+
 def goal_position(start_tip: jax.Array, goal: jax.Array, config: StrokerConfig) -> jax.Array:
     """Target pen tip (3,) in metres for the Commander action ``goal`` from ``start_tip``."""
     shape = (config.canvas_px, config.canvas_px)
@@ -309,18 +354,28 @@ def _ramp_fractions(config: StrokerConfig) -> jax.Array:
 class StrokerEnv(Env):
     """Functional Stroker env (Brax ``Env``); ``jax.vmap`` its ``reset``/``step`` for batches."""
 
-    def __init__(self, config: StrokerConfig | None = None):
+    def __init__(self, config: StrokerConfig | None = None, sim: str | None = None):
+        """``sim``: who executes physics-mode strokes, "mjx" (default) or "mujoco" (then
+        ``step`` is not jittable: ``ddhrl.native.NativeStrokes`` executes on the host and
+        ``conclude`` finishes); a kinematic-mode env's sim is "kinematic"."""
         self.config = config or default_config()
+        physics = self.config.mode == "physics"
+        if sim is not None and sim not in SIMS:
+            raise ValueError(f"sim must be one of {SIMS}, got {sim!r}")
+        if sim is not None and (sim == "kinematic") == physics:
+            raise ValueError(f"a {self.config.mode}-mode Stroker cannot be simulated by {sim!r}")
+        self.sim = sim or ("mjx" if physics else "kinematic")
         self._initial_poses = jnp.asarray(robot.INITIAL_POSES, jnp.float32)
         self._limits = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
         self._fractions = _ramp_fractions(self.config)
-        if self.config.mode == "physics":
+        if physics:
             self.mj_model = load_mj_model(self.config)
+            self._tip_site = self.mj_model.site("pen_tip").id
+            self._pen_qpos = self.mj_model.joint("pen_slide").qposadr[0]
+        if self.sim == "mjx":
             impl = self.config.physics.impl
             self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
             self._data0 = mjx.make_data(self.mj_model, impl=impl)
-            self._tip_site = self.mj_model.site("pen_tip").id
-            self._pen_qpos = self.mj_model.joint("pen_slide").qposadr[0]
 
     def with_scene(self, fields: Mapping[str, jax.Array]) -> StrokerEnv:
         """This env (physics mode) simulating its scene with the MJX model's ``fields``
@@ -343,19 +398,21 @@ class StrokerEnv(Env):
 
     @property
     def backend(self) -> str:
-        return "mjx" if self.config.mode == "physics" else "kinematic"
+        return self.sim
 
-    # -- the two ways of executing a stroke ------------------------------------------------
+    # -- the ways of executing a stroke ------------------------------------------------------
 
     def joint_angles(self, pipeline_state) -> jax.Array:
-        if self.config.mode == "physics":
-            return pipeline_state.qpos[:6]
-        return pipeline_state
+        if self.sim == "kinematic":
+            return pipeline_state
+        return pipeline_state.qpos[:6]
 
     def pen_tip(self, pipeline_state) -> jax.Array:
         """Current pen tip (3,): the MuJoCo site, or the spring-pen model at the joints."""
-        if self.config.mode == "physics":
+        if self.sim == "mjx":
             return pipeline_state.site_xpos[self._tip_site]
+        if self.sim == "mujoco":
+            return scene_tip(pipeline_state.qpos)
         return kinematic_tip(pipeline_state)[0]
 
     def observe(self, pipeline_state, goal: jax.Array) -> jax.Array:
@@ -389,8 +446,11 @@ class StrokerEnv(Env):
 
     def init_pipeline(self, q: jax.Array):
         """The simulation state at rest in joint configuration ``q`` (joints only, kinematic)."""
-        if self.config.mode == "kinematic":
+        if self.sim == "kinematic":
             return q
+        if self.sim == "mujoco":
+            rest = jnp.zeros(7, q.dtype)
+            return NativeState(qpos=jnp.concatenate([q, rest[:1]]), qvel=rest, ctrl=q)
         data = self._data0.replace(qpos=jnp.concatenate([q, jnp.zeros(1, q.dtype)]), ctrl=q)
         return mjx.kinematics(self.mjx_model, data)
 
@@ -400,7 +460,7 @@ class StrokerEnv(Env):
         flange = robot.flange_pose(q1)
         free_tip = robot.nominal_tip(flange)
         angles = robot.pen_angles(robot.pen_axis(flange))
-        return q1, qs, tips, free_tip, jnp.max(retractions), angles
+        return StrokeResult(q1, qs, tips, free_tip, jnp.max(retractions), angles)
 
     def _physics_stroke(self, data, q1: jax.Array):
         ctrl0 = data.ctrl
@@ -419,7 +479,7 @@ class StrokerEnv(Env):
         axis = -data.site_xmat[self._tip_site][:, 2]
         # The compressed tip sits ``compression`` up the pen axis from where it would be free.
         free_tip = tip - compression * axis
-        return data, joints, tips, free_tip, retraction, robot.pen_angles(axis)
+        return StrokeResult(data, joints, tips, free_tip, retraction, robot.pen_angles(axis))
 
     # -- protocol ----------------------------------------------------------------------------
 
@@ -443,32 +503,49 @@ class StrokerEnv(Env):
         metrics = {k: zero for k in _METRIC_KEYS}
         return State(pipeline_state, self.observe(pipeline_state, goal), zero, zero, metrics, info)
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def command(self, state: State, action: jax.Array) -> StrokeCommand:
+        """Where the stroke starts and aims, and the servos' joint targets for ``action``."""
         cfg = self.config
         q0 = self.joint_angles(state.pipeline_state)
         start_tip = self.pen_tip(state.pipeline_state)
         goal_tip = goal_position(start_tip, state.obs[6:9], cfg)
         q_target = q0 + cfg.max_joint_delta * jnp.clip(action, -1.0, 1.0)
+        return StrokeCommand(start_tip, goal_tip, q_target)
 
-        if cfg.mode == "physics":
-            pipeline_state, joints, tips, free_tip, retraction, angles = self._physics_stroke(
-                state.pipeline_state, q_target
-            )
-        else:
-            pipeline_state, joints, tips, free_tip, retraction, angles = self._kinematic_stroke(
-                q0, q_target
-            )
+    def execute(self, pipeline_state, q_target: jax.Array) -> StrokeResult:
+        """The arm moving to ``q_target``: forward kinematics or MJX (native MuJoCo strokes run
+        on the host, ``ddhrl.native``)."""
+        if self.sim == "kinematic":
+            return self._kinematic_stroke(pipeline_state, q_target)
+        if self.sim == "mjx":
+            return self._physics_stroke(pipeline_state, q_target)
+        raise ValueError(
+            f"a {self.sim!r} stroke runs on the host: ddhrl.native.NativeStrokes.execute"
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        command = self.command(state, action)
+        return self.conclude(state, command, self.execute(state.pipeline_state, command.q_target))
+
+    def conclude(self, state: State, command: StrokeCommand, result: StrokeResult) -> State:
+        """The state after the stroke ``command`` from ``state`` that ended in ``result``:
+        Eq. 2, the safety checks, the next goal and the stroke's record."""
+        cfg = self.config
+        start_tip, goal_tip = command.start_tip, command.goal_tip
+        pipeline_state, joints, tips = result.pipeline_state, result.joints, result.tips
         q1 = self.joint_angles(pipeline_state)
-        reached = jnp.concatenate([tips[-1, :2], free_tip[2:]])
+        reached = jnp.concatenate([tips[-1, :2], result.free_tip[2:]])
 
-        terms = reward_terms(goal_tip, start_tip, reached, angles, cfg)
+        terms = reward_terms(goal_tip, start_tip, reached, result.angles, cfg)
         reward = combine_reward(terms, cfg.reward_scales)
         finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(reached)) & jnp.isfinite(reward)
         reward = jnp.where(finite, reward, cfg.nonfinite_reward)
 
         heights = robot.safety_points(robot.link_frames(q1))[:, 2] - robot.SURFACE_Z
         unsafe_limit = jnp.any(jnp.abs(q1) > self._limits)
-        unsafe_table = (retraction > robot.PEN_TRAVEL) | jnp.any(heights < robot.SAFETY_RADII)
+        unsafe_pen = result.retraction > robot.PEN_TRAVEL
+        unsafe_clearance = jnp.any(heights < robot.SAFETY_RADII)
+        unsafe_table = unsafe_pen | unsafe_clearance
         unsafe = unsafe_limit | unsafe_table | ~finite
         block_end = state.info["goal_index"] + 1 >= cfg.goals_per_block
         done = unsafe | block_end
@@ -487,6 +564,8 @@ class StrokerEnv(Env):
             "unsafe": as_float(unsafe),
             "unsafe/joint_limit": as_float(unsafe_limit),
             "unsafe/table": as_float(unsafe_table),
+            "unsafe/pen_travel": as_float(unsafe_pen),
+            "unsafe/clearance": as_float(unsafe_clearance),
             "unsafe/nonfinite": as_float(~finite),
         }
         info = {
@@ -519,6 +598,8 @@ _METRIC_KEYS = (
     "unsafe",
     "unsafe/joint_limit",
     "unsafe/table",
+    "unsafe/pen_travel",
+    "unsafe/clearance",
     "unsafe/nonfinite",
 )
 

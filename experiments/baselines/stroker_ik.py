@@ -1,6 +1,6 @@
 """An analytic Stroker to read the learned one against: damped Gauss-Newton inverse kinematics.
 
-    python -m experiments.baselines.stroker_ik [--kinematic 256x50] [--physics 16x8]
+    python -m experiments.baselines.stroker_ik [--kinematic 256x50] [--physics 256x50]
         [--boxes 0.1,0.12] [--out F]
 
 Each stroke solves, by forward kinematics from the joint angles, for the joint change that puts
@@ -9,10 +9,10 @@ goal's, in Eq. 2's units (centimetres, the height weighted by ``sqrt(z_weight)``
 ``iterations`` damped Gauss-Newton steps, the change clipped to the action box after each. It
 is evaluated exactly as the trained Stroker is (``train_stroker.make_stroke_evaluator``: arms
 from random initial poses, consecutive random goals, the same metrics), in forward kinematics
-and in MJX physics. What it reaches is what the arm, its servos and the action box allow, so the
-learned Stroker's remaining error is the learner's. ``--boxes`` repeats the forward-kinematics
-evaluation at other action boxes: at the default 0.1 rad, 1.35% of the goals (256 arms x 50) are
-out of reach by more than half a pixel; at 0.12 rad, 0.125%.
+and in physics (MJX on a GPU, native MuJoCo on a CPU). What it reaches is what the arm, its
+servos and the action box allow, so the learned Stroker's remaining error is the learner's.
+``--boxes`` repeats the forward-kinematics evaluation at other action boxes (how many goals
+each box leaves out of reach).
 """
 
 from __future__ import annotations
@@ -27,7 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddhrl import robot
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, goal_position, kinematic_tip
+from ddhrl.envs.stroker import (
+    StrokerConfig,
+    StrokerEnv,
+    default_sim,
+    goal_position,
+    kinematic_tip,
+)
 from ddhrl.train_stroker import make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, print_table, write_json
 
@@ -73,17 +79,19 @@ def ik_policy(config: StrokerConfig, iterations: int = 4, damping: float = 1e-4)
     return policy
 
 
-def evaluate(mode: str, arms: int, strokes: int, seed: int = 0, iterations: int = 4,
+def evaluate(sim: str, arms: int, strokes: int, seed: int = 0, iterations: int = 4,
              max_joint_delta: float = StrokerConfig.max_joint_delta) -> dict:
-    """The IK Stroker's evaluation row; ``over_half_px`` is the fraction of safe strokes that
-    miss by more than half a pixel (2.5 mm): goals the action box cannot reach."""
-    env = StrokerEnv(StrokerConfig(mode=mode, max_joint_delta=max_joint_delta))
+    """The IK Stroker's evaluation row, simulated by ``sim`` (``ddhrl.envs.stroker.SIMS``);
+    ``over_half_px`` is the fraction of safe strokes that miss by more than half a pixel
+    (2.5 mm): goals the action box cannot reach."""
+    mode = "kinematic" if sim == "kinematic" else "physics"
+    env = StrokerEnv(StrokerConfig(mode=mode, max_joint_delta=max_joint_delta), sim=sim)
     run = make_stroke_evaluator(env, ik_policy(env.config, iterations), arms, strokes)
     t0 = time.time()
     per_stroke = jax.device_get(run(None, jax.random.PRNGKey(seed + 1)))
     row = summarise_strokes(per_stroke)
     tips = per_stroke["tip_error_mm"][per_stroke["unsafe"] < 0.5]
-    return {"mode": mode, "arms": arms, "strokes_per_arm": strokes, "iterations": iterations,
+    return {"sim": sim, "arms": arms, "strokes_per_arm": strokes, "iterations": iterations,
             "max_joint_delta": max_joint_delta,
             **{k.removeprefix("eval/"): v for k, v in row.items()},
             "over_half_px": float(np.mean(tips > 0.5 * env.config.metres_per_px * 1000)),
@@ -98,7 +106,8 @@ def _size(text: str) -> tuple[int, int]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.baselines.stroker_ik")
     ap.add_argument("--kinematic", type=_size, default=(256, 50), help="ARMSxSTROKES")
-    ap.add_argument("--physics", type=_size, default=(16, 8), help="ARMSxSTROKES (MJX)")
+    ap.add_argument("--physics", type=_size, default=(256, 50),
+                    help="ARMSxSTROKES in physics (MJX on a GPU, native MuJoCo elsewhere)")
     ap.add_argument("--boxes", default="0.1,0.12",
                     help="action boxes (max_joint_delta, rad) of the kinematic rows")
     ap.add_argument("--seed", type=int, default=0)
@@ -106,8 +115,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     boxes = [float(b) for b in args.boxes.split(",")]
     rows = [evaluate("kinematic", *args.kinematic, args.seed, max_joint_delta=b) for b in boxes]
-    rows.append(evaluate("physics", *args.physics, args.seed))
-    print_table(rows, ["mode", "arms", "strokes_per_arm", "max_joint_delta", "tip_error_mm",
+    rows.append(evaluate(default_sim(), *args.physics, args.seed))
+    print_table(rows, ["sim", "arms", "strokes_per_arm", "max_joint_delta", "tip_error_mm",
                        "tip_error_mm_p99", "over_half_px", "angle_error_deg", "euler_error_deg",
                        "unsafe", "wall_s"])
     write_json(args.out, {"meta": machine_info(), "rows": rows})

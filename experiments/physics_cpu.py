@@ -1,0 +1,111 @@
+"""A pair in physics on a CPU (native MuJoCo): the Stroker's 10,000 goals and the deployments.
+
+    python -m experiments.physics_cpu [--ckpt pretrained] [--limit 256]
+        [--out experiments/results/physics_cpu] [--work runs/physics_cpu]
+
+1. The Stroker alone: 256 arms x 40 consecutive random goals (10,240) from random initial
+   poses, an unsafe stroke restarting its arm (``experiments.stroker_drift --sim mujoco``), by
+   10-stroke window: ``stroker.json``.
+2. The pair deployed (``ddhrl.eval --sim mujoco``) on ``--limit`` Quick, Draw! test targets and
+   as many UNIPEN digits, in every drawing condition, with and without sync, protective stops
+   on: ``deploy.json``.
+
+Both tables go into ``results.md``, generated from the JSON. The eval outputs (images, per-target
+CSVs) stay under ``--work``. Needs ``../shared/data`` (``DATA``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ddhrl import conditions
+from ddhrl import eval as deploy_eval
+from experiments import stroker_drift
+from experiments.common import machine_info, write_json
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+TARGETS = {
+    "quickdraw_test": "quickdraw/quickdraw_345cat_stroke3.npz:test",
+    "unipen_digits": "eval/unipen_digits.npz",
+}
+DEPLOY_KEYS = ("rel_l2_imaginary", "rel_l2_real", "rel_l2_gap", "pos_error_mm",
+               "angle_error_deg", "euler_error_deg", "strokes_executed", "stopped",
+               *(f"stopped_by_{c}" for c in deploy_eval.STOP_CAUSES), "sketches_per_s")
+STROKER_KEYS = ("strokes", "tip_error_mm", "tip_error_mm_p99", "over_half_pixel",
+                "angle_error_deg", "euler_error_deg", "unsafe")
+
+
+def deployments(ckpt: str, limit: int, work: Path) -> list[dict]:
+    rows = []
+    for name, spec in TARGETS.items():
+        path = DATA / spec.split(":")[0]
+        if not path.is_file():
+            raise FileNotFoundError(f"physics_cpu: no {path} (the shared data folder)")
+        for condition in conditions.CONDITIONS:
+            for sync in (True, False):
+                out = work / f"{name}_{condition}{'' if sync else '_nosync'}"
+                argv = ["--ckpt", ckpt, "--targets", str(DATA / spec), "--limit", str(limit),
+                        "--sim", "mujoco", "--condition", condition, "--out", str(out)]
+                if deploy_eval.main(argv + ([] if sync else ["--no-sync"])) != 0:
+                    raise RuntimeError(f"ddhrl.eval failed: {' '.join(argv)}")
+                metrics = json.loads((out / "metrics.json").read_text())
+                rows.append({"targets": name, "condition": condition, "sync": sync,
+                             "n_targets": metrics["n_targets"],
+                             **{k: metrics[k] for k in DEPLOY_KEYS}})
+    return rows
+
+
+def _cell(value) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    return f"{value:.3f}" if isinstance(value, float) else str(value)
+
+
+def markdown(title: str, rows: list[dict], keys) -> str:
+    lines = [f"### {title}", "", "| " + " | ".join(keys) + " |",
+             "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(_cell(row[k]) for k in keys) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.physics_cpu")
+    ap.add_argument("--ckpt", default="pretrained")
+    ap.add_argument("--limit", type=int, default=256)
+    ap.add_argument("--out", type=Path, default=Path("experiments/results/physics_cpu"))
+    ap.add_argument("--work", type=Path, default=Path("runs/physics_cpu"))
+    ap.add_argument("--only", choices=("stroker", "deploy"), help="one of the two parts")
+    args = ap.parse_args(argv)
+    meta = {**machine_info(), "ckpt": args.ckpt, "command": " ".join(["python -m",
+            "experiments.physics_cpu", *(argv if argv is not None else sys.argv[1:])])}
+    parts = []
+    if args.only in (None, "stroker"):
+        drift = args.out / "stroker.json"
+        stroker_drift.main(["--ckpt", args.ckpt, "--sim", "mujoco", "--arms", "256",
+                            "--strokes", "40", "--out", str(drift)])
+        result = json.loads(drift.read_text())
+        result["meta"] |= meta
+        write_json(drift, result)
+    if args.only in (None, "deploy"):
+        rows = deployments(args.ckpt, args.limit, args.work)
+        write_json(args.out / "deploy.json", {"meta": meta, "rows": rows})
+    if (args.out / "stroker.json").is_file():
+        result = json.loads((args.out / "stroker.json").read_text())
+        parts.append(markdown("Stroker, 256 arms x 40 goals, native MuJoCo",
+                              [*result["rows"], result["all"]], STROKER_KEYS))
+    if (args.out / "deploy.json").is_file():
+        rows = json.loads((args.out / "deploy.json").read_text())["rows"]
+        parts.append(markdown("Deployed pair, native MuJoCo", rows,
+                              ("targets", "condition", "sync", "n_targets", *DEPLOY_KEYS)))
+    header = (f"Generated by `python -m experiments.physics_cpu` from the JSON beside this file "
+              f"(device {meta['device']}, commit {meta['commit']}).\n\n")
+    (args.out / "results.md").write_text(header + "\n".join(parts))
+    print(f"physics_cpu: wrote {args.out / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
