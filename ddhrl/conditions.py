@@ -124,6 +124,16 @@ def scene_fields(model: mujoco.MjModel, condition: DrawingCondition) -> dict[str
     return fields
 
 
+def set_native_scene(model: mujoco.MjModel, fields: dict[str, np.ndarray]) -> None:
+    """Set ``fields`` (``scene_fields``) on ``model`` for native MuJoCo, in place. MuJoCo keeps a
+    geom compiled at its body's origin there (its ``geom_sameframe`` shortcut ignores a later
+    ``geom_pos``), so the moved surface would stay put: every geom is freed of the shortcut.
+    MJX reads ``geom_pos`` as it is and needs no such change."""
+    for name, value in fields.items():
+        getattr(model, name)[:] = value
+    model.geom_sameframe[:] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+
+
 def apply_to_model(model: mujoco.MjModel, condition: DrawingCondition) -> None:
     """Set ``condition``'s physics on the Stroker scene ``model``, in place."""
     for name, value in scene_fields(model, condition).items():

@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from ddhrl import robot
+from ddhrl import conditions, robot
 from ddhrl.envs.stroker import NativeState, StrokerEnv, StrokeResult, scene_tip
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -77,8 +77,8 @@ class NativeStrokes:
             raise ValueError(f"NativeStrokes needs a StrokerEnv with sim='mujoco', got {env.sim!r}")
         self.env = env
         self.model = copy.deepcopy(env.mj_model)
-        for name, value in (scene or {}).items():
-            getattr(self.model, name)[:] = np.asarray(value)
+        conditions.set_native_scene(
+            self.model, {k: np.asarray(v) for k, v in (scene or {}).items()})
         self.threads = threads or default_threads()
         self._data = [mujoco.MjData(self.model) for _ in range(self.threads)]
         self._fractions = np.asarray(env._fractions, np.float64)

@@ -135,7 +135,7 @@ eval | figures | throughput)
         --exclude='target_*.png' -C "$work" throughput
     elif [ "$phase" = eval ]; then
       mkdir -p "$work/eval"  # the Stroker alone first: 256 arms x 50 goals in physics
-      timeout 150 python3 -m experiments.stroker_drift --physics --ckpt "$ckpt" --strokes 50 \
+      timeout 150 python3 -m experiments.stroker_drift --sim mjx --ckpt "$ckpt" --strokes 50 \
         --out "$work/eval/stroker_drift_physics.json" 2>&1 | tail -n 2
       # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
       # (the condition and sync are its arguments; the compilation cache is shared).

@@ -477,7 +477,7 @@ def test_figures_from_a_run(runs, tmp_path, monkeypatch):
     monkeypatch.setattr(figures, "FIG9_CONDITIONS", ("sim",))
     monkeypatch.setattr(figures, "SHARED", Path("."))
     assert figures.main(["--ckpt", str(runs), "--out", str(out), "--only", "9", "--limit", "2",
-                         "--kinematic"]) == 0
+                         "--sim", "kinematic"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert list(results["fig9"]) == ["sim", "sim no sync"]
     assert (out / "fig9_conditions.png").is_file()

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from ddhrl import data, policy, rollout
+from ddhrl import conditions, data, policy, rollout
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, scene_tip
 from ddhrl.native import NativeStrokes
 from ddhrl.train_stroker import make_stroke_evaluator
@@ -44,9 +44,14 @@ def test_scene_tip_is_the_scenes_pen_tip_site():
             atol=2e-6)
 
 
-def test_native_strokes_are_mjx_strokes():
+@pytest.mark.parametrize("condition", ["sim", "crayon_paper"])
+def test_native_strokes_are_mjx_strokes(condition):
+    # crayon_paper changes every scene field a condition can: spring, friction, contact
+    # softness and the surface's height.
     mjx_env, native_env = _envs()
-    native = NativeStrokes(native_env)
+    scene = conditions.scene_fields(native_env.mj_model, conditions.get(condition))
+    mjx_env = mjx_env.with_scene(scene)
+    native = NativeStrokes(native_env, scene)
     keys = jax.random.split(jax.random.PRNGKey(3), 6)
     on_mjx, on_native = jax.vmap(mjx_env.reset)(keys), jax.vmap(native_env.reset)(keys)
     step = jax.jit(jax.vmap(mjx_env.step))

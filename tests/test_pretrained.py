@@ -12,6 +12,7 @@ import pytest
 
 from ddhrl import data, demo, policy
 from ddhrl.envs.commander import CommanderEnv
+from ddhrl.envs.stroker import default_sim
 from ddhrl.train_commander import make_sketcher
 from experiments.baselines import sketch_targets
 from experiments.baselines.random_policy import random_sketch
@@ -54,4 +55,5 @@ def test_demo_uses_the_shipped_models(tmp_path, capsys):
     assert "using the shipped models" in capsys.readouterr().out
     metrics = json.loads((out / "sketch" / "metrics.json").read_text())
     assert metrics["n_targets"] == 2 and metrics["ckpt"] == str(policy.PRETRAINED)
-    assert metrics["mode"] == ("kinematic" if jax.default_backend() == "cpu" else "physics")
+    # Physics everywhere: MJX on a GPU, native MuJoCo on a CPU, at the Stroker's substeps.
+    assert metrics["sim"] == default_sim() and metrics["substeps"] == 100
