@@ -304,4 +304,7 @@ class Checkpointer:
                 )
 
     def close(self) -> None:
+        # Orbax's clean-up of temporary directories runs in the background from the start; a
+        # process that exits right after (a refused run) must let it finish first.
+        self._manager.wait_until_finished()
         self._manager.close()

@@ -41,7 +41,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import argparse  # noqa: E402
 import csv  # noqa: E402
 import json  # noqa: E402
+import shutil  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -179,7 +181,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m ddhrl.eval", description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
     ap.add_argument("--targets", required=True, help="ddhrl.data.load spec, e.g. builtin:test")
-    ap.add_argument("--out", type=Path, help="output dir (default DIR/eval/<condition>)")
+    ap.add_argument("--out", type=Path,
+                    help="output dir (default DIR/eval/<condition>), replaced whole when it "
+                         "holds an earlier evaluation; any other non-empty folder is refused")
     ap.add_argument("--no-sync", dest="sync", action="store_false",
                     help="ablation: no pen-tip synchronisation")
     ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
@@ -198,19 +202,43 @@ def parse_args(argv=None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def check_out(out: Path) -> None:
+    """``--out`` must be a folder this command may replace as a whole: absent, empty, or an
+    earlier evaluation's (it holds ``metrics.json``)."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory")
+    if out.is_dir() and any(out.iterdir()) and not (out / "metrics.json").is_file():
+        raise ValueError(f"--out {out} holds files that are not an evaluation's; choose an "
+                         "empty or new directory")
+
+
+def publish(staging: Path, out: Path) -> None:
+    """Put the finished outputs in ``staging`` at ``out``, replacing an earlier evaluation
+    there whole (no stale per-target files survive; a failed run leaves it untouched)."""
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    if out.exists():
+        out.rename(old)
+    staging.rename(out)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def evaluate(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1, got {args.batch}")
     args.ckpt = policy.resolve_checkpoint(args.ckpt)
+    out = args.out or args.ckpt / "eval" / (args.condition + ("" if args.sync else "_nosync"))
+    check_out(out)
     commander, stroker = policy.load_pair(args.ckpt)
     size = commander.config.env.size
     drawings = data.load(args.targets, size=size, limit=args.limit, seed=args.seed)
+    if drawings.dropped:
+        print(f"eval: dropped {drawings.dropped} empty drawings of {args.targets}",
+              file=sys.stderr)
     condition = conditions.get(args.condition)
     config = rollout.RolloutConfig(
         strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
         sim=args.sim, stop_on_unsafe=args.stop,
     )
-    out = args.out or args.ckpt / "eval" / (args.condition + ("" if args.sync else "_nosync"))
     deployment = rollout.make_rollout(commander, stroker, config)
     setting = deployment.setting(condition, args.sync)
     targets = drawings.images
@@ -232,11 +260,17 @@ def evaluate(args: argparse.Namespace) -> int:
         "device": device_name(),
         "ckpt": str(args.ckpt),
         "targets": args.targets,
+        "targets_dropped": drawings.dropped,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    write_per_target(out / "per_target.csv", per_target, drawings.labels)
-    write_images(out, targets, sketches, drawings.labels)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        (staging / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False))
+        write_per_target(staging / "per_target.csv", per_target, drawings.labels)
+        write_images(staging, targets, sketches, drawings.labels)
+        publish(staging, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     print(
         f"eval: {len(targets)} targets, rel_l2 imaginary {metrics['rel_l2_imaginary']:.4f} "
         f"real {metrics['rel_l2_real']:.4f}, {metrics['sketches_per_s']:.3g} sketches/s; "

@@ -95,33 +95,42 @@ def apply_common_arguments(config, args: argparse.Namespace):
     return dataclasses.replace(config, sac=sac, seed=seed)
 
 
-def override(config, key: str, text: str):
+def override(config, key: str, text: str, _whole: str | None = None):
     """``config`` with the dotted field ``key`` (e.g. ``sac.encoder``) set to ``text`` read as
     JSON (a bare word is a string) and converted to the field's type; the dataclasses' own
     checks run on the result."""
+    whole = _whole or key  # errors name the key as the user typed it
     head, _, rest = key.partition(".")
     names = {f.name for f in dataclasses.fields(config) if f.init}
     if head not in names:
-        raise ValueError(f"--set {key}: {type(config).__name__} has no field {head!r}")
+        raise ValueError(f"--set {whole}: {type(config).__name__} has no field {head!r}")
     if rest:
         inner = getattr(config, head)
         if not dataclasses.is_dataclass(inner):
-            raise ValueError(f"--set {key}: {head!r} is not a config section")
-        value = override(inner, rest, text)
+            raise ValueError(f"--set {whole}: {head!r} is not a config section")
+        value = override(inner, rest, text, whole)
     else:
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
             value = text
         hint = typing.get_type_hints(type(config))[head]
-        value = from_json_value(hint, value)
+        try:
+            value = from_json_value(hint, value)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"--set {whole}: {text!r} is not a {hint}: {error}") from None
+        if typing.get_origin(hint) in (tuple, list) and not isinstance(value, (tuple, list)):
+            raise ValueError(f"--set {whole}: expected a JSON list, got {text!r}")
         wanted = {float: (int, float), int: (int,), str: (str,), bool: (bool,)}.get(hint)
         bool_for_number = hint is not bool and isinstance(value, bool)
         if wanted and (not isinstance(value, wanted) or bool_for_number):
-            raise ValueError(f"--set {key}: expected {hint.__name__}, got {text!r}")
+            raise ValueError(f"--set {whole}: expected {hint.__name__}, got {text!r}")
         if hint is float:
             value = float(value)
-    return dataclasses.replace(config, **{head: value})
+    try:
+        return dataclasses.replace(config, **{head: value})
+    except TypeError as error:  # a config's own checks met a value of the wrong kind
+        raise ValueError(f"--set {whole}: {error}") from None
 
 
 def run_options(args: argparse.Namespace) -> RunOptions:
@@ -154,7 +163,20 @@ def train_sac(
         run_dir, config, save_every=config.save_every, keep=config.keep,
         mutable=("sac.num_timesteps",),
     )
-    start = (checkpointer.latest_step() or 0) if options.resume else 0
+    latest = checkpointer.latest_step()
+    # Refuse before the metrics logger touches the run's files.
+    refusal = None
+    if options.resume and latest is None:
+        refusal = f"--resume: there is no checkpoint to resume in {run_dir}"
+    if not options.resume and latest is not None:
+        refusal = (f"{run_dir} already holds checkpoints up to step {latest}; pass --resume to "
+                   "continue that run, or choose another --out")
+    if refusal:
+        checkpointer.close()
+        raise CheckpointError(refusal)
+    start = latest or 0
+    if options.resume:
+        print(f"{name}: resuming {run_dir} from step {start}", file=sys.stderr)
     hook: dict[str, Callable] = {}
 
     def eval_hook(step: int, state) -> Mapping[str, float]:

@@ -236,6 +236,13 @@ def test_stroke3_npz_bad_contents(tmp_path):
     raises_one_line("not a stroke-3 .npz", load, str(tmp_path / "keys.npz"))
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     raises_one_line(r"junk\.npz: unreadable", load, str(tmp_path / "junk.npz"))
+    # Finite offsets whose running sum leaves the float range would render to NaN ink.
+    huge = np.empty(2, dtype=object)
+    huge[0] = np.array([[1, 1, 1]], np.float64)
+    huge[1] = np.array([[1e308, 0, 0], [1e308, 0, 1]], np.float64)
+    np.savez(tmp_path / "huge.npz", train=huge)
+    raises_one_line(r"huge\.npz:train: drawing 1's coordinates overflow", load,
+                    str(tmp_path / "huge.npz"))
 
 
 def test_numpy_bitmap(tmp_path):
@@ -250,6 +257,8 @@ def test_numpy_bitmap(tmp_path):
     assert d.images[0][:, 21].max() > 0.9 and d.images[0][:, :10].max() == 0.0
     np.save(tmp_path / "wrong.npy", np.zeros((2, 100), np.uint8))
     raises_one_line(r"wrong\.npy: .*shape \(N, 784\)", load, str(tmp_path / "wrong.npy"))
+    (tmp_path / "empty.npy").write_bytes(b"")
+    raises_one_line(r"empty\.npy: unreadable \.npy", load, str(tmp_path / "empty.npy"))
 
 
 def ink_sketch(mode, paper, ink, size=(120, 80)):

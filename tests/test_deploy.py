@@ -442,10 +442,31 @@ def test_eval_cli_exit_code_2_on_bad_input(runs, tmp_path, capsys):
         "corrupt": ["--ckpt", str(corrupt), "--targets", "builtin:test"],
         "targets": ["--ckpt", str(runs), "--targets", str(tmp_path / "no_such.npz")],
     }
+    a_file = tmp_path / "a_file"
+    a_file.write_text("mine")
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "notes.txt").write_text("mine")
+    bad["out is a file"] = ["--ckpt", str(runs), "--targets", "builtin:test", "--out", str(a_file)]
+    bad["out holds other files"] = ["--ckpt", str(runs), "--targets", "builtin:test", "--out",
+                                    str(theirs)]
     for name, argv in bad.items():
         assert eval_cli.main(argv) == 2, name
         err = capsys.readouterr().err.strip()
         assert err.startswith("eval: ") and "\n" not in err, (name, err)
+    assert a_file.read_text() == "mine" and (theirs / "notes.txt").read_text() == "mine"
+
+
+def test_eval_replaces_its_own_earlier_output_whole(runs, tmp_path):
+    out = tmp_path / "eval"
+    common = ["--ckpt", str(runs), "--targets", "builtin:test", "--sim", "kinematic",
+              "--out", str(out)]
+    assert eval_cli.main([*common, "--limit", "3"]) == 0
+    assert len(list((out / "targets").glob("*.png"))) == 3
+    assert eval_cli.main([*common, "--limit", "2"]) == 0
+    assert len(list((out / "targets").glob("*.png"))) == 2  # no stale third target
+    assert json.loads((out / "metrics.json").read_text())["n_targets"] == 2
+    assert [p.name for p in tmp_path.iterdir()] == ["eval"]  # no staging folder left behind
 
 
 def test_demo_sketches_with_an_existing_checkpoint(runs, tmp_path, capsys):

@@ -66,10 +66,15 @@ def test_commander_resume_extends_the_run(commander_run):
 
 def test_commander_cli_errors_exit_2(commander_run, tmp_path, capsys):
     _, out, _ = commander_run
-    # A fresh run into a directory that holds checkpoints must not overwrite them.
+    # A fresh run into a directory that holds checkpoints must not touch it: not the
+    # checkpoints, not the metrics files, no new TensorBoard events.
+    run_dir = out / "commander"
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
     code = train_commander.main(["--preset", "tiny", "--out", str(out), "--no-progress"])
     assert code == 2
-    assert "already holds checkpoints" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "already holds checkpoints" in err and "--resume" in err
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
     code = train_commander.main(["--preset", "tiny", "--data", "nonsense:spec",
                                  "--out", str(tmp_path), "--no-progress"])
     assert code == 2
@@ -174,7 +179,10 @@ def test_set_overrides_any_config_field():
     assert config.sac.reward_scale == 50.0 and isinstance(config.sac.reward_scale, float)
     assert config.env.pen_start == "ink" and config.save_replay is False
     assert config.sac.num_envs == train_commander.PRESETS["tiny"].sac.num_envs
-    for bad, message in [("sac.nope=1", "no field 'nope'"), ("seed.x=1", "not a config section"),
-                         ("sac.batch_size=big", "expected int"), ("sac.encoder", "KEY=VALUE")]:
+    for bad, message in [("sac.nope=1", "--set sac.nope: .*no field 'nope'"),
+                         ("seed.x=1", "not a config section"),
+                         ("sac.batch_size=big", "--set sac.batch_size: expected int"),
+                         ("sac.hidden=notalist", "--set sac.hidden: expected a JSON list"),
+                         ("sac.encoder", "KEY=VALUE")]:
         with pytest.raises(ValueError, match=message):
             train_commander.build_config(train_commander.parse_args(["--set", bad]))

@@ -74,8 +74,12 @@ def load(spec: str, size: int = 42, *, limit: int | None = None, seed: int = 0) 
         picks.append(k[mine])
         offset += len(k)
     has_labels = all(p.labels is not None for p in parts)
+    rendered = _render(parts, picks, size)
+    bad = np.flatnonzero(~np.isfinite(rendered).all(axis=(1, 2)))
+    if bad.size:
+        raise DataError(f"{spec}: drawing {int(bad[0])} of those loaded renders to non-finite ink")
     return Drawings(
-        images=_render(parts, picks, size),
+        images=rendered,
         labels=np.concatenate([p.labels[i] for p, i in zip(parts, picks, strict=True)])
         if has_labels
         else None,

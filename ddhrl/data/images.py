@@ -34,8 +34,8 @@ def read_bitmap_npy(path: Path, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Google numpy_bitmap ``(N, 784)`` uint8 -> (images ``(N, size, size)``, file-stem labels)."""
     try:
         array = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise DataError(f"{path}: unreadable .npy: {e}") from None
+    except (OSError, ValueError, EOFError) as e:
+        raise DataError(f"{path}: unreadable .npy: {e or 'empty file'}") from None
     if array.ndim != 2 or array.shape[1] != BITMAP_SIDE**2 or array.dtype != np.uint8:
         raise DataError(
             f"{path}: numpy_bitmap must be uint8 of shape (N, {BITMAP_SIDE**2}), "

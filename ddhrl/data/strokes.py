@@ -153,7 +153,11 @@ def _stroke3_drawings(arrays: np.ndarray, where: str) -> list[Drawing]:
             raise DataError(f"{where}: drawing {i} has shape {rows.shape}, expected (n, 3) rows")
         if not np.isfinite(rows).all():
             raise DataError(f"{where}: drawing {i} has non-finite coordinates")
-        drawings.append(from_stroke3(rows) if len(rows) else [])
+        drawing = from_stroke3(rows) if len(rows) else []
+        # Finite offsets can still sum past the float range.
+        if not all(np.isfinite(stroke).all() for stroke in drawing):
+            raise DataError(f"{where}: drawing {i}'s coordinates overflow (offsets too large)")
+        drawings.append(drawing)
     return drawings
 
 
