@@ -4,7 +4,8 @@
 #
 #   experiments/gpu_session.sh train SECONDS JOB...  # side by side: paper, ego, stroker, s5m,
 #                                                    # decay, box12, kin, lr3, kinlr3, tiny1d,
-#                                                    # tiny3d, tiny4d, tinyp1, tinyp2
+#                                                    # tiny3d, tiny4d, tinyp1, tinyp2,
+#                                                    # tinypb1
 #   experiments/gpu_session.sh eval CKPT...     # physics drift, deployments (sync, no sync,
 #                                               # 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
@@ -93,6 +94,14 @@ tinyp() {
 }
 tinyp1() { tinyp 1 "$1"; }
 tinyp2() { tinyp 2 "$1"; }
+# The shipped Stroker's protective stops are its flange sinking below its clearance as the pen
+# tilts 60-70 deg off its preferred angles; tinypb1 is tinyp1 with a tilt band (no cost within
+# 10 deg of Euler error, 20 per radian beyond), against Eq. 2 as written (tinyp1).
+tinypb1() {
+  RUN=runs/tiny_pb1 experiments/device_chunk.sh stroker "$1" --mode physics --seed 1 \
+    "${tiny2m[@]}" --set sac.num_envs=512 --set sac.updates_per_step=64 \
+    --set env.reward_scales.tilt_excess=-20
+}
 
 # The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics steps per
 # stroke (default: the Stroker's 100), into DIR/unipen_digits_1024[_<substeps>].

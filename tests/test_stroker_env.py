@@ -87,7 +87,7 @@ def test_perfect_reach_earns_the_maximum_reward():
     start = jnp.array([0.01, 0.45, robot.LIFT])
     goal = start + jnp.array([0.02, -0.01, -robot.LIFT])
     terms = reward_terms(goal, start, goal, PREFERRED, CONFIG)
-    np.testing.assert_allclose([terms[k] for k in terms], [0.0, 1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose([terms[k] for k in terms], [0.0, 1.0, 0.0, 0.0], atol=1e-6)
     # Distance and orientation only cost, the cosine is at most 1: 5 is the best reward.
     np.testing.assert_allclose(combine_reward(terms, CONFIG.reward_scales), 5.0, atol=1e-5)
 
@@ -135,6 +135,24 @@ def test_reward_terms_weigh_errors_as_eq2_in_centimetres():
     np.testing.assert_allclose(combine_reward(tilted, CONFIG.reward_scales), 5.0 - 0.05, rtol=1e-5)
     reward = combine_reward(one_mm_x, CONFIG.reward_scales)
     np.testing.assert_allclose(reward, -10 * 0.1 + 5.0, rtol=1e-5)
+
+
+def test_the_tilt_band_costs_nothing_inside_and_is_off_by_default():
+    start, goal = jnp.zeros(3), jnp.array([0.02, 0.0, 0.0])
+    banded = dataclasses.replace(
+        CONFIG, tilt_tolerance_deg=10.0,
+        reward_scales=dataclasses.replace(CONFIG.reward_scales, tilt_excess=-20.0),
+    )
+    inside = PREFERRED + jnp.radians(jnp.array([6.0, 0.0]))
+    outside = PREFERRED + jnp.radians(jnp.array([30.0, 0.0]))
+    for angles, excess in ((inside, 0.0), (outside, np.radians(20.0))):
+        terms = reward_terms(goal, start, goal, angles, banded)
+        np.testing.assert_allclose(terms["tilt_excess"], excess, atol=1e-6)
+        # Eq. 2 as written (the default scales) ignores the band; the banded reward adds it.
+        plain = combine_reward(terms, CONFIG.reward_scales)
+        np.testing.assert_allclose(plain, 5.0 - terms["orientation"], rtol=1e-5)
+        np.testing.assert_allclose(combine_reward(terms, banded.reward_scales),
+                                   plain - 20.0 * excess, rtol=1e-5, atol=1e-6)
 
 
 def test_reset_and_step_shapes(env, reset, step):

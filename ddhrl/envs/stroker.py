@@ -113,6 +113,11 @@ class RewardScales:
     distance: float = -10.0
     direction: float = 5.0
     orientation: float = -1.0
+    tilt_excess: float = 0.0
+    """Not in Eq. 2 (0: off): the pen's Euler error beyond ``StrokerConfig.tilt_tolerance_deg``
+    (rad). Eq. 2's weak orientation term lets the tilt drift over a sketch until the flange
+    nears the table; a band costs nothing inside, the paper's "slight amount of flexibility",
+    and much outside."""
 
 
 @dataclass(frozen=True)
@@ -184,6 +189,8 @@ class StrokerConfig:
     z_weight: float = 5.0
     """Weight of dz^2 inside Eq. 2's distance."""
     reward_scales: RewardScales = field(default_factory=RewardScales)
+    tilt_tolerance_deg: float = 10.0
+    """Half-width of the tilt band of ``RewardScales.tilt_excess`` (degrees of Euler error)."""
     preferred_pen_angles: tuple[float, float] = tuple(float(a) for a in robot.PREFERRED_PEN_ANGLES)
     contact_tolerance: float = 5e-4
     """A tip within this height of the surface (m) marks the paper (``tip_contact``)."""
@@ -210,6 +217,8 @@ class StrokerConfig:
             raise ValueError(
                 f"press_depth must be in [0, PEN_TRAVEL={robot.PEN_TRAVEL}), got {self.press_depth}"
             )
+        if self.tilt_tolerance_deg < 0:
+            raise ValueError(f"tilt_tolerance_deg must be >= 0, got {self.tilt_tolerance_deg}")
         if self.half_size_px <= 0 or self.metres_per_px <= 0 or self.distance_unit_m <= 0:
             raise ValueError("half_size_px, metres_per_px and distance_unit_m must be > 0")
         area = self.canvas_px * self.metres_per_px
@@ -305,7 +314,8 @@ def reward_terms(
     reached_angles: jax.Array,
     config: StrokerConfig,
 ) -> dict[str, jax.Array]:
-    """Eq. 2's raw terms: weighted distance (``distance_unit_m``), xy cosine, Euler distance."""
+    """Eq. 2's raw terms: weighted distance (``distance_unit_m``), xy cosine, Euler distance;
+    and the Euler distance beyond the tilt band (``RewardScales.tilt_excess``, off by default)."""
     err = (goal_tip - reached_tip) / config.distance_unit_m
     distance = jnp.sqrt(err[0] ** 2 + err[1] ** 2 + config.z_weight * err[2] ** 2)
     goal_xy, reached_xy = goal_tip[:2] - start_tip[:2], reached_tip[:2] - start_tip[:2]
@@ -314,7 +324,9 @@ def reward_terms(
     direction = jnp.dot(goal_xy, reached_xy) / jnp.maximum(norms, 1e-12)
     angle_err = jnp.asarray(config.preferred_pen_angles) - reached_angles
     orientation = jnp.sqrt(jnp.sum(angle_err**2))
-    return {"distance": distance, "direction": direction, "orientation": orientation}
+    tilt_excess = jnp.maximum(orientation - jnp.radians(config.tilt_tolerance_deg), 0.0)
+    return {"distance": distance, "direction": direction, "orientation": orientation,
+            "tilt_excess": tilt_excess}
 
 
 def combine_reward(terms: dict[str, jax.Array], scales: RewardScales) -> jax.Array:
@@ -592,6 +604,7 @@ _METRIC_KEYS = (
     "reward/distance",
     "reward/direction",
     "reward/orientation",
+    "reward/tilt_excess",
     "tip_error_mm",
     "angle_error_deg",
     "euler_error_deg",
