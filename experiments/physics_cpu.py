@@ -8,7 +8,8 @@
    10-stroke window: ``stroker.json``.
 2. The pair deployed (``ddhrl.eval --sim mujoco``) on ``--limit`` Quick, Draw! test targets and
    as many UNIPEN digits, in every drawing condition, with and without sync, protective stops
-   on: ``deploy.json``.
+   on: ``deploy.json``, and ``quickdraw_test_sketches.png`` (the first 16 Quick, Draw! targets
+   in the training scene, with sync: target | imaginary | real).
 
 Both tables go into ``results.md``, generated from the JSON. The eval outputs (images, per-target
 CSVs) stay under ``--work``. Needs ``../shared/data`` (``DATA``).
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -92,6 +94,9 @@ def main(argv=None) -> int:
     if args.only in (None, "deploy"):
         rows = deployments(args.ckpt, args.limit, args.work)
         write_json(args.out / "deploy.json", {"meta": meta, "rows": rows})
+        # The README's picture: the first 16 Quick, Draw! targets in the training scene, synced.
+        shutil.copy(args.work / "quickdraw_test_sim" / "sketches.png",
+                    args.out / "quickdraw_test_sketches.png")
     if (args.out / "stroker.json").is_file():
         result = json.loads((args.out / "stroker.json").read_text())
         parts.append(markdown("Stroker, 256 arms x 40 goals, native MuJoCo",
