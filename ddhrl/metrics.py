@@ -6,7 +6,8 @@ of keys seen so far; the file is rewritten when a new key appears), one scalar p
 TensorBoard under ``tb/``, and advances a tqdm bar that shows steps/s, ETA and the
 ``show`` metrics. On resume, pass ``start_step`` (the restored step): rows after it
 (written by the run that crashed after its last checkpoint) are dropped so the files
-describe one clean run; a fresh run (``start_step=0``) starts the files afresh.
+describe one clean run, and ``training/walltime`` continues from the last kept row; a fresh
+run (``start_step=0``) starts the files afresh.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from tqdm import tqdm
 JSONL_FILE = "metrics.jsonl"
 CSV_FILE = "metrics.csv"
 TB_DIR = "tb"
+WALLTIME = "training/walltime"
+"""Seconds in the training chunks; cumulative over resumes (``start_step`` > 0)."""
 DEFAULT_SHOW = ("eval/episode_reward", "training/episode_reward", "training/critic_loss")
 
 
@@ -59,6 +62,9 @@ class MetricsLogger:
         self._jsonl = self.out_dir / JSONL_FILE
         self._csv = self.out_dir / CSV_FILE
         self._rows = _read_rows(self._jsonl, start_step)
+        # A resumed run's clock continues from where the kept rows left it.
+        self._walltime_offset = next(
+            (row[WALLTIME] for row in reversed(self._rows) if WALLTIME in row), 0.0)
         self._columns: list[str] = []
         for row in self._rows:
             self._add_columns(row)
@@ -88,6 +94,8 @@ class MetricsLogger:
 
     def log(self, step: int, metrics: Mapping[str, float]) -> None:
         row = {"step": int(step), **{k: float(v) for k, v in metrics.items()}}
+        if WALLTIME in row:
+            row[WALLTIME] += self._walltime_offset
         self._rows.append(row)
         with self._jsonl.open("a") as f:
             f.write(json.dumps(row) + "\n")

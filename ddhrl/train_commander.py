@@ -216,7 +216,9 @@ def main(argv=None) -> int:
     args = parse_args(argv)
 
     def go() -> int:
-        result = run(build_config(args), training.run_options(args))
+        config = build_config(args)
+        result = run(config, training.run_options(args))
+        training.report_early_stop("train_commander", result, config)
         rel = result.metrics.get("eval/rel_l2", float("nan"))
         print(f"train_commander: eval/rel_l2 {rel:.4f}; run in {args.out / 'commander'}")
         return 0

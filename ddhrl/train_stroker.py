@@ -225,7 +225,9 @@ def main(argv=None) -> int:
     args = parse_args(argv)
 
     def go() -> int:
-        result = run(build_config(args), training.run_options(args))
+        config = build_config(args)
+        result = run(config, training.run_options(args))
+        training.report_early_stop("train_stroker", result, config)
         tip = result.metrics.get("eval/tip_error_mm", float("nan"))
         print(f"train_stroker: eval/tip_error_mm {tip:.3f}; run in {args.out / 'stroker'}")
         return 0

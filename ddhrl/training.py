@@ -206,6 +206,14 @@ def train_sac(
         return result
 
 
+def report_early_stop(name: str, result: TrainResult, config) -> None:
+    """One line when a run stopped before its last step (``--time-limit``)."""
+    step, total = int(result.state.env_steps), config.sac.num_timesteps
+    if step < total:
+        print(f"{name}: stopped at step {step} of {total} (time limit), checkpointed; "
+              "continue with --resume")
+
+
 def cli(name: str, main: Callable[[], int]) -> int:
     """Run ``main``; expected failures become one line on stderr and exit code 2."""
     try:

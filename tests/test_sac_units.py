@@ -189,3 +189,16 @@ def test_metrics_logger_writes_jsonl_csv_tensorboard_and_truncates_on_resume(tmp
         logger(30, {"training/loss": 0.3})
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [(r["step"], r["training/loss"]) for r in rows] == [(10, 1.0), (20, 0.5), (30, 0.3)]
+
+
+def test_metrics_logger_keeps_the_walltime_cumulative_over_a_resume(tmp_path):
+    with MetricsLogger(tmp_path, progress=False) as logger:
+        logger(10, {"training/walltime": 4.0})
+        logger(20, {"training/walltime": 9.0})
+        logger(30, {"training/walltime": 13.0})  # after the last checkpoint: dropped on resume
+    # The resumed process's own clock starts at 0 again.
+    with MetricsLogger(tmp_path, start_step=20, progress=False) as logger:
+        logger(30, {"training/walltime": 2.5})
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["step"], r["training/walltime"]) for r in rows] == [(10, 4.0), (20, 9.0),
+                                                                   (30, 11.5)]

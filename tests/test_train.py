@@ -134,14 +134,19 @@ def test_device_chunks_continue_one_run(tmp_path):
     the next call unpacks it and resumes, so the run advances from call to call."""
     env = device_chunk_env()
     command = [str(DEVICE_CHUNK), "stroker", "0", "--preset", "tiny"]
-    steps = []
-    for _ in range(2):
+    steps, walltimes = [], []
+    for call in range(2):
         done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True)
         assert done.returncode == 0, done.stderr[-2000:]
         assert (tmp_path / "runs" / "device" / "stroker.tar.gz.aa").is_file()
         rows = (tmp_path / "runs" / "device" / "stroker" / "metrics.jsonl").read_text()
-        steps.append(json.loads(rows.splitlines()[-1])["step"])
+        last = json.loads(rows.splitlines()[-1])
+        steps.append(last["step"])
+        walltimes.append(last["training/walltime"])
+        assert f"stopped at step {last['step']} of " in done.stdout
+        assert ("resuming" in done.stderr) == (call == 1)
     assert 0 < steps[0] < steps[1] < train_stroker.PRESETS["tiny"].sac.num_timesteps
+    assert walltimes[1] > walltimes[0]  # the clock runs on across calls
     bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "NAME must be" in bad.stderr
