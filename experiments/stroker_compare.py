@@ -1,0 +1,117 @@
+"""Strokers side by side in native physics: alone on random goals, and deployed with a Commander.
+
+    python -m experiments.stroker_compare --group NAME=RUN[,RUN...] [--group ...]
+        [--commander pretrained] [--targets SPEC] [--limit 256] [--arms 256] [--strokes 40]
+        [--out experiments/results/stroker_compare.json]
+
+Each RUN is a Stroker run directory (``runs/X/stroker``) or a pair (``runs/X``); a group holds
+the seeds of one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
+``--arms`` arms x ``--strokes`` consecutive random goals (``experiments.stroker_drift``: the
+first and the last 10-stroke window and all goals), then deployed with the ``--commander``'s
+Commander on ``--limit`` targets with sync (``ddhrl.rollout``; protective stops on). The JSON
+holds a row per Stroker and per group the mean and the spread (min, max) over its seeds;
+``.md`` beside it is the generated table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ddhrl import data, policy, rollout
+from ddhrl import eval as deploy_eval
+from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator
+from experiments.common import machine_info, write_json
+from experiments.stroker_drift import evaluation_env, window_rows
+
+QUICKDRAW_TEST = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "quickdraw"
+                  / "quickdraw_345cat_stroke3.npz:test")
+COLUMNS = ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg", "euler_first", "euler_last",
+           "unsafe", "rel_l2_real", "stopped", "strokes_executed")
+
+
+def evaluate_stroker(run: Path, commander, targets: np.ndarray, arms: int, strokes: int) -> dict:
+    stroker = policy.load_stroker(run / policy.STROKER if (run / policy.STROKER).is_dir()
+                                  else run)
+    env = evaluation_env(stroker.config.env, "mujoco")
+    evaluate = make_stroke_evaluator(env, deterministic_policy(stroker.networks.actor), arms,
+                                     strokes)
+    flat = jax.device_get(evaluate(stroker.actor_params, jax.random.PRNGKey(7)))
+    per_stroke = {k: np.asarray(v).reshape(strokes, arms) for k, v in flat.items()}
+    windows = window_rows(per_stroke, 10)
+    (overall,) = window_rows(per_stroke, strokes)
+    deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
+    sketches = jax.device_get(deployment.sketch(commander, stroker, targets))
+    deployed = deploy_eval.summarise(deploy_eval.per_target_metrics(targets, sketches),
+                                     np.asarray(sketches.executed))
+    return {
+        "run": str(run),
+        **{k: overall[k] for k in ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg",
+                                   "unsafe")},
+        "euler_first": windows[0]["euler_error_deg"],
+        "euler_last": windows[-1]["euler_error_deg"],
+        "windows": windows,
+        **{k: deployed[k] for k in ("rel_l2_real", "stopped", "strokes_executed")},
+        **{k: deployed[k] for k in deployed if k.startswith("stopped_by_")},
+    }
+
+
+def summarise_group(rows: list[dict]) -> dict:
+    return {k: {"mean": float(np.mean([r[k] for r in rows])),
+                "min": float(np.min([r[k] for r in rows])),
+                "max": float(np.max([r[k] for r in rows]))} for k in COLUMNS}
+
+
+def markdown(groups: dict[str, dict]) -> str:
+    lines = ["| group | seeds | " + " | ".join(COLUMNS) + " |",
+             "|---|---:|" + "---:|" * len(COLUMNS)]
+    for name, group in groups.items():
+        cells = [f"{s['mean']:.3g} ({s['min']:.3g}-{s['max']:.3g})"
+                 for s in (group["summary"][k] for k in COLUMNS)]
+        lines.append(f"| {name} | {len(group['rows'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.stroker_compare")
+    ap.add_argument("--group", action="append", required=True, metavar="NAME=RUN[,RUN...]")
+    ap.add_argument("--commander", default="pretrained", help="pair whose commander/ deploys")
+    ap.add_argument("--targets", default=str(QUICKDRAW_TEST))
+    ap.add_argument("--limit", type=int, default=256)
+    ap.add_argument("--arms", type=int, default=256)
+    ap.add_argument("--strokes", type=int, default=40)
+    ap.add_argument("--what", default="", help="how the runs were trained (kept in the JSON)")
+    ap.add_argument("--out", type=Path, default=Path("experiments/results/stroker_compare.json"))
+    args = ap.parse_args(argv)
+    commander = policy.load_commander(policy.resolve_checkpoint(args.commander) / policy.COMMANDER)
+    targets = data.load(args.targets, size=commander.config.env.size, limit=args.limit).images
+    groups = {}
+    for spec in args.group:
+        name, _, runs = spec.partition("=")
+        rows = []
+        for run in runs.split(","):
+            rows.append(evaluate_stroker(Path(run), commander, targets, args.arms, args.strokes))
+            print(json.dumps({k: v for k, v in rows[-1].items() if k != "windows"}))
+        groups[name] = {"rows": rows, "summary": summarise_group(rows)}
+    meta = {**machine_info(), "what": args.what, "sim": "mujoco", "arms": args.arms,
+            "strokes": args.strokes, "targets": args.targets, "limit": args.limit,
+            "commander": args.commander,
+            "command": " ".join(["python -m experiments.stroker_compare",
+                                 *(argv if argv is not None else sys.argv[1:])])}
+    write_json(args.out, {"meta": meta, "groups": groups})
+    table = markdown(groups)
+    args.out.with_suffix(".md").write_text(
+        f"Generated by `experiments/stroker_compare.py` from `{args.out.name}` (native MuJoCo, "
+        f"{args.arms} arms x {args.strokes} goals; deployed on {args.limit} targets; commit "
+        f"{meta['commit']}). Mean over seeds (min-max).\n\n{table}")
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
