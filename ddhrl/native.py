@@ -12,8 +12,8 @@ Same scene, same stroke: the model is ``load_mj_model(config)`` (the XML, its so
 the config's overrides, a drawing condition's ``scene`` fields), the servo targets ramp as in
 ``StrokerEnv._physics_stroke``, and a substep's record is the state after it. Between strokes
 the arm's state is a ``NativeState`` (positions, velocities, servo targets); the solver's warm
-start is not carried over (``mujoco.rollout`` does not return it), which moves the tip by
-about a micrometre (``tests/test_native.py`` bounds the difference from MJX).
+start is not carried over (``mujoco.rollout`` does not return it); ``tests/test_native.py``
+bounds how far that and float64 against MJX's float32 move the tip.
 
 MuJoCo resets a simulation whose accelerations blow up (its ``mjWARN_BADQACC``) instead of
 producing NaN as MJX does; such a stroke is detected by its clock jumping back and reported as
@@ -97,7 +97,7 @@ class NativeStrokes:
         qpos = np.asarray(pipeline_state.qpos, np.float64)
         qvel = np.asarray(pipeline_state.qvel, np.float64)
         ctrl = np.asarray(pipeline_state.ctrl, np.float64)
-        target = np.asarray(q_target, np.float64)
+        target = np.array(q_target, np.float64)  # a copy: held arms' targets are replaced
         n_arms, n_sub = len(qpos), len(self._fractions)
         trace = np.broadcast_to(qpos[:, None], (n_arms, n_sub, qpos.shape[1])).copy()
         qvel_end = qvel.copy()
