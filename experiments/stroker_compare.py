@@ -6,7 +6,8 @@
 
 Each RUN is a Stroker run directory (``runs/X/stroker``) or a pair (``runs/X``); a group holds
 the seeds of one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
-``--arms`` arms x ``--strokes`` consecutive random goals (``experiments.stroker_drift``: the
+``--arms`` arms x ``--strokes`` consecutive random goals of ``--goal-seed``
+(``experiments.stroker_drift``: the
 first and the last 10-stroke window and all goals), then deployed with the ``--commander``'s
 Commander on ``--limit`` targets with sync (``ddhrl.rollout``; protective stops on). The JSON
 holds a row per Stroker and per group the mean and the spread (min, max) over its seeds;
@@ -35,13 +36,14 @@ COLUMNS = ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg", "euler_first",
            "unsafe", "rel_l2_real", "stopped", "strokes_executed")
 
 
-def evaluate_stroker(run: Path, commander, targets: np.ndarray, arms: int, strokes: int) -> dict:
+def evaluate_stroker(run: Path, commander, targets: np.ndarray, arms: int, strokes: int,
+                     goal_seed: int) -> dict:
     stroker = policy.load_stroker(run / policy.STROKER if (run / policy.STROKER).is_dir()
                                   else run)
     env = evaluation_env(stroker.config.env, "mujoco")
     evaluate = make_stroke_evaluator(env, deterministic_policy(stroker.networks.actor), arms,
                                      strokes)
-    flat = jax.device_get(evaluate(stroker.actor_params, jax.random.PRNGKey(7)))
+    flat = jax.device_get(evaluate(stroker.actor_params, jax.random.PRNGKey(goal_seed)))
     per_stroke = {k: np.asarray(v).reshape(strokes, arms) for k, v in flat.items()}
     windows = window_rows(per_stroke, 10)
     (overall,) = window_rows(per_stroke, strokes)
@@ -85,6 +87,9 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=256)
     ap.add_argument("--arms", type=int, default=256)
     ap.add_argument("--strokes", type=int, default=40)
+    ap.add_argument("--goal-seed", type=int, default=7,
+                    help="seed of the random goals (7, as experiments.stroker_drift: the test "
+                         "goals; choose checkpoints on another)")
     ap.add_argument("--what", default="", help="how the runs were trained (kept in the JSON)")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/stroker_compare.json"))
     args = ap.parse_args(argv)
@@ -95,10 +100,12 @@ def main(argv=None) -> int:
         name, _, runs = spec.partition("=")
         rows = []
         for run in runs.split(","):
-            rows.append(evaluate_stroker(Path(run), commander, targets, args.arms, args.strokes))
+            rows.append(evaluate_stroker(Path(run), commander, targets, args.arms, args.strokes,
+                                         args.goal_seed))
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "windows"}))
         groups[name] = {"rows": rows, "summary": summarise_group(rows)}
     meta = {**machine_info(), "what": args.what, "sim": "mujoco", "arms": args.arms,
+            "goal_seed": args.goal_seed,
             "strokes": args.strokes, "targets": args.targets, "limit": args.limit,
             "commander": args.commander,
             "command": " ".join(["python -m experiments.stroker_compare",

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from ddhrl import data, demo, policy
+from ddhrl import data, demo, policy, rollout
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import default_sim
 from ddhrl.train_commander import make_sketcher
@@ -57,3 +57,15 @@ def test_demo_uses_the_shipped_models(tmp_path, capsys):
     assert metrics["n_targets"] == 2 and metrics["ckpt"] == str(policy.PRETRAINED)
     # Physics everywhere: MJX on a GPU, native MuJoCo on a CPU, at the Stroker's substeps.
     assert metrics["sim"] == default_sim() and metrics["substeps"] == 100
+
+
+def test_shipped_pair_finishes_every_stroke_in_physics():
+    # The protective stop halts a sketch at its first unsafe stroke; the shipped pair must
+    # draw all of its strokes on these targets in native MuJoCo physics.
+    commander, stroker = policy.load_pair("pretrained")
+    targets = data.load("builtin:test", size=commander.config.env.size, limit=8, seed=0).images
+    deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
+    sketches = jax.device_get(deployment.sketch(commander, stroker, targets))
+    assert sketches.executed.shape[1] == commander.config.env.episode_length
+    np.testing.assert_array_equal(sketches.executed.sum(axis=1), sketches.executed.shape[1])
+    assert float(np.mean(sketches.rel_l2_real)) < 0.9
