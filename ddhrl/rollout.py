@@ -55,6 +55,7 @@ import numpy as np
 from ddhrl import canvas, conditions, robot
 from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, relative_l2
 from ddhrl.envs.stroker import SIMS, StrokerEnv, default_sim, kinematic_tip
+from ddhrl.native import NativeStrokes
 from ddhrl.policy import Policy, check_pair
 from ddhrl.sac.networks import deterministic_action
 
@@ -358,8 +359,6 @@ def _native_run(env: StrokerEnv, strokes: int, start, plan, advance, finish):
     """``run`` for native MuJoCo: the rollout's pieces jitted and vmapped, the physics of each
     stroke on the host (``ddhrl.native``), the loop over strokes in Python. ``strokes`` may be
     overridden per call (``strokes=1`` compiles every piece at the cost of one stroke)."""
-    from ddhrl.native import NativeStrokes
-
     start_ = jax.jit(jax.vmap(lambda target, setting: start(env, setting, target),
                               in_axes=(0, None)))
     plan_ = jax.jit(jax.vmap(lambda c, s, carry: plan(env, c, s, carry), in_axes=(None, None, 0)))

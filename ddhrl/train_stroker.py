@@ -28,6 +28,7 @@ from brax.envs.base import Wrapper
 from ddhrl import training
 from ddhrl.envs.base import State
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, default_sim
+from ddhrl.native import NativeStrokes
 from ddhrl.sac import SACConfig
 from ddhrl.sac.networks import deterministic_action
 from ddhrl.sac.wrappers import AutoResetWrapper
@@ -140,8 +141,6 @@ def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
 
 
 def _native_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int, keys):
-    from ddhrl.native import NativeStrokes
-
     native = NativeStrokes(env)
     wrapped = AutoResetWrapper(_Concluding(env), env.config.goals_per_block)
     reset = jax.jit(lambda key: jax.vmap(wrapped.reset)(jax.random.split(key, num_envs)))
