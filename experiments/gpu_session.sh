@@ -94,9 +94,8 @@ tinyp() {
 }
 tinyp1() { tinyp 1 "$1"; }
 tinyp2() { tinyp 2 "$1"; }
-# The shipped Stroker's protective stops are its flange sinking below its clearance as the pen
-# tilts 60-70 deg off its preferred angles; tinypb1 is tinyp1 with a tilt band (no cost within
-# 10 deg of Euler error, 20 per radian beyond), against Eq. 2 as written (tinyp1).
+# tinypb1 is tinyp1 with the tilt band (RewardScales.tilt_excess; why: the README), against
+# Eq. 2 as written (tinyp1).
 tinypb1() {
   RUN=runs/tiny_pb1 experiments/device_chunk.sh stroker "$1" --mode physics --seed 1 \
     "${tiny2m[@]}" --set sac.num_envs=512 --set sac.updates_per_step=64 \
