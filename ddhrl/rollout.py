@@ -18,17 +18,19 @@ whose physics is ``ddhrl.native``). Each stroke:
 5. **sync** (the paper's synchronisation, "tracking the pentip position [...] using forward
    kinematics"): the robot estimates its tip over the stroke from the joint trace alone
    (``stroker.kinematic_tip``: the quasi-static spring pen on the nominal surface, no camera,
-   no knowledge of the drawing condition), and the Commander's imaginary canvas gets the ink of
-   that estimated trace wherever it touches the surface, and its pen moves to the estimated
+   no knowledge of the surface or the pen's spring), and the Commander's imaginary canvas gets
+   the ink of that estimated trace wherever it touches the surface, drawn with the tool the
+   robot holds (the condition's line width and ink, which the operator knows: the imaginary
+   canvas is meant to be the paper as the robot sees it), and its pen moves to the estimated
    end (clipped to the canvas). So it plans the next stroke on what is on the paper as far as
    the robot can tell: including a pen-down stroke that starts lifted, whose pen lands only
    part of the way along, and a pen-up stroke that leaves the paper only part of the way along
    (joint-space interpolation lowers and lifts the pen on a slant), where a canvas updated
    with the end point alone would draw the whole segment or nothing. The Stroker's goal is
    relative to its real tip, so the two agree from stroke to stroke. **no sync** (the
-   ablation): the Commander draws its commanded segment and its pen moves to the commanded
-   end point, as in training; the Stroker still aims from its real tip, so its errors
-   accumulate unseen.
+   ablation): the Commander draws its commanded segment (with the same tool) and its pen
+   moves to the commanded end point, as in training; the Stroker still aims from its real
+   tip, so its errors accumulate unseen.
 
 The real canvas is what the pen leaves on the paper: the recorded tip trace (the stroke's start
 and every substep's tip) is a polyline, and each of its pieces whose two ends touch the real
@@ -273,12 +275,12 @@ def make_rollout(
             tips = jax.vmap(kinematic_tip)(joints)[0]
             touching = trace_contact(tips, robot.SURFACE_Z, s_cfg.contact_tolerance)
             px = to_px(tips)
-            return draw_trace(sketch.canvas, px, touching, c_cfg.pen_width), jnp.clip(
-                px[-1], 0.0, size)
+            return draw_trace(sketch.canvas, px, touching, setting.line_width,
+                              setting.ink), jnp.clip(px[-1], 0.0, size)
 
         def as_commanded():
-            drawn = canvas.draw_segment(sketch.canvas, sketch.pen, commanded, down,
-                                        c_cfg.pen_width)
+            drawn = canvas.draw_segment(sketch.canvas, sketch.pen, commanded,
+                                        down * setting.ink, setting.line_width)
             return drawn, commanded
 
         # ``setting`` is not batched, so under vmap this stays a branch: one update is computed.

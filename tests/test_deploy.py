@@ -282,6 +282,21 @@ def test_sync_moves_the_commanders_pen_to_the_reached_tip(pair, targets):
     assert bool(jnp.all(out.executed == 1.0))
 
 
+def test_the_imaginary_canvas_is_drawn_with_the_tool_the_robot_holds(pair, targets):
+    """A thick, light tool: with sync the robot's canvas is the paper's (kinematic: the tracked
+    tip is the real one); without, the commanded segments are drawn with that tool too."""
+    commander, stroker = pair
+    tool = conditions.DrawingCondition("thick", line_width=2.5, ink=0.6)
+    config = rollout.RolloutConfig(sim="kinematic", stop_on_unsafe=False)
+    deployment = rollout.make_rollout(commander, stroker, config)
+    out = deployment.sketch(commander, stroker, targets[:2], tool)
+    np.testing.assert_allclose(out.imaginary, out.real, atol=1e-5)
+    plain = deployment.sketch(commander, stroker, targets[:2], tool, sync=False)
+    segments = jax.vmap(lambda p, d: canvas.render_segments(p[:-1], p[1:], d * 0.6, (42, 42),
+                                                             2.5))(plain.pen, plain.pen_down)
+    np.testing.assert_allclose(plain.imaginary, segments, atol=1e-5)
+
+
 def test_sync_inks_a_landing_stroke_only_where_the_pen_is_down(pair, targets):
     """The Commander always draws (pen down, 3 px right); the arm lowers its lifted pen, which
     lands part of the way along the first stroke: the synced canvas is the real one, without
