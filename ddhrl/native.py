@@ -33,7 +33,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from ddhrl import conditions, robot
-from ddhrl.envs.stroker import NativeState, StrokerEnv, StrokeResult, scene_tip
+from ddhrl.envs.stroker import NativeState, StrokerConfig, StrokerEnv, StrokeResult, scene_tip
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -94,9 +94,16 @@ class NativeStrokes:
     ) -> StrokeResult:
         """Strokes of a batch of arms in ``pipeline_state`` (leading axis B) to ``q_target``
         (B, 6); arms where ``active`` (B,) is False are not simulated and stay as they are."""
-        qpos = np.asarray(pipeline_state.qpos, np.float64)
-        qvel = np.asarray(pipeline_state.qvel, np.float64)
-        ctrl = np.asarray(pipeline_state.ctrl, np.float64)
+        trace, qvel_end, target = self.simulate(
+            pipeline_state.qpos, pipeline_state.qvel, pipeline_state.ctrl, q_target, active)
+        return self._result(jnp.asarray(trace), jnp.asarray(qvel_end), jnp.asarray(target))
+
+    def simulate(self, qpos, qvel, ctrl, q_target, active=None):
+        """``execute``'s physics in NumPy: positions after each substep (B, S, 7), final
+        velocities (B, 7) and the servo targets each arm ended with (B, 6), float32."""
+        qpos = np.asarray(qpos, np.float64)
+        qvel = np.asarray(qvel, np.float64)
+        ctrl = np.asarray(ctrl, np.float64)
         target = np.array(q_target, np.float64)  # a copy: held arms' targets are replaced
         n_arms, n_sub = len(qpos), len(self._fractions)
         trace = np.broadcast_to(qpos[:, None], (n_arms, n_sub, qpos.shape[1])).copy()
@@ -121,7 +128,41 @@ class NativeStrokes:
             moved[diverged] = np.nan
             trace[moving] = moved
             qvel_end[moving] = np.where(diverged[:, -1:], np.nan, states[:, -1, self._qvel])
-        return self._result(
-            jnp.asarray(trace, jnp.float32), jnp.asarray(qvel_end, jnp.float32),
-            jnp.asarray(target, jnp.float32),
+        return (trace.astype(np.float32), qvel_end.astype(np.float32),
+                target.astype(np.float32))
+
+
+class NativeStrokerEnv(StrokerEnv):
+    """A physics-mode ``StrokerEnv`` whose strokes are native MuJoCo called back from JAX
+    (``jax.pure_callback``): ``step`` is jittable and vmappable like MJX's, so SAC trains and
+    evaluates on it unchanged, at native speed on a CPU. The callback gets the whole vmapped
+    batch at once and spreads it over the host's cores."""
+
+    def __init__(self, config: StrokerConfig | None = None, threads: int | None = None):
+        super().__init__(config, sim="mujoco")
+        self.strokes = NativeStrokes(self, threads=threads)
+
+    def with_scene(self, fields):
+        raise NotImplementedError("a NativeStrokerEnv simulates the training scene only")
+
+    def execute(self, pipeline_state: NativeState, q_target: jax.Array) -> StrokeResult:
+        n_sub = len(self._fractions)
+        shapes = (jax.ShapeDtypeStruct((n_sub, 7), jnp.float32),
+                  jax.ShapeDtypeStruct((7,), jnp.float32),
+                  jax.ShapeDtypeStruct((6,), jnp.float32))
+        trace, qvel_end, target = jax.pure_callback(
+            self._simulate_batch, shapes, pipeline_state.qpos, pipeline_state.qvel,
+            pipeline_state.ctrl, q_target, vmap_method="expand_dims",
         )
+        return stroke_result(trace, qvel_end, target)
+
+    def _simulate_batch(self, qpos, qvel, ctrl, q_target):
+        # Under vmap the arrays have leading batch axes (size 1 where an argument was not
+        # batched): flatten them into one batch of arms and restore them after.
+        lead = np.broadcast_shapes(qpos.shape[:-1], qvel.shape[:-1], ctrl.shape[:-1],
+                                   q_target.shape[:-1])
+        arms = [np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1])
+                for a in (qpos, qvel, ctrl, q_target)]
+        trace, qvel_end, target = self.strokes.simulate(*arms)
+        return (trace.reshape(lead + trace.shape[1:]), qvel_end.reshape(lead + (7,)),
+                target.reshape(lead + (6,)))

@@ -23,12 +23,10 @@ import sys
 
 import jax
 import numpy as np
-from brax.envs.base import Wrapper
 
 from ddhrl import training
-from ddhrl.envs.base import State
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, default_sim
-from ddhrl.native import NativeStrokes
+from ddhrl.native import NativeStrokerEnv
 from ddhrl.sac import SACConfig
 from ddhrl.sac.networks import deterministic_action
 from ddhrl.sac.wrappers import AutoResetWrapper
@@ -52,6 +50,14 @@ class StrokerTrainConfig:
     """Save the replay buffer too (72 bytes a transition: exact resume is cheap here)."""
     env: StrokerConfig = StrokerConfig(mode="physics")
     sac: SACConfig = SACConfig()
+    sim: str | None = None
+    """Who simulates physics, in training and in its evaluations: "mjx" or "mujoco" (native,
+    on the host's cores); None: ``default_sim()``, MJX on a GPU, native MuJoCo elsewhere."""
+
+    def __post_init__(self):
+        if self.sim not in (None, "mjx", "mujoco"):
+            raise ValueError(f"StrokerTrainConfig.sim must be 'mjx', 'mujoco' or None, got "
+                             f"{self.sim!r}")
 
 
 def _sac(**overrides) -> SACConfig:
@@ -102,28 +108,19 @@ def deterministic_policy(actor):
     return lambda params, obs: deterministic_action(actor.apply(params, obs)[0])
 
 
-class _Concluding(Wrapper):
-    """The Stroker whose ``step`` takes ``(action, result)``: a stroke executed elsewhere
-    (``ddhrl.native``), concluded as ``StrokerEnv.step`` would."""
-
-    def step(self, state: State, action_and_result) -> State:
-        action, result = action_and_result
-        return self.env.conclude(state, self.env.command(state, action), result)
-
-
 def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
     """``evaluate(params, key) -> metrics``: ``num_envs`` arms from random initial poses draw
     ``strokes`` random goals each with ``policy(params, obs) -> action`` (e.g.
-    ``deterministic_policy(actor)``); jitted, or for native MuJoCo (``env.sim == "mujoco"``)
-    jitted pieces around a host loop with the same goals and resets.
+    ``deterministic_policy(actor)``); jitted (native MuJoCo strokes, ``env.sim == "mujoco"``,
+    are called back from it: ``ddhrl.native.NativeStrokerEnv``).
 
     Returns per-stroke values of ``ERROR_KEYS`` and ``unsafe``, stroke-major (``strokes *
     num_envs``); ``summarise_strokes`` makes the means over safe strokes, the p99 tip error and
     the unsafe fraction of them (an unsafe stroke restarts its arm from an initial pose).
     """
     keys = (*ERROR_KEYS, "unsafe")
-    if env.sim == "mujoco":
-        return _native_stroke_evaluator(env, policy, num_envs, strokes, keys)
+    if env.sim == "mujoco" and not isinstance(env, NativeStrokerEnv):
+        env = NativeStrokerEnv(env.config)
     wrapped = AutoResetWrapper(env, env.config.goals_per_block)
 
     @jax.jit
@@ -140,30 +137,6 @@ def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
     return evaluate
 
 
-def _native_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int, keys):
-    native = NativeStrokes(env)
-    wrapped = AutoResetWrapper(_Concluding(env), env.config.goals_per_block)
-    reset = jax.jit(lambda key: jax.vmap(wrapped.reset)(jax.random.split(key, num_envs)))
-
-    @jax.jit
-    def act(params, states):
-        action = policy(params, states.obs)
-        return action, jax.vmap(env.command)(states, action).q_target
-
-    conclude = jax.jit(jax.vmap(wrapped.step))
-
-    def evaluate(params, key):
-        states, metrics = reset(key), []
-        for _ in range(strokes):
-            action, q_target = act(params, states)
-            result = native.execute(states.pipeline_state, q_target)
-            states = conclude(states, (action, result))
-            metrics.append({k: states.metrics[k] for k in keys})
-        return {k: np.stack([m[k] for m in metrics]).reshape(-1) for k in keys}
-
-    return evaluate
-
-
 def summarise_strokes(per_stroke: dict[str, np.ndarray]) -> dict[str, float]:
     """Means over safe strokes, p99 tip error, unsafe fraction (``eval/...`` keys)."""
     safe = np.asarray(per_stroke["unsafe"]) < 0.5
@@ -175,14 +148,23 @@ def summarise_strokes(per_stroke: dict[str, np.ndarray]) -> dict[str, float]:
     return out
 
 
+def physics_env(config: StrokerTrainConfig, env: StrokerConfig | None = None) -> StrokerEnv:
+    """The Stroker ``env`` (default ``config.env``) in physics, simulated by ``config.sim``:
+    native MuJoCo on a CPU is the same strokes as MJX to a micrometre, a thousand times faster
+    there."""
+    env = dataclasses.replace(env or config.env, mode="physics")
+    if (config.sim or default_sim()) == "mujoco":
+        return NativeStrokerEnv(env)
+    return StrokerEnv(env, sim="mjx")
+
+
 def make_on_eval(config: StrokerTrainConfig):
-    # Evaluation always simulates physics, whatever mode training used: MJX on a GPU, native
-    # MuJoCo on a CPU (the same strokes to a micrometre, a thousand times faster there).
-    physics_env = StrokerEnv(dataclasses.replace(config.env, mode="physics"), sim=default_sim())
+    # Evaluation always simulates physics, whatever mode training used.
+    evaluation_env = physics_env(config)
 
     def for_sac(sac):
         evaluate = make_stroke_evaluator(
-            physics_env, deterministic_policy(sac.networks.actor), config.eval_envs,
+            evaluation_env, deterministic_policy(sac.networks.actor), config.eval_envs,
             config.eval_strokes,
         )
         key = jax.random.PRNGKey(config.seed + 1)  # the same goals at every evaluation
@@ -196,7 +178,7 @@ def make_on_eval(config: StrokerTrainConfig):
 
 
 def run(config: StrokerTrainConfig, options: training.RunOptions):
-    env = StrokerEnv(config.env)
+    env = physics_env(config) if config.env.mode == "physics" else StrokerEnv(config.env)
     # SAC's own episode-return evaluation runs in the training mode (cheap); the physics
     # stroke errors come from the on_eval hook.
     return training.train_sac(

@@ -17,7 +17,7 @@ import pytest
 
 from ddhrl import conditions, data, policy, rollout
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, scene_tip
-from ddhrl.native import NativeStrokes
+from ddhrl.native import NativeStrokerEnv, NativeStrokes
 from ddhrl.train_stroker import make_stroke_evaluator
 
 pytestmark = pytest.mark.xdist_group("native")
@@ -107,6 +107,25 @@ def test_a_diverging_simulation_is_non_finite_and_unsafe():
     assert not np.isfinite(np.asarray(result.joints[0])).all()
     np.testing.assert_array_equal(np.asarray(after.metrics["unsafe/nonfinite"]), [1.0, 0.0])
     assert float(after.metrics["unsafe"][0]) == 1.0
+
+
+def test_native_strokes_called_back_from_jit_are_the_host_strokes():
+    """``NativeStrokerEnv.step`` (jitted, vmapped, the physics a host callback) is the host
+    path ``command -> NativeStrokes.execute -> conclude``, batched and unbatched."""
+    env, host = NativeStrokerEnv(CONFIG), StrokerEnv(CONFIG, sim="mujoco")
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 3))
+    action = jax.random.uniform(jax.random.PRNGKey(4), (3, 6), minval=-1.0, maxval=1.0)
+    stroke = jax.vmap(host.command)(state, action)
+    result = NativeStrokes(host).execute(state.pipeline_state, stroke.q_target)
+    expected = jax.vmap(host.conclude)(state, stroke, result)
+    stepped = jax.jit(jax.vmap(env.step))(state, action)
+    for got, want in ((stepped.pipeline_state, expected.pipeline_state),
+                      (stepped.obs, expected.obs), (stepped.reward, expected.reward)):
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), got,
+                     want)
+    assert float(jnp.abs(stepped.pipeline_state.qpos - state.pipeline_state.qpos).max()) > 0.01
+    one = jax.jit(env.step)(jax.tree.map(lambda x: x[1], state), action[1])
+    np.testing.assert_allclose(one.pipeline_state.qpos, expected.pipeline_state.qpos[1], atol=1e-6)
 
 
 def test_the_native_evaluation_is_the_mjx_evaluation():
