@@ -19,6 +19,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -27,9 +28,36 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
+from flax import serialization
 
 CONFIG_FILE = "config.json"
+ACTOR_FILE = "actor.msgpack"
+
+
+def write_actor(dest: str | Path, config: Any, actor_params: Any,
+                extra: Mapping[str, Any] | None = None) -> Path:
+    """``dest/config.json`` and ``dest/ACTOR_FILE`` (all that deployment loads), plus
+    ``extra`` as ``dest/about.json``; written beside ``dest`` and renamed into place, so a crash
+    never leaves a half-written actor in ``dest``."""
+    dest = Path(dest)
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    (tmp / CONFIG_FILE).write_text(json.dumps(to_jsonable(config), indent=2))
+    params = jax.tree.map(np.asarray, jax.device_get(actor_params))
+    (tmp / ACTOR_FILE).write_bytes(serialization.msgpack_serialize(
+        serialization.to_state_dict(params)))
+    if extra is not None:
+        (tmp / "about.json").write_text(json.dumps(dict(extra), indent=2))
+    old = dest.with_name(f".{dest.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if dest.exists():
+        dest.rename(old)
+    tmp.rename(dest)
+    shutil.rmtree(old, ignore_errors=True)
+    return dest
 
 
 class CheckpointError(RuntimeError):

@@ -35,11 +35,12 @@ from flax import serialization
 
 from ddhrl import robot
 from ddhrl.checkpoint import (
+    ACTOR_FILE,
     CONFIG_FILE,
     Checkpointer,
     CheckpointError,
     from_jsonable,
-    to_jsonable,
+    write_actor,
 )
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import XML_PATH, StrokerConfig, StrokerEnv, load_mj_model
@@ -49,7 +50,6 @@ from ddhrl.train_commander import CommanderTrainConfig, make_auxiliary
 from ddhrl.train_stroker import StrokerTrainConfig
 
 COMMANDER, STROKER = "commander", "stroker"
-ACTOR_FILE = "actor.msgpack"
 PRETRAINED = Path(__file__).resolve().parents[1] / "checkpoints" / "pretrained"
 """The models shipped with the repository; ``--ckpt pretrained`` names them."""
 ROBOT_TIP_TOLERANCE = 1e-3
@@ -120,13 +120,7 @@ def _read_actor(path: Path, networks: SACNetworks):
 
 def export_policy(policy: Policy, dest: str | Path) -> Path:
     """Write ``dest/config.json`` and ``dest/actor.msgpack``: all that deployment loads."""
-    dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
-    (dest / CONFIG_FILE).write_text(json.dumps(to_jsonable(policy.config), indent=2))
-    params = jax.tree.map(np.asarray, jax.device_get(policy.actor_params))
-    (dest / ACTOR_FILE).write_bytes(serialization.msgpack_serialize(
-        serialization.to_state_dict(params)))
-    return dest
+    return write_actor(dest, policy.config, policy.actor_params)
 
 
 def export_pair(ckpt: str | Path, dest: str | Path) -> Path:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 
 import jax
@@ -32,6 +33,9 @@ from ddhrl.sac.networks import deterministic_action
 from ddhrl.sac.wrappers import AutoResetWrapper
 
 ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg")
+SELECT = "eval/tip_error_mm"
+"""The validation metric whose best actor a run keeps in ``<run>/best/``: the mean tip error
+on the evaluation's goals (their own seed: not the goals of ``experiments.stroker_drift``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,6 +162,12 @@ def physics_env(config: StrokerTrainConfig, env: StrokerConfig | None = None) ->
     return StrokerEnv(env, sim="mjx")
 
 
+def validation_key(config: StrokerTrainConfig) -> jax.Array:
+    """The key of every evaluation's goals: the same goals each time, from a stream of their
+    own (``SELECT`` picks the best actor on them)."""
+    return jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x7A11DA7E)
+
+
 def make_on_eval(config: StrokerTrainConfig):
     # Evaluation always simulates physics, whatever mode training used.
     evaluation_env = physics_env(config)
@@ -167,7 +177,7 @@ def make_on_eval(config: StrokerTrainConfig):
             evaluation_env, deterministic_policy(sac.networks.actor), config.eval_envs,
             config.eval_strokes,
         )
-        key = jax.random.PRNGKey(config.seed + 1)  # the same goals at every evaluation
+        key = validation_key(config)
 
         def on_eval(step: int, state) -> dict[str, float]:
             return summarise_strokes(jax.device_get(evaluate(state.learner.actor_params, key)))
@@ -184,7 +194,7 @@ def run(config: StrokerTrainConfig, options: training.RunOptions):
     return training.train_sac(
         "stroker", config, env, options, eval_env=env,
         show=("eval/tip_error_mm", "training/tip_error_mm", "training/angle_error_deg"),
-        on_eval=make_on_eval(config),
+        on_eval=make_on_eval(config), select=SELECT,
     )
 
 
@@ -211,6 +221,11 @@ def main(argv=None) -> int:
         training.report_early_stop("train_stroker", result, config)
         tip = result.metrics.get("eval/tip_error_mm", float("nan"))
         print(f"train_stroker: eval/tip_error_mm {tip:.3f}; run in {args.out / 'stroker'}")
+        about = args.out / "stroker" / training.BEST / "about.json"
+        if about.is_file():
+            best = json.loads(about.read_text())
+            print(f"train_stroker: best {best['metric']} {best['value']:.3f} at step "
+                  f"{best['step']}: {about.parent}")
         return 0
 
     return training.cli("train_stroker", go)

@@ -22,7 +22,7 @@ from typing import Any
 
 import jax
 
-from ddhrl.checkpoint import Checkpointer, CheckpointError, from_json_value
+from ddhrl.checkpoint import Checkpointer, CheckpointError, from_json_value, write_actor
 from ddhrl.data import DataError
 from ddhrl.envs.base import Env
 from ddhrl.metrics import MetricsLogger
@@ -150,6 +150,7 @@ def train_sac(
     show: Sequence[str] = (),
     auxiliary_fn=None,
     on_eval: Callable[[Any], Callable[[int, Any], Mapping[str, float]]] | None = None,
+    select: str | None = None,
 ) -> TrainResult:
     """SAC on ``env`` with ``config.sac`` into ``options.out / name``.
 
@@ -157,6 +158,9 @@ def train_sac(
     ``sac.num_timesteps`` may change, to extend a run). ``config.save_every`` (env steps),
     ``config.keep`` and ``config.save_replay`` set the checkpoint cadence. ``on_eval(sac)``
     returns the ``on_eval(step, state)`` hook of ``make_train`` once the networks exist.
+    ``select``: one of its metrics, lower is better; every evaluation that improves on the
+    run's best so far writes its actor to ``<run>/best/`` (``config.json``, the actor and
+    ``about.json`` with the step and the metric), loadable like an exported policy.
     """
     run_dir = options.out / name
     checkpointer = Checkpointer(
@@ -178,9 +182,13 @@ def train_sac(
     if options.resume:
         print(f"{name}: resuming {run_dir} from step {start}", file=sys.stderr)
     hook: dict[str, Callable] = {}
+    best = BestActor(run_dir / BEST, config, select) if select else None
 
     def eval_hook(step: int, state) -> Mapping[str, float]:
-        return hook["fn"](step, state) if hook else {}
+        metrics = hook["fn"](step, state) if hook else {}
+        if best is not None:
+            best.offer(step, metrics, state.learner.actor_params)
+        return metrics
 
     with MetricsLogger(
         run_dir, config.sac.num_timesteps, start_step=start, show=show, progress=options.progress
@@ -204,6 +212,31 @@ def train_sac(
                 f"{run_dir}; resume with --resume"
             )
         return result
+
+
+BEST = "best"
+
+
+class BestActor:
+    """The best-validated actor of a run in ``dest`` (see ``train_sac``'s ``select``)."""
+
+    def __init__(self, dest: Path, config, metric: str):
+        self.dest, self.config, self.metric = dest, config, metric
+        about = dest / "about.json"
+        self.value = json.loads(about.read_text())["value"] if about.is_file() else None
+
+    def offer(self, step: int, metrics: Mapping[str, float], actor_params) -> bool:
+        """Keep ``actor_params`` if ``metrics[self.metric]`` beats the best so far."""
+        if self.metric not in metrics:
+            raise ValueError(f"select: the evaluation has no metric {self.metric!r} "
+                           f"(it has {sorted(metrics)})")
+        value = float(metrics[self.metric])
+        if not value == value or (self.value is not None and value >= self.value):
+            return False
+        write_actor(self.dest, self.config, actor_params,
+                    {"step": int(step), "metric": self.metric, "value": value})
+        self.value = value
+        return True
 
 
 def report_early_stop(name: str, result: TrainResult, config) -> None:

@@ -162,6 +162,23 @@ def test_exported_actors_load_and_act_alike(runs, pair, tmp_path):
         policy.load_stroker(dest / "stroker")
 
 
+def test_a_run_keeps_its_best_validated_actor(pair, tmp_path):
+    _, stroker = pair
+    scaled = lambda k: jax.tree.map(lambda x: k * x, stroker.actor_params)  # noqa: E731
+    best = training.BestActor(tmp_path / "best", stroker.config, "eval/tip_error_mm")
+    kept = [best.offer(step, {"eval/tip_error_mm": value}, scaled(step))
+            for step, value in ((1, 3.0), (2, 2.0), (3, 2.5), (4, float("nan")))]
+    assert kept == [True, True, False, False]
+    loaded = policy.load_stroker(tmp_path / "best")
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6),
+                 loaded.actor_params, scaled(2))
+    again = training.BestActor(tmp_path / "best", stroker.config, "eval/tip_error_mm")
+    assert again.value == 2.0 and not again.offer(5, {"eval/tip_error_mm": 2.1}, scaled(5))
+    with pytest.raises(ValueError, match="no metric"):
+        again.offer(6, {"eval/other": 1.0}, scaled(6))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best"]
+
+
 def test_pretrained_resolves_to_the_shipped_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(policy, "PRETRAINED", tmp_path / "shipped")

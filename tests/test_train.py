@@ -102,7 +102,7 @@ def test_tiny_stroker_improves_tip_error(tmp_path):
         physics, train_stroker.deterministic_policy(result.sac.networks.actor),
         config.eval_envs, config.eval_strokes,
     )
-    key = jax.random.PRNGKey(config.seed + 1)
+    key = train_stroker.validation_key(config)
     untrained = result.sac.init(jax.random.PRNGKey(config.seed)).learner.actor_params
     before = train_stroker.summarise_strokes(jax.device_get(evaluate(untrained, key)))
     after = result.metrics
@@ -114,6 +114,9 @@ def test_tiny_stroker_improves_tip_error(tmp_path):
     assert after["eval/tip_error_mm"] < 0.5 * before["eval/tip_error_mm"], (before, after)
     assert np.isfinite(after["eval/angle_error_deg"]) and np.isfinite(after["eval/euler_error_deg"])
     assert (tmp_path / "stroker" / "config.json").is_file()
+    about = json.loads((tmp_path / "stroker" / training.BEST / "about.json").read_text())
+    assert about == {"step": int(result.state.env_steps), "metric": train_stroker.SELECT,
+                     "value": pytest.approx(after["eval/tip_error_mm"])}
 
 
 ROOT = Path(__file__).resolve().parents[1]
