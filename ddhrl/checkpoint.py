@@ -20,6 +20,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -34,6 +35,8 @@ from flax import serialization
 
 CONFIG_FILE = "config.json"
 ACTOR_FILE = "actor.msgpack"
+CORRUPT_DIR = "corrupt"
+"""Where ``Checkpointer.restore_newest`` moves unreadable steps (out of orbax's sight)."""
 
 
 def write_actor(dest: str | Path, config: Any, actor_params: Any,
@@ -62,6 +65,10 @@ def write_actor(dest: str | Path, config: Any, actor_params: Any,
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable, or does not match the run."""
+
+
+class UnreadableCheckpoint(CheckpointError):
+    """A saved step whose files cannot be read (truncated, corrupt): an older one may be."""
 
 
 def to_jsonable(config: Any) -> Any:
@@ -298,7 +305,7 @@ class Checkpointer:
         try:
             metadata = self._manager.item_metadata(step)
         except Exception as error:
-            raise CheckpointError(f"cannot read {where}: {_first_line(error)}") from error
+            raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
         present = {name for name in targets if metadata.get(name) is not None}
         missing = sorted(set(targets) - present - set(optional))
         if missing:
@@ -312,8 +319,33 @@ class Checkpointer:
         try:
             restored = self._manager.restore(step, args=args)
         except Exception as error:
-            raise CheckpointError(f"cannot read {where}: {_first_line(error)}") from error
+            raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
         return {name: _with_empty(restored[name], targets[name]) for name in sorted(present)}
+
+    def restore_newest(
+        self, targets: Mapping[str, Any], optional: Sequence[str] = ()
+    ) -> tuple[int, dict[str, Any]]:
+        """``(step, items)`` of the newest readable checkpoint (see ``restore``). An unreadable
+        step is moved into ``corrupt/`` beside the steps, with a warning on stderr, and the one
+        before it is tried; a config or structure mismatch is an error at once."""
+        unreadable = []
+        for step in sorted(self.all_steps(), reverse=True):
+            try:
+                return step, self.restore(targets, step, optional)
+            except UnreadableCheckpoint as error:
+                aside = self.directory / CORRUPT_DIR / str(step)
+                aside.parent.mkdir(exist_ok=True)
+                shutil.rmtree(aside, ignore_errors=True)
+                (self.directory / str(step)).rename(aside)
+                self._manager.reload()
+                unreadable.append(step)
+                print(f"warning: {error}; moved it to {aside}, trying the checkpoint before it",
+                      file=sys.stderr)
+        if unreadable:
+            raise CheckpointError(f"no readable checkpoint in {self.directory}: step(s) "
+                                  f"{', '.join(map(str, unreadable))} unreadable, moved to "
+                                  f"{self.directory / CORRUPT_DIR}")
+        raise CheckpointError(f"no checkpoint in {self.directory}")
 
     @staticmethod
     def _check_item(where: str, name: str, saved: dict, expected: dict) -> None:

@@ -61,7 +61,18 @@ class MetricsLogger:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._jsonl = self.out_dir / JSONL_FILE
         self._csv = self.out_dir / CSV_FILE
-        self._rows = _read_rows(self._jsonl, start_step)
+        self._tb = None
+        self._show = tuple(show)
+        self._bar = tqdm(
+            total=total_steps, initial=start_step, unit="step", unit_scale=True,
+            dynamic_ncols=True, disable=not progress,
+        )
+        self.rewind(start_step)
+
+    def rewind(self, step: int) -> None:
+        """Continue from ``step``: rows after it are dropped from every file (a resume from
+        a checkpoint older than the last logged row, e.g. after an unreadable one)."""
+        self._rows = _read_rows(self._jsonl, step)
         # A resumed run's clock continues from where the kept rows left it.
         self._walltime_offset = next(
             (row[WALLTIME] for row in reversed(self._rows) if WALLTIME in row), 0.0)
@@ -69,13 +80,11 @@ class MetricsLogger:
         for row in self._rows:
             self._add_columns(row)
         self._rewrite()
-        self._tb = SummaryWriter(str(self.out_dir / TB_DIR), purge_step=start_step or None)
-        self._show = tuple(show)
-        self._step = start_step
-        self._bar = tqdm(
-            total=total_steps, initial=start_step, unit="step", unit_scale=True,
-            dynamic_ncols=True, disable=not progress,
-        )
+        if self._tb is not None:
+            self._tb.close()
+        self._tb = SummaryWriter(str(self.out_dir / TB_DIR), purge_step=step or None)
+        self._step = step
+        self._bar.n = step
 
     def _add_columns(self, row: Mapping) -> bool:
         new = [k for k in row if k not in self._columns]

@@ -179,8 +179,6 @@ def train_sac(
         checkpointer.close()
         raise CheckpointError(refusal)
     start = latest or 0
-    if options.resume:
-        print(f"{name}: resuming {run_dir} from step {start}", file=sys.stderr)
     hook: dict[str, Callable] = {}
     best = BestActor(run_dir / BEST, config, select) if select else None
 
@@ -193,10 +191,15 @@ def train_sac(
     with MetricsLogger(
         run_dir, config.sac.num_timesteps, start_step=start, show=show, progress=options.progress
     ) as logger:
+        def restored(step: int) -> None:
+            print(f"{name}: resuming {run_dir} from step {step}", file=sys.stderr)
+            if step != start:
+                logger.rewind(step)
+
         train = make_train(
             env, config.sac, logger, eval_env=eval_env, checkpointer=checkpointer,
             save_replay=config.save_replay, auxiliary_fn=auxiliary_fn,
-            on_eval=eval_hook if on_eval is not None else None,
+            on_eval=eval_hook if on_eval is not None else None, on_restore=restored,
         )
         if on_eval is not None:
             hook["fn"] = on_eval(train.sac)

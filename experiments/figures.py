@@ -64,17 +64,22 @@ def curve(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fig4(run: Path, out: Path) -> dict:
-    """The training curves (paper Fig. 4) and their final values."""
-    commander = read_metrics(run / "commander")
+    """The training curves (paper Fig. 4) and their final values; panels b-d alone where the
+    run has no Commander log (e.g. a Stroker trained on its own)."""
     stroker = read_metrics(run / "stroker")
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.4))
+    has_commander = (run / "commander" / "metrics.jsonl").is_file()
+    commander = read_metrics(run / "commander") if has_commander else []
+    fig, axes = plt.subplots(1, 3 + has_commander, figsize=(4 * (3 + has_commander), 3.4))
     panels = [
-        (axes[0], commander, [("eval/l2", "L2 to target")], "(a) Commander", "L2"),
-        (axes[1], stroker, [("eval/tip_error_mm", "mean"), ("eval/tip_error_mm_p99", "p99")],
+        (axes[-3], stroker, [("eval/tip_error_mm", "mean"), ("eval/tip_error_mm_p99", "p99")],
          "(b) Stroker tip error", "mm"),
-        (axes[2], stroker, [("eval/angle_error_deg", "angle")], "(c) Stroker angle error", "deg"),
-        (axes[3], stroker, [("eval/euler_error_deg", "Euler")], "(d) pen Euler error", "deg"),
+        (axes[-2], stroker, [("eval/angle_error_deg", "angle")], "(c) Stroker angle error",
+         "deg"),
+        (axes[-1], stroker, [("eval/euler_error_deg", "Euler")], "(d) pen Euler error", "deg"),
     ]
+    if has_commander:
+        panels.insert(0, (axes[0], commander, [("eval/l2", "L2 to target")], "(a) Commander",
+                          "L2"))
     final = {}
     for ax, rows, keys, title, unit in panels:
         for key, label in keys:
@@ -89,7 +94,7 @@ def fig4(run: Path, out: Path) -> dict:
         if len(keys) > 1:
             ax.legend()
     steps, rel = curve(commander, "eval/rel_l2")
-    if len(steps):
+    if len(steps) and has_commander:
         twin = axes[0].twinx()
         twin.plot(steps, rel, color="tab:orange", alpha=0.6, label="rel-L2")
         twin.set_ylabel("rel-L2", color="tab:orange")

@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import train_commander, train_stroker, training
+from ddhrl import metrics, train_commander, train_stroker, training
+from ddhrl.checkpoint import CheckpointError
 from ddhrl.envs.stroker import StrokerEnv
 from experiments.baselines import sketch_targets
 from experiments.baselines.random_policy import random_sketch
@@ -194,3 +195,49 @@ def test_set_overrides_any_config_field():
                          ("sac.encoder", "KEY=VALUE")]:
         with pytest.raises(ValueError, match=message):
             train_commander.build_config(train_commander.parse_args(["--set", bad]))
+
+
+def _small_stroker(steps: int) -> train_stroker.StrokerTrainConfig:
+    s = train_stroker.PRESETS["tiny"]
+    return dataclasses.replace(
+        s, eval_envs=2, eval_strokes=1, save_every=64, keep=3,
+        env=dataclasses.replace(s.env, n_substeps=4),
+        sac=dataclasses.replace(
+            s.sac, num_timesteps=steps, num_envs=16, min_replay_size=32, replay_size=256,
+            log_every=64, eval_every=100_000, num_eval_envs=4, batch_size=16, updates_per_step=1,
+            hidden=(32, 32),
+        ),
+    )
+
+
+def _corrupt(step_dir: Path) -> None:
+    for f in (step_dir / "state").rglob("*"):
+        if f.is_file() and (f.name == "manifest.ocdbt" or f.parent.name == "d"):
+            f.write_bytes(b"garbage")
+
+
+def test_resume_falls_back_past_an_unreadable_checkpoint(tmp_path, capsys):
+    options = training.RunOptions(out=tmp_path, progress=False)
+    train_stroker.run(_small_stroker(192), options)
+    run = tmp_path / "stroker"
+    steps = sorted(int(p.name) for p in run.iterdir() if p.name.isdigit())
+    assert len(steps) == 3 and steps[2] - steps[1] == steps[1] - steps[0] == 64
+    before = [row["step"] for row in metrics.read_metrics(run)]
+    _corrupt(run / str(steps[2]))
+    capsys.readouterr()
+    resumed = dataclasses.replace(options, resume=True)
+    result = train_stroker.run(_small_stroker(steps[2] + 128), resumed)
+    err = capsys.readouterr().err
+    assert f"cannot read checkpoint step {steps[2]} in {run}" in err
+    assert f"moved it to {run / 'corrupt' / str(steps[2])}" in err
+    assert f"resuming {run} from step {steps[1]}" in err
+    assert int(result.state.env_steps) == steps[2] + 128
+    logged = [row["step"] for row in metrics.read_metrics(run)]
+    # The lost step's row is logged again from the older checkpoint, not doubled.
+    assert logged == before + [steps[2] + 64, steps[2] + 128]
+    later = sorted(int(p.name) for p in run.iterdir() if p.name.isdigit())
+    for step in later:
+        _corrupt(run / str(step))
+    listed = ", ".join(map(str, reversed(later)))
+    with pytest.raises(CheckpointError, match=rf"no readable checkpoint .* step\(s\) {listed}"):
+        train_stroker.run(_small_stroker(steps[2] + 256), resumed)

@@ -526,6 +526,7 @@ def make_train(
     save_replay: bool = True,
     auxiliary_fn: AuxiliaryFn | None = None,
     on_eval: EvalFn | None = None,
+    on_restore: Callable[[int], None] | None = None,
 ) -> Callable[..., TrainResult]:
     """Returns ``train(key, resume=False) -> TrainResult``, the chunked driver; its ``.sac``
     attribute is the ``SAC`` it runs (networks etc., available before training).
@@ -537,8 +538,9 @@ def make_train(
     the end), then ``checkpointer.save`` (which keeps its own cadence; the final state is
     always saved). ``on_eval(env_steps, state)`` may add metrics (e.g. 'eval/...') at each
     evaluation. A non-finite loss or parameter raises ``NonFiniteError`` before anything
-    is saved. ``resume=True`` restores the latest checkpoint (RNG included, so ``key`` is
-    unused) and continues to ``config.num_timesteps``; without the replay buffer in the
+    is saved. ``resume=True`` restores the newest readable checkpoint (RNG included, so
+    ``key`` is unused; ``Checkpointer.restore_newest``), tells ``on_restore(step)``, and
+    continues to ``config.num_timesteps``; without the replay buffer in the
     checkpoint (``save_replay=False``) it refills ``min_replay_size`` transitions first.
     ``time_limit`` (seconds of this call) ends training early at the first chunk end past it,
     evaluated and checkpointed like the last one, so that ``resume=True`` continues it (runs
@@ -575,7 +577,9 @@ def make_train(
                 state_shardings.buffer,
             ),
         }
-        restored = checkpointer.restore(targets, optional=("replay",))
+        step, restored = checkpointer.restore_newest(targets, optional=("replay",))
+        if on_restore is not None:
+            on_restore(step)
         replay = restored.get("replay")
         return restored["state"].replace(buffer=buffer_fn() if replay is None else replay)
 
