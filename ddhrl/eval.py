@@ -234,6 +234,10 @@ def evaluate(args: argparse.Namespace) -> int:
     if drawings.dropped:
         print(f"eval: dropped {drawings.dropped} empty drawings of {args.targets}",
               file=sys.stderr)
+    if drawings.skipped:
+        names = ", ".join(drawings.skipped[:3]) + (", ..." if len(drawings.skipped) > 3 else "")
+        print(f"eval: skipped {len(drawings.skipped)} files of {args.targets} that are not "
+              f"drawings ({names})", file=sys.stderr)
     condition = conditions.get(args.condition)
     config = rollout.RolloutConfig(
         strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
@@ -261,6 +265,7 @@ def evaluate(args: argparse.Namespace) -> int:
         "ckpt": str(args.ckpt),
         "targets": args.targets,
         "targets_dropped": drawings.dropped,
+        "targets_skipped_files": len(drawings.skipped),
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))

@@ -288,6 +288,17 @@ def test_unreadable_image(tmp_path):
     raises_one_line(r"broken\.png: unreadable image", load, str(tmp_path / "broken.png"))
 
 
+def test_a_directorys_other_files_are_named_not_silently_skipped(tmp_path):
+    write_ndjson(tmp_path / "a.ndjson", [SQUARE])
+    (tmp_path / "notes.txt").write_text("x")
+    (tmp_path / ".DS_Store").write_bytes(b"\0")
+    (tmp_path / "sub").mkdir()
+    write_ndjson(tmp_path / "sub" / "b.ndjson", [SQUARE])  # sub-directories are not read
+    d = load(str(tmp_path))
+    assert len(d) == 1 and d.skipped == (".DS_Store", "notes.txt")
+    assert load(str(tmp_path / "a.ndjson")).skipped == ()
+
+
 @pytest.mark.parametrize(
     "spec, problem",
     [

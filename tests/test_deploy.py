@@ -489,6 +489,21 @@ def test_eval_cli_exit_code_2_on_bad_input(runs, tmp_path, capsys):
     assert a_file.read_text() == "mine" and (theirs / "notes.txt").read_text() == "mine"
 
 
+def test_eval_counts_what_it_did_not_sketch(runs, tmp_path, capsys):
+    folder = tmp_path / "targets"
+    folder.mkdir()
+    np.save(folder / "two.npy", np.stack([np.zeros(784), np.full(784, 255)]).astype(np.uint8))
+    (folder / "readme.txt").write_text("not a drawing")
+    assert eval_cli.main(["--ckpt", str(runs), "--targets", str(folder), "--sim", "kinematic",
+                          "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "dropped 1 empty drawings" in err
+    assert "skipped 1 files of" in err and "(readme.txt)" in err
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert (metrics["n_targets"], metrics["targets_dropped"],
+            metrics["targets_skipped_files"]) == (1, 1, 1)
+
+
 def test_eval_replaces_its_own_earlier_output_whole(runs, tmp_path):
     out = tmp_path / "eval"
     common = ["--ckpt", str(runs), "--targets", "builtin:test", "--sim", "kinematic",

@@ -8,7 +8,8 @@ Specs:
   * a file: Google simplified or raw ``.ndjson``, sketch-rnn stroke-3 ``.npz`` (``PATH.npz:valid``
     picks a split, default ``train``), Google numpy_bitmap ``.npy``, or a ``.png`` / ``.jpg``.
   * a directory: every such file directly inside it (not in sub-directories), in name order;
-    ``DIR:test`` passes the split on to its ``.npz`` files.
+    ``DIR:test`` passes the split on to its ``.npz`` files. Its other files are not loaded;
+    ``Drawings.skipped`` names them.
 
 Stroke data is fitted and rasterised as :mod:`ddhrl.data.raster` documents (bounding box
 fitted with a 2 px margin, aspect kept, centred, one pen width); raster data is resampled as
@@ -60,7 +61,7 @@ def load(spec: str, size: int = 42, *, limit: int | None = None, seed: int = 0) 
         raise DataError(f"size must be an int >= {MIN_SIZE}, got {size!r}")
     if limit is not None and (not isinstance(limit, int) or limit < 1):
         raise DataError(f"limit must be a positive int or None, got {limit!r}")
-    parts = _read(spec, size, seed)
+    parts, skipped = _read(spec, size, seed)
     empties = [p.empty() for p in parts]
     kept = [np.flatnonzero(~e) for e in empties]
     available, dropped = sum(len(k) for k in kept), int(sum(e.sum() for e in empties))
@@ -86,6 +87,7 @@ def load(spec: str, size: int = 42, *, limit: int | None = None, seed: int = 0) 
         source=spec,
         available=available,
         dropped=dropped,
+        skipped=skipped,
     )
 
 
@@ -108,7 +110,8 @@ def _render(parts: list[_Part], picks: list[np.ndarray], size: int) -> np.ndarra
     return np.concatenate(out)
 
 
-def _read(spec: str, size: int, seed: int) -> list[_Part]:
+def _read(spec: str, size: int, seed: int) -> tuple[list[_Part], tuple[str, ...]]:
+    """The spec's sources, and the names of a directory's files that are not drawings."""
     if not isinstance(spec, str) or not spec:
         raise DataError(f"data spec must be a non-empty string, got {spec!r}")
     if spec == "builtin" or spec.startswith("builtin:"):
@@ -116,20 +119,20 @@ def _read(spec: str, size: int, seed: int) -> list[_Part]:
         if split not in builtin.SPLIT_SIZES:
             raise DataError(f"builtin has splits {'/'.join(builtin.SPLIT_SIZES)}, not {split!r}")
         drawings, labels = builtin.generate(split, seed)
-        return [_Part(drawings, labels, fit=False)]
+        return [_Part(drawings, labels, fit=False)], ()
     if spec.startswith("quickdraw:"):
         categories = quickdraw.parse_categories(spec.removeprefix("quickdraw:"))
-        return [_Part(*strokes.read_ndjson(quickdraw.category_file(c))) for c in categories]
+        return [_Part(*strokes.read_ndjson(quickdraw.category_file(c))) for c in categories], ()
     path, split = _path_and_split(spec)
     if path.is_dir():
-        files = sorted(
-            p for p in path.iterdir() if p.is_file() and p.suffix.lower() in FILE_SUFFIXES
-        )
+        everything = sorted(p for p in path.iterdir() if p.is_file())
+        files = [p for p in everything if p.suffix.lower() in FILE_SUFFIXES]
         if not files:
             raise DataError(f"{path}: no {'/'.join(FILE_SUFFIXES)} files in this directory")
-        return [_read_file(f, split, size) for f in files]
+        skipped = tuple(p.name for p in everything if p not in files)
+        return [_read_file(f, split, size) for f in files], skipped
     if path.is_file():
-        return [_read_file(path, split, size)]
+        return [_read_file(path, split, size)], ()
     raise DataError(
         f"unknown data spec {spec!r}: not builtin[:train|test], quickdraw:<categories>, "
         "or an existing file or directory"

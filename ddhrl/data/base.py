@@ -28,6 +28,7 @@ class Drawings:
       source: the spec this was loaded from.
       available: non-empty drawings in the source; ``N == available`` unless ``limit`` cut it.
       dropped: empty drawings (no ink) skipped in the source.
+      skipped: files of a directory spec that are not drawings (their suffix), by name.
     """
 
     images: np.ndarray
@@ -35,6 +36,7 @@ class Drawings:
     source: str
     available: int
     dropped: int
+    skipped: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.images)
