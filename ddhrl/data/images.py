@@ -73,4 +73,4 @@ def read_image(path: Path, size: int) -> np.ndarray:
 
 def is_blank(images: np.ndarray) -> np.ndarray:
     """``(N, H, W)`` -> ``(N,)`` bool: no pixel reaches ``BLANK_INK``."""
-    return images.reshape(len(images), -1).max(axis=1, initial=0.0) < BLANK_INK
+    return images.max(axis=(1, 2), initial=0.0) < BLANK_INK

@@ -20,7 +20,6 @@ in :mod:`ddhrl.data.raster`.
 from __future__ import annotations
 
 import json
-import pickle
 import zipfile
 from pathlib import Path
 
@@ -169,8 +168,9 @@ def read_stroke3_npz(path: Path, split: str | None) -> tuple[list[Drawing], np.n
     try:
         with np.load(path, allow_pickle=True, encoding="latin1") as npz:
             arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, pickle.UnpicklingError) as e:
-        raise DataError(f"{path}: unreadable .npz: {e}") from None
+    except Exception as e:  # a damaged archive fails in zipfile, zlib, pickle or NumPy alike
+        first = (str(e).splitlines() or [""])[0]
+        raise DataError(f"{path}: unreadable .npz: {type(e).__name__}: {first}") from None
     if "strokes" in arrays:
         if split is not None:
             raise DataError(f"{path}: has no splits (one 'strokes' array), but {split!r} given")
