@@ -322,6 +322,37 @@ class Checkpointer:
             raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
         return {name: _with_empty(restored[name], targets[name]) for name in sorted(present)}
 
+    def restore_subtree(self, item: str, path: Sequence[str], step: int | None = None) -> Any:
+        """The subtree at ``path`` (keys, e.g. ``("learner", "actor_params")``) of ``item`` as
+        saved at ``step`` (default latest), on the default device, without knowing the rest
+        of the item's structure (e.g. the env state a simulator left in a training state)."""
+        step = self.latest_step() if step is None else step
+        if step is None or step not in self.all_steps():
+            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}")
+        self._check_config()
+        where = f"checkpoint step {step} in {self.directory}"
+        try:
+            tree = getattr(self._manager.item_metadata(step)[item], "tree", None)
+        except Exception as error:
+            raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
+        subtree = tree
+        for key in path:
+            if not isinstance(subtree, Mapping) or key not in subtree:
+                raise CheckpointError(f"{where}: item '{item}' has no {'.'.join(path)}")
+            subtree = subtree[key]
+        # The whole item as saved (its structure from its metadata), then the subtree.
+        device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        target = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=device),
+                              tree)
+        args = ocp.args.Composite(**{item: ocp.args.StandardRestore(target)})
+        try:
+            restored = self._manager.restore(step, args=args)[item]
+        except Exception as error:
+            raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
+        for key in path:
+            restored = restored[key]
+        return restored
+
     def restore_newest(
         self, targets: Mapping[str, Any], optional: Sequence[str] = ()
     ) -> tuple[int, dict[str, Any]]:

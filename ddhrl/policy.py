@@ -82,39 +82,42 @@ def read_config(run_dir: str | Path, cls: type, kind: str) -> Any:
 
 def _restore_actor(run_dir: Path, saved_config: Any, env, auxiliary_fn=None):
     """``(networks, actor_params)`` of the latest checkpoint of the SAC run on ``env``, or of
-    its exported actor (``ACTOR_FILE``)."""
-    device = jax.devices()[0]
-    sac = make_sac(env, saved_config.sac, devices=[device], auxiliary_fn=auxiliary_fn)
+    its exported actor (``ACTOR_FILE``). Only the actor is read from a checkpoint: the rest of
+    the training state (e.g. the env state its simulator left) need not fit this machine."""
+    sac = make_sac(env, saved_config.sac, devices=[jax.devices()[0]], auxiliary_fn=auxiliary_fn)
     if (run_dir / ACTOR_FILE).is_file():
-        return sac.networks, _read_actor(run_dir / ACTOR_FILE, sac.networks)
-    abstract = jax.eval_shape(sac.init, jax.random.PRNGKey(0)).replace(buffer=None)
-    target = jax.tree.map(
-        lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s),
-        abstract,
-        sac.shardings(abstract),
-    )
+        params = _read_msgpack(run_dir / ACTOR_FILE)
+        return sac.networks, _fit_actor(params, sac.networks, run_dir / ACTOR_FILE)
     checkpointer = Checkpointer(run_dir, saved_config, mutable=("sac.num_timesteps",))
     try:
         if checkpointer.latest_step() is None:
             raise CheckpointError(f"no checkpoint in {run_dir} (config.json but no saved step)")
-        state = checkpointer.restore({"state": target})["state"]
+        where = run_dir / str(checkpointer.latest_step())
+        params = checkpointer.restore_subtree("state", ("learner", "actor_params"))
     finally:
         checkpointer.close()
-    return sac.networks, state.learner.actor_params
+    return sac.networks, _fit_actor(params, sac.networks, where)
 
 
-def _read_actor(path: Path, networks: SACNetworks):
+def _read_msgpack(path: Path):
+    try:
+        return serialization.msgpack_restore(path.read_bytes())
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(f"cannot read actor parameters {path}: {error}") from error
+
+
+def _fit_actor(params, networks: SACNetworks, where: Path):
+    """``params`` (nested dicts) as the actor of ``networks``, or ``CheckpointError``."""
     obs = jax.ShapeDtypeStruct((1, *networks.obs_shape), np.float32)
     abstract = jax.eval_shape(networks.actor.init, jax.random.PRNGKey(0), obs)
     try:
-        params = serialization.msgpack_restore(path.read_bytes())
         params = serialization.from_state_dict(abstract, params)
-    except (OSError, ValueError, KeyError, TypeError) as error:
-        raise CheckpointError(f"cannot read actor parameters {path}: {error}") from error
+    except (ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(f"cannot read actor parameters {where}: {error}") from error
     expected = jax.tree.leaves(jax.tree.map(lambda a: (a.shape, a.dtype), abstract))
     found = jax.tree.leaves(jax.tree.map(lambda a: (np.shape(a), np.asarray(a).dtype), params))
     if expected != found:
-        raise CheckpointError(f"{path} does not fit the networks of its config.json")
+        raise CheckpointError(f"{where} does not fit the networks of its config.json")
     return jax.tree.map(jax.numpy.asarray, params)
 
 

@@ -88,10 +88,11 @@ PRESETS: dict[str, StrokerTrainConfig] = {
             log_every=204_800, eval_every=500_000, num_eval_envs=64, init_alpha=0.1,
         ),
     ),
-    # ~90 s on 2 CPU cores: kinematic training, a small physics evaluation at the end.
+    # ~90 s on 2 CPU cores: kinematic training, evaluated in physics on 1,024 validation goals
+    # (64 arms x 16), about a second natively.
     "tiny": StrokerTrainConfig(
-        eval_envs=8,
-        eval_strokes=4,
+        eval_envs=64,
+        eval_strokes=16,
         save_every=20_000,
         env=StrokerConfig(mode="kinematic", kinematic_features=True),
         sac=_sac(
