@@ -5,10 +5,10 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 ARGS   ?=
-CKPT   ?= runs/demo
+CKPT   ?= pretrained
 TARGETS ?= builtin
 
-.PHONY: install test lint demo train-commander train-stroker eval bench clean
+.PHONY: install test test-slow lint demo train-commander train-stroker eval bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,8 +18,12 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# `make test` leaves out the tests marked slow (more than ~30 s each on 2 cores); CI runs both.
 test: install
-	$(PY) -m pytest -n 2 --dist loadgroup $(ARGS)
+	$(PY) -m pytest -n 2 --dist loadgroup -m "not slow" $(ARGS)
+
+test-slow: install
+	$(PY) -m pytest -n 2 --dist loadgroup -m slow $(ARGS)
 
 lint: install
 	$(VENV)/bin/ruff check ddhrl experiments tests $(ARGS)

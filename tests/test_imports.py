@@ -1,0 +1,17 @@
+"""Importing the package prints nothing (MJX's note about its optional Warp backend included)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_importing_ddhrl_prints_nothing():
+    done = subprocess.run(
+        [sys.executable, "-c", "import ddhrl.eval, ddhrl.train_stroker, ddhrl.train_commander"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == ""
+    assert "warp" not in done.stderr
