@@ -83,10 +83,10 @@ def has_checkpoint(run_dir: Path) -> bool:
 
 def train_tiny(run: Path) -> None:
     """Train the ``tiny`` Commander and Stroker presets into ``run`` unless already there."""
-    from ddhrl import train_commander, train_stroker
+    from ddhrl import commander, stroker
 
     options = training.RunOptions(out=run)
-    for name, trainer in (("commander", train_commander), ("stroker", train_stroker)):
+    for name, trainer in (("commander", commander), ("stroker", stroker)):
         if has_checkpoint(run / name):
             print(f"using the {name} in {run / name}")
             continue

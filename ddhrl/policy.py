@@ -42,12 +42,12 @@ from ddhrl.checkpoint import (
     from_jsonable,
     write_actor,
 )
+from ddhrl.commander import CommanderTrainConfig, make_auxiliary
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import XML_PATH, StrokerConfig, StrokerEnv, load_mj_model
 from ddhrl.sac import make_sac
 from ddhrl.sac.networks import SACNetworks
-from ddhrl.train_commander import CommanderTrainConfig, make_auxiliary
-from ddhrl.train_stroker import StrokerTrainConfig
+from ddhrl.stroker import StrokerTrainConfig
 
 COMMANDER, STROKER = "commander", "stroker"
 PRETRAINED = Path(__file__).resolve().parents[1] / "checkpoints" / "pretrained"

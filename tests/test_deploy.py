@@ -25,9 +25,9 @@ import pytest
 from mujoco import mjx
 
 from ddhrl import canvas, conditions, data, policy, robot, rollout, training
+from ddhrl import commander as tc
 from ddhrl import eval as eval_cli
-from ddhrl import train_commander as tc
-from ddhrl import train_stroker as ts
+from ddhrl import stroker as ts
 from ddhrl.checkpoint import CheckpointError, from_jsonable, to_jsonable
 from ddhrl.envs.stroker import XML_PATH, StrokerEnv, default_sim
 

@@ -15,3 +15,15 @@ def test_importing_ddhrl_prints_nothing():
     assert done.returncode == 0, done.stderr
     assert done.stdout == ""
     assert "warp" not in done.stderr
+
+
+def test_the_library_imports_no_command_line_module():
+    """Deployment and training are library modules: none of them pulls in a CLI."""
+    code = ("import sys, ddhrl.rollout, ddhrl.policy, ddhrl.commander, ddhrl.stroker, "
+            "ddhrl.training, ddhrl.native; "
+            "print(sorted(m for m in sys.modules if m in CLI))")
+    cli = {"ddhrl.train_commander", "ddhrl.train_stroker", "ddhrl.eval", "ddhrl.demo"}
+    done = subprocess.run([sys.executable, "-c", f"CLI = {sorted(cli)!r}; {code}"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"

@@ -18,7 +18,7 @@ import pytest
 from ddhrl import conditions, data, policy, rollout
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, scene_tip
 from ddhrl.native import NativeStrokerEnv, NativeStrokes
-from ddhrl.train_stroker import make_stroke_evaluator
+from ddhrl.stroker import make_stroke_evaluator
 
 pytestmark = pytest.mark.xdist_group("native")
 
@@ -44,6 +44,7 @@ def test_scene_tip_is_the_scenes_pen_tip_site():
             atol=2e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("condition", ["sim", "crayon_paper"])
 def test_native_strokes_are_mjx_strokes(condition):
     # crayon_paper changes every scene field a condition can: spring, friction, contact
@@ -128,6 +129,7 @@ def test_native_strokes_called_back_from_jit_are_the_host_strokes():
     np.testing.assert_allclose(one.pipeline_state.qpos, expected.pipeline_state.qpos[1], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_native_evaluation_is_the_mjx_evaluation():
     mjx_env, native_env = _envs()
     turn = lambda params, obs: jnp.full((obs.shape[0], 6), 0.4) * jnp.sign(obs[:, 6:7] - 0.5)  # noqa: E731
@@ -140,6 +142,7 @@ def test_the_native_evaluation_is_the_mjx_evaluation():
 
 
 @pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained")
+@pytest.mark.slow
 def test_the_shipped_pair_sketches_alike_in_mjx_and_native_mujoco():
     commander, stroker = policy.load_pair("pretrained")
     targets = data.load("builtin:test", size=commander.config.env.size, limit=2).images

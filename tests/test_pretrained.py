@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from ddhrl import data, demo, policy, rollout
+from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import default_sim
-from ddhrl.train_commander import make_sketcher
 from experiments.baselines import sketch_targets
 from experiments.baselines.random_policy import random_sketch
 

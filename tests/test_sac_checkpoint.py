@@ -74,6 +74,7 @@ def test_resume_is_exact(half_run, straight):
     assert_same_learner(resumed.state, one_go.state)
 
 
+@pytest.mark.slow
 def test_time_limit_stops_at_a_checkpoint_that_resumes_exactly(tmp_path, straight):
     """A zero time limit ends the run after its first chunk (200 warm-up + 400 steps), saved
     and evaluated off the 800-step eval cadence; resuming from there finishes the same run as
@@ -86,6 +87,7 @@ def test_time_limit_stops_at_a_checkpoint_that_resumes_exactly(tmp_path, straigh
     assert_same_learner(resumed.state, straight[0].state)
 
 
+@pytest.mark.slow
 def test_resume_without_replay_refills_it(tmp_path):
     run(HALF, tmp_path, save_replay=False)
     assert not (tmp_path / "1000" / "replay").exists()

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = r"""
 import jax, numpy as np
 from ddhrl.envs.pointmass import PointMass
@@ -44,6 +46,7 @@ print("OK")
 """
 
 
+@pytest.mark.slow
 def test_two_devices_shard_envs_and_buffer_and_replicate_params():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_PLATFORMS": "cpu"}

@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import numpy as np
 import optax
+import pytest
 
 from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_pure_train, make_train
@@ -57,6 +58,7 @@ def test_chunks_do_not_retrace():
     assert env.step_traces == 3
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers_and_seeds_vmap():
     train = jax.jit(make_pure_train(PointMass(), TINY))
     first, metrics = train(jax.random.PRNGKey(3))

@@ -15,9 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import metrics, train_commander, train_stroker, training
+from ddhrl import commander, metrics, stroker, train_commander, training
 from ddhrl.checkpoint import CheckpointError
-from ddhrl.envs.stroker import StrokerEnv
 from experiments.baselines import sketch_targets
 from experiments.baselines.random_policy import random_sketch
 
@@ -27,19 +26,20 @@ pytestmark = pytest.mark.xdist_group("train")
 @pytest.fixture(scope="module")
 def commander_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("commander")
-    tiny = train_commander.PRESETS["tiny"]
+    tiny = commander.PRESETS["tiny"]
     # A third of the tiny preset keeps the suite short; the comparison holds from here on.
     config = dataclasses.replace(
         tiny, sac=dataclasses.replace(tiny.sac, num_timesteps=4_800, eval_every=4_800)
     )
-    result = train_commander.run(config, training.RunOptions(out=out, progress=False))
+    result = commander.run(config, training.RunOptions(out=out, progress=False))
     return config, out, result
 
 
+@pytest.mark.slow
 def test_tiny_commander_beats_random_policy(commander_run):
     config, out, result = commander_run
-    env = train_commander.CommanderEnv(
-        train_commander.load_targets(config.eval_data, config.env.size, config.eval_limit),
+    env = commander.CommanderEnv(
+        commander.load_targets(config.eval_data, config.env.size, config.eval_limit),
         config.env,
     )
     sketch = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))
@@ -56,15 +56,17 @@ def test_tiny_commander_beats_random_policy(commander_run):
     assert (run_dir / "metrics.csv").is_file() and (run_dir / "tb").is_dir()
 
 
+@pytest.mark.slow
 def test_commander_resume_extends_the_run(commander_run):
     config, out, result = commander_run
     longer = dataclasses.replace(
         config, sac=dataclasses.replace(config.sac, num_timesteps=config.sac.num_timesteps + 1600)
     )
-    resumed = train_commander.run(longer, training.RunOptions(out=out, resume=True, progress=False))
+    resumed = commander.run(longer, training.RunOptions(out=out, resume=True, progress=False))
     assert int(resumed.state.env_steps) > int(result.state.env_steps)
 
 
+@pytest.mark.slow
 def test_commander_cli_errors_exit_2(commander_run, tmp_path, capsys):
     _, out, _ = commander_run
     # A fresh run into a directory that holds checkpoints must not touch it: not the
@@ -87,6 +89,7 @@ def test_commander_cli_errors_exit_2(commander_run, tmp_path, capsys):
     assert "no checkpoint" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_commander_resume_with_a_different_config_is_refused(commander_run, capsys):
     _, out, _ = commander_run
     code = train_commander.main(["--preset", "tiny", "--resume", "--envs", "8", "--steps", "6400",
@@ -95,20 +98,21 @@ def test_commander_resume_with_a_different_config_is_refused(commander_run, caps
     assert "config" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_tiny_stroker_improves_tip_error(tmp_path):
-    config = train_stroker.PRESETS["tiny"]
-    result = train_stroker.run(config, training.RunOptions(out=tmp_path, progress=False))
-    physics = StrokerEnv(dataclasses.replace(config.env, mode="physics"))
-    evaluate = train_stroker.make_stroke_evaluator(
-        physics, train_stroker.deterministic_policy(result.sac.networks.actor),
+    config = stroker.PRESETS["tiny"]
+    result = stroker.run(config, training.RunOptions(out=tmp_path, progress=False))
+    physics = stroker.physics_env(config)
+    evaluate = stroker.make_stroke_evaluator(
+        physics, stroker.deterministic_policy(result.sac.networks.actor),
         config.eval_envs, config.eval_strokes,
     )
-    key = train_stroker.validation_key(config)
+    key = stroker.validation_key(config)
     untrained = result.sac.init(jax.random.PRNGKey(config.seed)).learner.actor_params
-    before = train_stroker.summarise_strokes(jax.device_get(evaluate(untrained, key)))
+    before = stroker.summarise_strokes(jax.device_get(evaluate(untrained, key)))
     after = result.metrics
     assert after["eval/tip_error_mm"] == pytest.approx(
-        train_stroker.summarise_strokes(
+        stroker.summarise_strokes(
             jax.device_get(evaluate(result.state.learner.actor_params, key))
         )["eval/tip_error_mm"], rel=1e-5,
     )
@@ -116,7 +120,7 @@ def test_tiny_stroker_improves_tip_error(tmp_path):
     assert np.isfinite(after["eval/angle_error_deg"]) and np.isfinite(after["eval/euler_error_deg"])
     assert (tmp_path / "stroker" / "config.json").is_file()
     about = json.loads((tmp_path / "stroker" / training.BEST / "about.json").read_text())
-    assert about == {"step": int(result.state.env_steps), "metric": train_stroker.SELECT,
+    assert about == {"step": int(result.state.env_steps), "metric": stroker.SELECT,
                      "value": pytest.approx(after["eval/tip_error_mm"])}
 
 
@@ -133,6 +137,7 @@ def device_chunk_env() -> dict[str, str]:
     return env
 
 
+@pytest.mark.slow
 def test_device_chunks_continue_one_run(tmp_path):
     """experiments/device_chunk.sh: each call trains one time-limited chunk and packs the run;
     the next call unpacks it and resumes, so the run advances from call to call."""
@@ -149,13 +154,14 @@ def test_device_chunks_continue_one_run(tmp_path):
         walltimes.append(last["training/walltime"])
         assert f"stopped at step {last['step']} of " in done.stdout
         assert ("resuming" in done.stderr) == (call == 1)
-    assert 0 < steps[0] < steps[1] < train_stroker.PRESETS["tiny"].sac.num_timesteps
+    assert 0 < steps[0] < steps[1] < stroker.PRESETS["tiny"].sac.num_timesteps
     assert walltimes[1] > walltimes[0]  # the clock runs on across calls
     bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "NAME must be" in bad.stderr
 
 
+@pytest.mark.slow
 def test_device_chunk_stopped_by_sigterm_still_saves_and_packs(tmp_path):
     """An outer kill (SIGTERM to device_chunk.sh, as `timeout` sends) reaches the trainer,
     which stops at its next chunk end with a checkpoint; the run is packed, exit 143."""
@@ -173,7 +179,7 @@ def test_device_chunk_stopped_by_sigterm_still_saves_and_packs(tmp_path):
     assert "SIGTERM: stopped at env step" in stderr
     assert (tmp_path / "runs" / "device" / "stroker.tar.gz.aa").is_file()
     last = json.loads(rows.read_text().splitlines()[-1])["step"]
-    assert last < train_stroker.PRESETS["tiny"].sac.num_timesteps
+    assert last < stroker.PRESETS["tiny"].sac.num_timesteps
     saved = [int(d.name) for d in rows.parent.iterdir() if d.name.isdigit()]
     assert max(saved) == last
 
@@ -187,7 +193,7 @@ def test_set_overrides_any_config_field():
     assert config.sac.encoder == "ego" and config.sac.hidden == (64, 32)
     assert config.sac.reward_scale == 50.0 and isinstance(config.sac.reward_scale, float)
     assert config.env.pen_start == "ink" and config.save_replay is False
-    assert config.sac.num_envs == train_commander.PRESETS["tiny"].sac.num_envs
+    assert config.sac.num_envs == commander.PRESETS["tiny"].sac.num_envs
     for bad, message in [("sac.nope=1", "--set sac.nope: .*no field 'nope'"),
                          ("seed.x=1", "not a config section"),
                          ("sac.batch_size=big", "--set sac.batch_size: expected int"),
@@ -197,8 +203,8 @@ def test_set_overrides_any_config_field():
             train_commander.build_config(train_commander.parse_args(["--set", bad]))
 
 
-def _small_stroker(steps: int) -> train_stroker.StrokerTrainConfig:
-    s = train_stroker.PRESETS["tiny"]
+def _small_stroker(steps: int) -> stroker.StrokerTrainConfig:
+    s = stroker.PRESETS["tiny"]
     return dataclasses.replace(
         s, eval_envs=2, eval_strokes=1, save_every=64, keep=3,
         env=dataclasses.replace(s.env, n_substeps=4),
@@ -216,9 +222,10 @@ def _corrupt(step_dir: Path) -> None:
             f.write_bytes(b"garbage")
 
 
+@pytest.mark.slow
 def test_resume_falls_back_past_an_unreadable_checkpoint(tmp_path, capsys):
     options = training.RunOptions(out=tmp_path, progress=False)
-    train_stroker.run(_small_stroker(192), options)
+    stroker.run(_small_stroker(192), options)
     run = tmp_path / "stroker"
     steps = sorted(int(p.name) for p in run.iterdir() if p.name.isdigit())
     assert len(steps) == 3 and steps[2] - steps[1] == steps[1] - steps[0] == 64
@@ -226,7 +233,7 @@ def test_resume_falls_back_past_an_unreadable_checkpoint(tmp_path, capsys):
     _corrupt(run / str(steps[2]))
     capsys.readouterr()
     resumed = dataclasses.replace(options, resume=True)
-    result = train_stroker.run(_small_stroker(steps[2] + 128), resumed)
+    result = stroker.run(_small_stroker(steps[2] + 128), resumed)
     err = capsys.readouterr().err
     assert f"cannot read checkpoint step {steps[2]} in {run}" in err
     assert f"moved it to {run / 'corrupt' / str(steps[2])}" in err
@@ -240,4 +247,4 @@ def test_resume_falls_back_past_an_unreadable_checkpoint(tmp_path, capsys):
         _corrupt(run / str(step))
     listed = ", ".join(map(str, reversed(later)))
     with pytest.raises(CheckpointError, match=rf"no readable checkpoint .* step\(s\) {listed}"):
-        train_stroker.run(_small_stroker(steps[2] + 256), resumed)
+        stroker.run(_small_stroker(steps[2] + 256), resumed)

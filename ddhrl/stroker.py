@@ -1,0 +1,194 @@
+"""The Stroker's training (paper §III-D, §IV-A): SAC on the UR5e reaching the Commander's strokes.
+
+``run(config, options)`` trains one Stroker (``PRESETS`` or any ``StrokerTrainConfig``);
+``python -m ddhrl.train_stroker`` is its command line. Every evaluation runs the deterministic
+policy in PHYSICS on a fixed set of validation goals from random reachable states
+(``eval_envs`` arms from the 9 initial poses, ``eval_strokes`` consecutive strokes each) and
+reports the paper's Fig. 4b-d quantities: ``eval/tip_error_mm`` (mean; also ``_p99``),
+``eval/angle_error_deg``, ``eval/euler_error_deg``, plus ``eval/unsafe``; the best of them by
+``SELECT`` is kept in ``<run>/best/``.
+
+One stroke is one SAC step; the joint state carries over between the 100 goals of a block, and
+``gamma = 0`` makes the critic's target the stroke's own reward, i.e. the paper's one-step
+episodes (see ``ddhrl.envs.stroker``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+from ddhrl import training
+from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, default_sim
+from ddhrl.native import NativeStrokerEnv
+from ddhrl.sac import SACConfig
+from ddhrl.sac.networks import deterministic_action
+from ddhrl.sac.wrappers import AutoResetWrapper
+
+ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg")
+SELECT = "eval/tip_error_mm"
+"""The validation metric whose best actor a run keeps in ``<run>/best/``: the mean tip error
+on the evaluation's goals (their own seed: not the goals of ``experiments.stroker_drift``)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StrokerTrainConfig:
+    """One Stroker run; saved as ``config.json`` beside its checkpoints."""
+
+    seed: int = 0
+    eval_envs: int = 256
+    """Arms in each physics evaluation."""
+    eval_strokes: int = 8
+    """Consecutive random goals per arm in each physics evaluation."""
+    save_every: int = 250_000
+    """Env steps between checkpoints (the last one is always saved)."""
+    keep: int = 3
+    save_replay: bool = True
+    """Save the replay buffer too (72 bytes a transition: exact resume is cheap here)."""
+    env: StrokerConfig = StrokerConfig(mode="physics")
+    sac: SACConfig = SACConfig()
+    sim: str | None = None
+    """Who simulates physics, in training and in its evaluations: "mjx" or "mujoco" (native,
+    on the host's cores); None: ``default_sim()``, MJX on a GPU, native MuJoCo elsewhere."""
+
+    def __post_init__(self):
+        if self.sim not in (None, "mjx", "mujoco"):
+            raise ValueError(f"StrokerTrainConfig.sim must be 'mjx', 'mujoco' or None, got "
+                             f"{self.sim!r}")
+
+
+def _sac(**overrides) -> SACConfig:
+    # gamma 0: one-step episodes (paper); a block of 100 goals is the env's episode.
+    base = dict(episode_length=100, encoder="mlp", gamma=0.0)
+    return SACConfig(**(base | overrides))
+
+
+PRESETS: dict[str, StrokerTrainConfig] = {
+    # The paper: SAC, 5M steps, physics. Sizes are ours (the paper is silent): 4,096 arms
+    # (at 512 the GPU waits on each MJX substep's launches: ~9,300 strokes/s on an H100; 4,096
+    # ran ~16,000 strokes/s while sharing an H200 with a second run), 1 update per 16 strokes,
+    # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
+    # consecutive goals per arm, a sketch's worth: 12,800 goals, and the drift that 8 hid.
+    # The observation gets the kinematic features (``StrokerEnv.observe``): at the tiny preset's
+    # size they cut the physics evaluation's tip error from 12.0 to 2.7 mm (seed 0, fbedfbf; the
+    # same run gives 3.3 mm since at least 1e6bb71).
+    "paper": StrokerTrainConfig(
+        eval_strokes=50,
+        env=StrokerConfig(mode="physics", kinematic_features=True),
+        sac=_sac(
+            num_timesteps=5_000_000, num_envs=4096, updates_per_step=256, batch_size=512,
+            hidden=(256, 256), replay_size=1_000_000, min_replay_size=20_000,
+            log_every=204_800, eval_every=500_000, num_eval_envs=64, init_alpha=0.1,
+        ),
+    ),
+    # ~90 s on 2 CPU cores: kinematic training, evaluated in physics on 1,024 validation goals
+    # (64 arms x 16), about a second natively.
+    "tiny": StrokerTrainConfig(
+        eval_envs=64,
+        eval_strokes=16,
+        save_every=20_000,
+        env=StrokerConfig(mode="kinematic", kinematic_features=True),
+        sac=_sac(
+            num_timesteps=60_000, num_envs=64, updates_per_step=8, batch_size=128,
+            hidden=(128, 128), replay_size=60_000, min_replay_size=2_000, log_every=2_560,
+            eval_every=60_000, num_eval_envs=16, fused_passes=False,
+            # Faster learning rates and a small initial temperature: the defaults (3e-4, 1)
+            # left the tip error at ~28 mm after 20k steps; these reach ~12 mm after 60k
+            # (~3 mm with the kinematic features).
+            actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, init_alpha=0.1,
+        ),
+    ),
+}
+
+
+def deterministic_policy(actor):
+    """``policy(actor_params, obs) -> action`` of a trained actor: the evaluation's policy."""
+    return lambda params, obs: deterministic_action(actor.apply(params, obs)[0])
+
+
+def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
+    """``evaluate(params, key) -> metrics``: ``num_envs`` arms from random initial poses draw
+    ``strokes`` random goals each with ``policy(params, obs) -> action`` (e.g.
+    ``deterministic_policy(actor)``); jitted (native MuJoCo strokes, ``env.sim == "mujoco"``,
+    are called back from it: ``ddhrl.native.NativeStrokerEnv``).
+
+    Returns per-stroke values of ``ERROR_KEYS`` and ``unsafe``, stroke-major (``strokes *
+    num_envs``); ``summarise_strokes`` makes the means over safe strokes, the p99 tip error and
+    the unsafe fraction of them (an unsafe stroke restarts its arm from an initial pose).
+    """
+    keys = (*ERROR_KEYS, "unsafe")
+    if env.sim == "mujoco" and not isinstance(env, NativeStrokerEnv):
+        env = NativeStrokerEnv(env.config)
+    wrapped = AutoResetWrapper(env, env.config.goals_per_block)
+
+    @jax.jit
+    def evaluate(params, key):
+        states = jax.vmap(wrapped.reset)(jax.random.split(key, num_envs))
+
+        def stroke(states, _):
+            nxt = jax.vmap(wrapped.step)(states, policy(params, states.obs))
+            return nxt, nxt.metrics
+
+        _, m = jax.lax.scan(stroke, states, length=strokes)
+        return {k: m[k].reshape(-1) for k in keys}
+
+    return evaluate
+
+
+def summarise_strokes(per_stroke: dict[str, np.ndarray]) -> dict[str, float]:
+    """Means over safe strokes, p99 tip error, unsafe fraction (``eval/...`` keys)."""
+    safe = np.asarray(per_stroke["unsafe"]) < 0.5
+    out = {f"eval/{k}": float(np.mean(np.asarray(per_stroke[k])[safe])) for k in ERROR_KEYS}
+    tips = np.asarray(per_stroke["tip_error_mm"])[safe]
+    out["eval/tip_error_mm_p99"] = float(np.percentile(tips, 99))
+    out["eval/unsafe"] = float(1.0 - safe.mean())
+    out["eval/strokes"] = float(safe.size)
+    return out
+
+
+def physics_env(config: StrokerTrainConfig, env: StrokerConfig | None = None) -> StrokerEnv:
+    """The Stroker ``env`` (default ``config.env``) in physics, simulated by ``config.sim``:
+    native MuJoCo on a CPU is the same strokes as MJX to a micrometre, a thousand times faster
+    there."""
+    env = dataclasses.replace(env or config.env, mode="physics")
+    if (config.sim or default_sim()) == "mujoco":
+        return NativeStrokerEnv(env)
+    return StrokerEnv(env, sim="mjx")
+
+
+def validation_key(config: StrokerTrainConfig) -> jax.Array:
+    """The key of every evaluation's goals: the same goals each time, from a stream of their
+    own (``SELECT`` picks the best actor on them)."""
+    return jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x7A11DA7E)
+
+
+def make_on_eval(config: StrokerTrainConfig):
+    # Evaluation always simulates physics, whatever mode training used.
+    evaluation_env = physics_env(config)
+
+    def for_sac(sac):
+        evaluate = make_stroke_evaluator(
+            evaluation_env, deterministic_policy(sac.networks.actor), config.eval_envs,
+            config.eval_strokes,
+        )
+        key = validation_key(config)
+
+        def on_eval(step: int, state) -> dict[str, float]:
+            return summarise_strokes(jax.device_get(evaluate(state.learner.actor_params, key)))
+
+        return on_eval
+
+    return for_sac
+
+
+def run(config: StrokerTrainConfig, options: training.RunOptions):
+    env = physics_env(config) if config.env.mode == "physics" else StrokerEnv(config.env)
+    # SAC's own episode-return evaluation runs in the training mode (cheap); the physics
+    # stroke errors come from the on_eval hook.
+    return training.train_sac(
+        "stroker", config, env, options, eval_env=env,
+        show=("eval/tip_error_mm", "training/tip_error_mm", "training/angle_error_deg"),
+        on_eval=make_on_eval(config), select=SELECT,
+    )
