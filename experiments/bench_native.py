@@ -5,7 +5,7 @@
 Two workloads with the shipped models, each timed as wall clock from building the env or the
 deployment to the last result, compile included, in a fresh process per row (no compile cache
 carried over): the Stroker's evaluation on 256 arms x 40 consecutive goals (10,240 goals,
-``train_stroker.make_stroke_evaluator``), and 256 sketches of the builtin targets at the
+``stroker.make_stroke_evaluator``), and 256 sketches of the builtin targets at the
 Stroker's 100 substeps a stroke (``rollout.make_rollout``, batch 256). Native MuJoCo runs on all
 of the host's cores. MJX on a CPU is far too slow for those sizes, so its rows run smaller
 (``MJX_SIZES``) and report the same rates; on a GPU MJX runs the full sizes.
@@ -34,7 +34,7 @@ MJX_SIZES = {"stroker": (16, 4), "sketch": (4, 5)}
 def stroker_row(sim: str, arms: int, strokes: int) -> dict:
     from ddhrl import policy
     from ddhrl.envs.stroker import StrokerEnv
-    from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator
+    from ddhrl.stroker import deterministic_policy, make_stroke_evaluator
 
     stroker = policy.load_stroker(policy.PRETRAINED / "stroker")
     start = time.perf_counter()

@@ -26,7 +26,7 @@ import numpy as np
 
 from ddhrl import data, policy, rollout
 from ddhrl import eval as deploy_eval
-from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator
+from ddhrl.stroker import deterministic_policy, make_stroke_evaluator
 from experiments.common import machine_info, write_json
 from experiments.stroker_drift import evaluation_env, window_rows
 

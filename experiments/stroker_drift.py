@@ -6,7 +6,7 @@
 ``--ckpt`` is a Stroker run directory (``runs/X/stroker``) or a pair (``pretrained``, ``runs/X``,
 whose ``stroker/`` is used). ``--arms`` arms start from random initial poses and reach
 ``--strokes`` consecutive random goals each, as the trainer's evaluation does
-(``train_stroker.make_stroke_evaluator``; an unsafe stroke restarts its arm), simulated by
+(``stroker.make_stroke_evaluator``; an unsafe stroke restarts its arm), simulated by
 ``--sim`` (default forward kinematics; ``mujoco``: native MuJoCo physics on the host's cores,
 ``mjx``: MJX, slow on a CPU). For each window of ``--window`` strokes: mean and p99 tip
 error, the share of strokes off by more than half a pixel (2.5 mm), angle and pen Euler error
@@ -27,7 +27,7 @@ import numpy as np
 
 from ddhrl.envs.stroker import SIMS, StrokerConfig, StrokerEnv
 from ddhrl.policy import STROKER, load_stroker, resolve_checkpoint
-from ddhrl.train_stroker import deterministic_policy, make_stroke_evaluator, summarise_strokes
+from ddhrl.stroker import deterministic_policy, make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, write_json
 
 HALF_PIXEL_MM = 2.5

@@ -21,8 +21,8 @@ import numpy as np
 
 from ddhrl import data, policy
 from ddhrl.checkpoint import CheckpointError
+from ddhrl.commander import play_episode
 from ddhrl.envs.commander import CommanderEnv, default_config
-from ddhrl.train_commander import play_episode
 from experiments.baselines import SketchFn, sketch_targets
 from experiments.baselines.greedy import greedy_sketch
 from experiments.baselines.random_policy import random_sketch

@@ -7,7 +7,7 @@ Each stroke solves, by forward kinematics from the joint angles, for the joint c
 what Eq. 2 scores (the pressed tip's xy, the free tip's height, the pen's Euler angles) on the
 goal's, in Eq. 2's units (centimetres, the height weighted by ``sqrt(z_weight)``, radians):
 ``iterations`` damped Gauss-Newton steps, the change clipped to the action box after each. It
-is evaluated exactly as the trained Stroker is (``train_stroker.make_stroke_evaluator``: arms
+is evaluated exactly as the trained Stroker is (``stroker.make_stroke_evaluator``: arms
 from random initial poses, consecutive random goals, the same metrics), in forward kinematics
 and in physics (MJX on a GPU, native MuJoCo on a CPU). What it reaches is what the arm, its
 servos and the action box allow, so the learned Stroker's remaining error is the learner's.
@@ -34,7 +34,7 @@ from ddhrl.envs.stroker import (
     goal_position,
     kinematic_tip,
 )
-from ddhrl.train_stroker import make_stroke_evaluator, summarise_strokes
+from ddhrl.stroker import make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, print_table, write_json
 
 
