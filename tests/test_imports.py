@@ -1,5 +1,7 @@
-"""Importing the package prints nothing (MJX's note about its optional Warp backend included)."""
+"""Imports: quiet (MJX's note about its optional Warp backend included), no CLI module under the
+library, and no MuJoCo before a command line has chosen its OpenGL backend."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -27,3 +29,14 @@ def test_the_library_imports_no_command_line_module():
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
+
+
+def test_the_package_leaves_mujoco_unimported_until_a_cli_sets_mujoco_gl():
+    """MuJoCo reads MUJOCO_GL once, when first imported: ``python -m ddhrl.demo`` imports the
+    package ``ddhrl`` before its own module sets MUJOCO_GL, so the package must not import it."""
+    code = "import os, sys, ddhrl; print('mujoco' in sys.modules)"
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"

@@ -12,6 +12,13 @@ Conventions for ddhrl envs (after MuJoCo Playground):
   * raw reward terms go to ``metrics``; non-finite states set ``done``.
 """
 
-from brax.envs.base import Env, State
+import contextlib
+import io
 
-__all__ = ["Env", "State"]
+# Brax imports MJX, which prints two lines on stdout when its optional Warp backend is absent
+# (ddhrl does not use it); every ddhrl module reaches Brax and MJX through here first
+# (``ddhrl.envs`` imports this module), so they are imported quietly, once.
+with contextlib.redirect_stdout(io.StringIO()):
+    from brax.envs.base import Env, State, Wrapper
+
+__all__ = ["Env", "State", "Wrapper"]

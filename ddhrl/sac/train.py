@@ -36,11 +36,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from brax.envs.base import Env, State
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from ddhrl.checkpoint import Checkpointer, CheckpointError
+from ddhrl.envs.base import Env, State
 from ddhrl.sac import buffer as buffer_lib
 from ddhrl.sac.config import SACConfig
 from ddhrl.sac.losses import Transition, make_losses

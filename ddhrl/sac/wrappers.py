@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State, Wrapper
+
+from ddhrl.envs.base import Env, State, Wrapper
 
 _OWN_KEYS = ("steps", "reset_key", "final_obs", "episode_return", "episode_length")
 
