@@ -184,7 +184,9 @@ def _with_empty(restored: Any, target: Any) -> Any:
 
 def _first_line(error: BaseException) -> str:
     text = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {text[0] if text else ''}"
+    # TensorStore appends its whole JSON spec to the message: the cause comes before it.
+    first = (text[0] if text else "").split(" [tensorstore_spec=")[0]
+    return f"{type(error).__name__}: {first}"
 
 
 class Checkpointer:
