@@ -299,15 +299,7 @@ class Checkpointer:
         """Restores the items named in ``targets`` (pytrees of arrays or ShapeDtypeStructs,
         with shardings to restore onto) from ``step`` (default: latest). Items in
         ``optional`` that the checkpoint lacks are left out of the result."""
-        step = self.latest_step() if step is None else step
-        if step is None or step not in self.all_steps():
-            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}")
-        self._check_config()
-        where = f"checkpoint step {step} in {self.directory}"
-        try:
-            metadata = self._manager.item_metadata(step)
-        except Exception as error:
-            raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
+        step, where, metadata = self._open_step(step)
         present = {name for name in targets if metadata.get(name) is not None}
         missing = sorted(set(targets) - present - set(optional))
         if missing:
@@ -328,20 +320,13 @@ class Checkpointer:
         """The subtree at ``path`` (keys, e.g. ``("learner", "actor_params")``) of ``item`` as
         saved at ``step`` (default latest), on the default device, without knowing the rest
         of the item's structure (e.g. the env state a simulator left in a training state)."""
-        step = self.latest_step() if step is None else step
-        if step is None or step not in self.all_steps():
-            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}")
-        self._check_config()
-        where = f"checkpoint step {step} in {self.directory}"
-        try:
-            tree = getattr(self._manager.item_metadata(step)[item], "tree", None)
-        except Exception as error:
-            raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
-        subtree = tree
-        for key in path:
-            if not isinstance(subtree, Mapping) or key not in subtree:
+        step, where, metadata = self._open_step(step)
+        tree = getattr(metadata[item], "tree", None)
+        node = tree
+        for key in path:  # before reading any array: the path must exist
+            if not isinstance(node, Mapping) or key not in node:
                 raise CheckpointError(f"{where}: item '{item}' has no {'.'.join(path)}")
-            subtree = subtree[key]
+            node = node[key]
         # The whole item as saved (its structure from its metadata), then the subtree.
         device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
         target = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=device),
@@ -354,6 +339,18 @@ class Checkpointer:
         for key in path:
             restored = restored[key]
         return restored
+
+    def _open_step(self, step: int | None) -> tuple[int, str, Any]:
+        """``(step, where, item metadata)`` of ``step`` (default latest), its config checked."""
+        step = self.latest_step() if step is None else step
+        if step is None or step not in self.all_steps():
+            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}")
+        self._check_config()
+        where = f"checkpoint step {step} in {self.directory}"
+        try:
+            return step, where, self._manager.item_metadata(step)
+        except Exception as error:
+            raise UnreadableCheckpoint(f"cannot read {where}: {_first_line(error)}") from error
 
     def restore_newest(
         self, targets: Mapping[str, Any], optional: Sequence[str] = ()

@@ -67,13 +67,11 @@ def _sac(**overrides) -> SACConfig:
 
 PRESETS: dict[str, StrokerTrainConfig] = {
     # The paper: SAC, 5M steps, physics. Sizes are ours (the paper is silent): 4,096 arms
-    # (at 512 the GPU waits on each MJX substep's launches: ~9,300 strokes/s on an H100; 4,096
-    # ran ~16,000 strokes/s while sharing an H200 with a second run), 1 update per 16 strokes,
+    # (fewer leave the GPU waiting on each MJX substep's launches), 1 update per 16 strokes,
     # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
-    # consecutive goals per arm, a sketch's worth: 12,800 goals, and the drift that 8 hid.
-    # The observation gets the kinematic features (``StrokerEnv.observe``): at the tiny preset's
-    # size they cut the physics evaluation's tip error from 12.0 to 2.7 mm (seed 0, fbedfbf; the
-    # same run gives 3.3 mm since at least 1e6bb71).
+    # consecutive goals per arm, a sketch's worth, and the drift that fewer would hide. The
+    # observation gets the kinematic features (``StrokerEnv.observe``; their effect:
+    # ``experiments/results/stroker_features.json``).
     "paper": StrokerTrainConfig(
         eval_strokes=50,
         env=StrokerConfig(mode="physics", kinematic_features=True),
@@ -150,7 +148,7 @@ def summarise_strokes(per_stroke: dict[str, np.ndarray]) -> dict[str, float]:
 
 def physics_env(config: StrokerTrainConfig, env: StrokerConfig | None = None) -> StrokerEnv:
     """The Stroker ``env`` (default ``config.env``) in physics, simulated by ``config.sim``:
-    native MuJoCo on a CPU is the same strokes as MJX to a micrometre, a thousand times faster
+    native MuJoCo on a CPU is the same strokes as MJX (``tests/test_native.py``), far faster
     there."""
     env = dataclasses.replace(env or config.env, mode="physics")
     if (config.sim or default_sim()) == "mujoco":

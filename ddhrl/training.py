@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import math
 import signal
 import sys
 import threading
@@ -234,7 +235,7 @@ class BestActor:
             raise ValueError(f"select: the evaluation has no metric {self.metric!r} "
                            f"(it has {sorted(metrics)})")
         value = float(metrics[self.metric])
-        if not value == value or (self.value is not None and value >= self.value):
+        if math.isnan(value) or (self.value is not None and value >= self.value):
             return False
         write_actor(self.dest, self.config, actor_params,
                     {"step": int(step), "metric": self.metric, "value": value})
