@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 ARGS   ?=
 CKPT   ?= pretrained
-TARGETS ?= builtin
+TARGETS ?= builtin:test
 
 .PHONY: install test test-slow lint demo train-commander train-stroker eval export bench clean
 

@@ -24,8 +24,8 @@ import numpy as np
 from ddhrl import discriminator as D
 from ddhrl import quality, training, viz
 from ddhrl.data import load
-from ddhrl.envs.base import State
 from ddhrl.envs.commander import CommanderConfig, CommanderEnv
+from ddhrl.protocol import State
 from ddhrl.sac import Auxiliary, SACConfig
 from ddhrl.sac.networks import deterministic_action
 
@@ -80,8 +80,8 @@ PRESETS: dict[str, CommanderTrainConfig] = {
     # and replay size are ours (the paper is silent): 256 envs, 1 update per 16 env steps,
     # 200k transitions (~8 GB of float32 observations).
     "paper": CommanderTrainConfig(
-        data="../shared/data/quickdraw/quickdraw_345cat_stroke3.npz:train",
-        eval_data="../shared/data/quickdraw/quickdraw_345cat_stroke3.npz:test",
+        data="data:quickdraw/quickdraw_345cat_stroke3.npz:train",
+        eval_data="data:quickdraw/quickdraw_345cat_stroke3.npz:test",
         sac=_sac(
             num_timesteps=3_000_000, num_envs=256, updates_per_step=16, replay_size=200_000,
             min_replay_size=10_000, log_every=25_600, eval_every=250_000, num_eval_envs=256,

@@ -9,7 +9,7 @@ Stage 2 (sketching; ``--no-sketch`` skips it): without ``--ckpt``, uses the mode
 ``checkpoints/pretrained`` (``--train-tiny``, or no shipped models: trains the ``tiny``
 Commander and Stroker presets into ``<out>/run`` instead, ~20 minutes on 2 CPU cores; a run
 already there is reused, never overwritten), then deploys them on ``--sketches`` builtin test
-targets through the composed rollout (``ddhrl.eval``, in physics: MJX on a GPU, native MuJoCo
+targets through the composed rollout (``ddhrl.deploy``, in physics: MJX on a GPU, native MuJoCo
 on a CPU; ``--sim`` chooses): ``<out>/sketch/`` gets ``metrics.json``,
 ``sketches.png`` (target | imaginary | real), one PNG per target and ``video.gif`` of the arm
 drawing the first one.
@@ -95,20 +95,32 @@ def train_tiny(run: Path) -> None:
 
 
 def sketch_stage(args: argparse.Namespace) -> int:
-    from ddhrl import eval as deploy
-    from ddhrl.policy import PRETRAINED
+    from ddhrl import deploy, policy, rollout
+    from ddhrl.video import VideoError
 
     ckpt = args.ckpt
-    if ckpt is None and PRETRAINED.is_dir() and not args.train_tiny:
-        print(f"using the shipped models in {PRETRAINED}")
-        ckpt = PRETRAINED
+    if ckpt is None and policy.PRETRAINED.is_dir() and not args.train_tiny:
+        print(f"using the shipped models in {policy.PRETRAINED}")
+        ckpt = policy.PRETRAINED
     if ckpt is None:
         ckpt = args.out / "run"
         train_tiny(ckpt)
-    argv = ["--ckpt", str(ckpt), "--targets", "builtin:test", "--limit", str(args.sketches),
-            "--seed", str(args.seed), "--out", str(args.out / "sketch")]
-    argv += ["--sim", args.sim] * (args.sim is not None) + ["--video"] * args.video
-    return deploy.evaluate(deploy.parse_args(argv))
+    out = args.out / "sketch"
+    deploy.check_out(out)
+    deployer = deploy.Deployer(policy.load_pair(ckpt), rollout.RolloutConfig(sim=args.sim))
+    targets = data.load("builtin:test", limit=args.sketches, seed=args.seed)
+    result = deployer.evaluate(targets)
+    deploy.save(result, out, extra={"ckpt": str(ckpt), "targets": "builtin:test"})
+    m = result.metrics
+    print(f"sketched {m['n_targets']} builtin targets ({m['sim']}): rel-L2 imaginary "
+          f"{m['rel_l2_imaginary']:.4f}, real {m['rel_l2_real']:.4f}; wrote {out}")
+    if args.video:
+        try:
+            print(f"wrote {deployer.video(result, out / 'video.gif')}")
+        except VideoError as error:
+            print(f"demo: {error}", file=sys.stderr)
+            return 2
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

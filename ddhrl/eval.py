@@ -7,22 +7,15 @@
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
 shipped in ``checkpoints/pretrained``); ``SPEC`` is any
 ``ddhrl.data.load`` spec (``--seed`` seeds the builtin set, ``--limit`` keeps that many
-targets). Every target is sketched by ``ddhrl.rollout`` under a drawing condition of
-``ddhrl.conditions``, simulated by ``--sim``: MJX (the default where JAX has a GPU), native
-MuJoCo on the host's cores (the default elsewhere) or forward kinematics (``--kinematic`` is
-``--sim kinematic``). Writes into
-``--out`` (default ``DIR/eval/<condition>[_nosync]``):
+targets). Every target is sketched by ``ddhrl.deploy`` (the composed rollout of
+``ddhrl.rollout``) under a drawing condition of ``ddhrl.conditions``, simulated by ``--sim``:
+MJX (the default where JAX has a GPU), native MuJoCo on the host's cores (the default
+elsewhere) or forward kinematics (``--kinematic`` is ``--sim kinematic``). Writes into
+``--out`` (default ``runs/eval/<DIR's name>/<condition>[_nosync]``):
 
-* ``metrics.json``: ``n_targets``; ``l2_blank``, ``l2_imaginary``, ``l2_real`` (mean L2 to
-  the target of the blank, imaginary and real canvases); ``rel_l2_imaginary``,
-  ``rel_l2_real`` (mean of L2 / L2 of the blank canvas), ``rel_l2_gap`` (rel_l2_real /
-  rel_l2_imaginary - 1) and ``l2_real_vs_imaginary``; the pixel-forgiving
-  ``rel_l2_blur_*`` and ``chamfer_px_*`` of both canvases (``ddhrl.quality``); the Stroker's
-  ``pos_error_mm``, ``angle_error_deg``, ``euler_error_deg`` and ``drift_mm`` (Commander's
-  pen to the real tip) averaged over executed strokes; ``strokes_executed`` and ``stopped``
-  (fraction of sketches ended early by a protective stop: the first unsafe stroke halts the
-  arm, unless ``--no-stop``); ``sync``, ``condition``, ``sketches_per_s`` (compile excluded),
-  ``device``, and the run settings;
+* ``metrics.json``: the measures of ``ddhrl.deploy`` (rel-L2 of the imaginary and real
+  canvases, the pixel-forgiving ones, the Stroker's errors, protective stops by cause,
+  ``sketches_per_s``, ``device``, the run settings) and ``ckpt``, ``targets``;
 * ``per_target.csv``: those quantities per target;
 * ``sketches.png`` (rows: target | imaginary | real, the first 16 targets) and
   ``targets/NNNN.png`` (the same three tiles for every target);
@@ -40,147 +33,16 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
-import csv  # noqa: E402
-import json  # noqa: E402
-import shutil  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ddhrl import conditions, data, policy, quality, refine, rollout, training, viz  # noqa: E402
-from ddhrl.envs.commander import l2_distance  # noqa: E402
+from ddhrl import conditions, data, deploy, policy, refine, rollout, training  # noqa: E402
 from ddhrl.envs.stroker import SIMS  # noqa: E402
-from ddhrl.video import VideoError, render_sketch  # noqa: E402
+from ddhrl.video import VideoError  # noqa: E402
 
-GRID_TARGETS = 16
-ROWS = ("target", "imaginary", "real")
-STROKE_ERRORS = {
-    "pos_error_mm": "tip_error_mm",
-    "angle_error_deg": "angle_error_deg",
-    "euler_error_deg": "euler_error_deg",
-    "drift_mm": "drift_mm",
-}
-"""metrics.json name -> ``Sketches.errors`` key of the per-stroke means."""
-
-
-def device_name() -> str:
-    device = jax.devices()[0]
-    return f"{device.platform}:{device.device_kind}"
-
-
-_compiled: dict[tuple, Any] = {}
-"""Compiled rollouts by (rollout config, the pair's configs, batch shape): evaluations in one
-process (``experiments.figures``) compile each once; conditions and sync are arguments."""
-
-
-def compiled_rollout(deployment: rollout.Deployment, commander, stroker, chunk: jax.Array,
-                     setting: rollout.Setting):
-    key = (deployment.config, commander.config, stroker.config, chunk.shape)
-    params = (commander.actor_params, stroker.actor_params)
-    if deployment.config.sim == "mujoco":  # a host loop: one stroke compiles its pieces
-        jax.block_until_ready(deployment.run(*params, chunk, setting, strokes_=1))
-        return deployment.run
-    if key not in _compiled:
-        _compiled[key] = deployment.run.lower(*params, chunk, setting).compile()
-    return _compiled[key]
-
-
-def sketch_batches(deployment: rollout.Deployment, commander, stroker, targets: np.ndarray,
-                   batch: int, setting: rollout.Setting) -> tuple[rollout.Sketches, float]:
-    """All targets in batches of ``batch`` (the last one padded, so one compile serves all);
-    returns the concatenated sketches and the seconds spent running (compile excluded)."""
-    n = len(targets)
-    batch = min(batch, n)
-    padded = np.concatenate([targets, np.repeat(targets[-1:], -n % batch, axis=0)])
-    chunks = jnp.asarray(padded).reshape(-1, batch, *targets.shape[1:])
-    params = (commander.actor_params, stroker.actor_params)
-    compiled = compiled_rollout(deployment, commander, stroker, chunks[0], setting)
-    start = time.perf_counter()
-    outs = [jax.device_get(compiled(*params, chunk, setting)) for chunk in chunks]
-    seconds = time.perf_counter() - start
-    joined = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *outs)
-    return joined, seconds
-
-
-def per_target_metrics(targets: np.ndarray, sketches: rollout.Sketches) -> dict[str, np.ndarray]:
-    """``(N,)`` arrays: L2s, rel-L2s, and the means of the per-stroke errors over executed
-    strokes (the first stroke always executes)."""
-    executed = np.asarray(sketches.executed)
-    counts = executed.sum(axis=1)
-
-    def stroke_mean(values):
-        return (np.asarray(values) * executed).sum(axis=1) / counts
-
-    errors = sketches.errors
-    # rel-L2 of both canvases comes with the sketches; the other measures are computed here.
-    scores = {side: quality.sketch_quality(jnp.asarray(canvas), targets)
-              for side, canvas in (("imaginary", sketches.imaginary), ("real", sketches.real))}
-    return {
-        "l2_blank": np.asarray(l2_distance(jnp.zeros_like(targets), targets)),
-        "l2_imaginary": np.asarray(l2_distance(sketches.imaginary, targets)),
-        "l2_real": np.asarray(l2_distance(sketches.real, targets)),
-        "l2_real_vs_imaginary": np.asarray(l2_distance(sketches.real, sketches.imaginary)),
-        "rel_l2_imaginary": np.asarray(sketches.rel_l2_imaginary),
-        "rel_l2_real": np.asarray(sketches.rel_l2_real),
-        **{f"{key}_{side}": np.asarray(scores[side][key])
-           for side in scores for key in ("rel_l2_blur", "chamfer_px")},
-        **{name: stroke_mean(errors[key]) for name, key in STROKE_ERRORS.items()},
-        "strokes_executed": counts,
-        "stopped": (executed[:, -1] < 0.5).astype(np.float64),
-        **{f"stopped_by_{cause}": stopped_by(sketches, cause) for cause in STOP_CAUSES},
-    }
-
-
-STOP_CAUSES = ("joint_limit", "pen_travel", "clearance", "nonfinite")
-"""``StrokerEnv``'s unsafe checks, what a real UR5e would stop for: a joint past its limit; the
-pen pushed past its spring's travel (the case then hits the paper: a contact force the spring
-no longer absorbs); a link or the gripper's fingertips below their clearance over the table;
-a non-finite state. A stroke may fail several."""
-
-
-def stopped_by(sketches: rollout.Sketches, cause: str) -> np.ndarray:
-    """1.0 for the sketches whose last executed stroke was unsafe for ``cause``."""
-    executed = np.asarray(sketches.executed)
-    last = np.maximum(executed.sum(axis=1).astype(int) - 1, 0)
-    flags = np.asarray(sketches.errors[f"unsafe/{cause}"])[np.arange(len(last)), last]
-    return ((executed[:, -1] < 0.5) & (flags > 0.5)).astype(np.float64)
-
-
-def summarise(per_target: dict[str, np.ndarray], executed: np.ndarray) -> dict[str, float]:
-    """Means over targets, except the stroke errors: means over all executed strokes."""
-    strokes = executed.sum(axis=1)
-    out = {
-        key: float(np.average(values, weights=strokes if key in STROKE_ERRORS else None))
-        for key, values in per_target.items()
-    }
-    out["rel_l2_gap"] = out["rel_l2_real"] / out["rel_l2_imaginary"] - 1.0
-    return out
-
-
-def write_images(out: Path, targets: np.ndarray, sketches: rollout.Sketches, labels) -> None:
-    tiles = np.stack([targets, np.asarray(sketches.imaginary), np.asarray(sketches.real)])
-    n = min(GRID_TARGETS, len(targets))
-    shown = None if labels is None else [str(x) for x in labels[:n]]
-    viz.save_grid(tiles[:, :n], out / "sketches.png", row_labels=list(ROWS),
-                  labels=None if shown is None else [*shown, *[""] * (2 * n)])
-    for i in range(len(targets)):
-        viz.save_grid(tiles[:, i][None], out / "targets" / f"{i:04d}.png", labels=list(ROWS))
-
-
-def write_per_target(path: Path, per_target: dict[str, np.ndarray], labels) -> None:
-    keys = list(per_target)
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["index", "label", *keys])
-        for i in range(len(per_target[keys[0]])):
-            label = "" if labels is None else str(labels[i])
-            writer.writerow([i, label, *(f"{float(per_target[k][i]):.6g}" for k in keys)])
+EVAL_ROOT = Path("runs") / "eval"
+"""Default outputs: ``EVAL_ROOT/<checkpoint's name>/<condition>[_nosync]``, never inside the
+checkpoint (the shipped models stay as shipped)."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -188,8 +50,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
     ap.add_argument("--targets", required=True, help="ddhrl.data.load spec, e.g. builtin:test")
     ap.add_argument("--out", type=Path,
-                    help="output dir (default DIR/eval/<condition>), replaced whole when it "
-                         "holds an earlier evaluation; any other non-empty folder is refused")
+                    help="output dir (default runs/eval/<DIR name>/<condition>), replaced "
+                         "whole when it holds an earlier evaluation; any other non-empty "
+                         "folder is refused")
     ap.add_argument("--no-sync", dest="sync", action="store_false",
                     help="ablation: no pen-tip synchronisation")
     ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
@@ -211,97 +74,47 @@ def parse_args(argv=None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def check_out(out: Path) -> None:
-    """``--out`` must be a folder this command may replace as a whole: absent, empty, or an
-    earlier evaluation's (it holds ``metrics.json``)."""
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file, not a directory")
-    if out.is_dir() and any(out.iterdir()) and not (out / "metrics.json").is_file():
-        raise ValueError(f"--out {out} holds files that are not an evaluation's; choose an "
-                         "empty or new directory")
+def load_targets(spec: str, size: int, limit: int | None, seed: int) -> data.Drawings:
+    drawings = data.load(spec, size=size, limit=limit, seed=seed)
+    if drawings.dropped:
+        print(f"eval: dropped {drawings.dropped} empty drawings of {spec}", file=sys.stderr)
+    if drawings.skipped:
+        names = ", ".join(drawings.skipped[:3]) + (", ..." if len(drawings.skipped) > 3 else "")
+        print(f"eval: skipped {len(drawings.skipped)} files of {spec} that are not "
+              f"drawings ({names})", file=sys.stderr)
+    return drawings
 
 
-def publish(staging: Path, out: Path) -> None:
-    """Put the finished outputs in ``staging`` at ``out``, replacing an earlier evaluation
-    there whole (no stale per-target files survive; a failed run leaves it untouched)."""
-    old = out.with_name(f".{out.name}.old-{os.getpid()}")
-    if out.exists():
-        out.rename(old)
-    staging.rename(out)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def evaluate(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1, got {args.batch}")
     if args.refine < 0:
         raise ValueError(f"--refine must be >= 0, got {args.refine}")
-    args.ckpt = policy.resolve_checkpoint(args.ckpt)
-    out = args.out or args.ckpt / "eval" / (args.condition + ("" if args.sync else "_nosync"))
-    check_out(out)
-    commander, stroker = policy.load_pair(args.ckpt)
-    size = commander.config.env.size
-    drawings = data.load(args.targets, size=size, limit=args.limit, seed=args.seed)
-    if drawings.dropped:
-        print(f"eval: dropped {drawings.dropped} empty drawings of {args.targets}",
-              file=sys.stderr)
-    if drawings.skipped:
-        names = ", ".join(drawings.skipped[:3]) + (", ..." if len(drawings.skipped) > 3 else "")
-        print(f"eval: skipped {len(drawings.skipped)} files of {args.targets} that are not "
-              f"drawings ({names})", file=sys.stderr)
-    condition = conditions.get(args.condition)
+    ckpt = policy.resolve_checkpoint(args.ckpt)
+    out = args.out or EVAL_ROOT / ckpt.name / (args.condition + ("" if args.sync else "_nosync"))
+    deploy.check_out(out)
+    pair = policy.load_pair(ckpt)
+    drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)
     config = rollout.RolloutConfig(
         strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
         sim=args.sim, stop_on_unsafe=args.stop,
         refine=refine.RefineConfig(steps=args.refine) if args.refine else None,
     )
-    deployment = rollout.make_rollout(commander, stroker, config)
-    setting = deployment.setting(condition, args.sync)
-    targets = drawings.images
-    sketches, seconds = sketch_batches(deployment, commander, stroker, targets, args.batch,
-                                       setting)
-    per_target = per_target_metrics(targets, sketches)
-    metrics = {
-        "n_targets": len(targets),
-        **summarise(per_target, np.asarray(sketches.executed)),
-        "sync": args.sync,
-        "condition": args.condition,
-        "sim": deployment.config.sim,
-        "protective_stop": config.stop_on_unsafe,
-        "refine_steps": args.refine,
-        "strokes": int(sketches.executed.shape[1]),
-        "substeps": int(sketches.tip_contact.shape[-1]),
-        "timestep": float(deployment.stroker_env.mj_model.opt.timestep)
-        if deployment.config.sim != "kinematic" else None,
-        "sketches_per_s": len(targets) / seconds,
-        "device": device_name(),
-        "ckpt": str(args.ckpt),
-        "targets": args.targets,
-        "targets_dropped": drawings.dropped,
-        "targets_skipped_files": len(drawings.skipped),
-    }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        (staging / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False))
-        write_per_target(staging / "per_target.csv", per_target, drawings.labels)
-        write_images(staging, targets, sketches, drawings.labels)
-        publish(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    deployer = deploy.Deployer(pair, config)
+    result = deployer.evaluate(drawings, condition=args.condition, sync=args.sync,
+                               batch=args.batch)
+    metrics = result.metrics
+    deploy.save(result, out, extra={
+        "ckpt": str(ckpt), "targets": args.targets, "targets_dropped": drawings.dropped,
+        "targets_skipped_files": len(drawings.skipped)})
     print(
-        f"eval: {len(targets)} targets, rel_l2 imaginary {metrics['rel_l2_imaginary']:.4f} "
-        f"real {metrics['rel_l2_real']:.4f}, {metrics['sketches_per_s']:.3g} sketches/s; "
-        f"wrote {out}"
+        f"eval: {metrics['n_targets']} targets, rel_l2 imaginary "
+        f"{metrics['rel_l2_imaginary']:.4f} real {metrics['rel_l2_real']:.4f}, "
+        f"{metrics['sketches_per_s']:.3g} sketches/s; wrote {out}"
     )
     if args.video:
-        first = jax.tree.map(lambda x: x[0], sketches)
         try:
-            path = render_sketch(
-                out / "video.gif", deployment.stroker_env.config, condition, first.joints,
-                first.tip_trace, first.tip_contact, first.executed, first.pen, first.pen_down,
-                pen_width=commander.config.env.pen_width,
-            )
+            path = deployer.video(result, out / "video.gif", args.condition)
         except VideoError as error:
             print(f"eval: {error}", file=sys.stderr)
             return 2
@@ -311,7 +124,7 @@ def evaluate(args: argparse.Namespace) -> int:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    return training.cli("eval", lambda: evaluate(args))
+    return training.cli("eval", lambda: run(args))
 
 
 if __name__ == "__main__":

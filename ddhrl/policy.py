@@ -3,10 +3,10 @@
 A run directory (``<out>/commander`` or ``<out>/stroker``, written by ``ddhrl.train_commander``
 and ``ddhrl.train_stroker``) holds ``config.json`` (the ``*TrainConfig``) and orbax steps whose
 ``state`` item is the whole ``TrainingState`` (replay buffer aside). Loading rebuilds the config
-dataclass from the JSON, the env and SAC networks it describes, the abstract ``TrainingState``
-(the checkpoint's exact tree, shapes and dtypes, on this process's first device) and restores
-the latest step into it through ``ddhrl.checkpoint.Checkpointer``, whose checks turn a corrupt
-or mismatched checkpoint into one line. Only the actor's parameters are handed on.
+dataclass from the JSON and the actor network it describes (no env, critic or discriminator),
+and reads the actor's parameters alone from the latest step through
+``ddhrl.checkpoint.Checkpointer``, whose checks turn a corrupt or mismatched checkpoint into one
+line.
 
 ``export_pair`` (``python -m ddhrl.policy export RUN DEST``) writes the deployable part of a
 pair: per policy its ``config.json`` and the actor's parameters as ``actor.msgpack`` (Flax
@@ -42,11 +42,11 @@ from ddhrl.checkpoint import (
     from_jsonable,
     write_actor,
 )
-from ddhrl.commander import CommanderTrainConfig, make_auxiliary
+from ddhrl.commander import CommanderTrainConfig
+from ddhrl.envs import commander as commander_env
 from ddhrl.envs.commander import CommanderEnv
-from ddhrl.envs.stroker import XML_PATH, StrokerConfig, StrokerEnv, load_mj_model
-from ddhrl.sac import make_sac
-from ddhrl.sac.networks import SACNetworks
+from ddhrl.envs.stroker import ACTION_SIZE, XML_PATH, StrokerConfig, load_mj_model
+from ddhrl.sac.networks import SACNetworks, make_networks
 from ddhrl.stroker import StrokerTrainConfig
 
 COMMANDER, STROKER = "commander", "stroker"
@@ -62,6 +62,13 @@ class Policy(NamedTuple):
     config: Any  # CommanderTrainConfig | StrokerTrainConfig
     networks: SACNetworks
     actor_params: Any
+
+
+class Pair(NamedTuple):
+    """A Commander and the Stroker that draws its strokes (``load_pair``)."""
+
+    commander: Policy
+    stroker: Policy
 
 
 def read_config(run_dir: str | Path, cls: type, kind: str) -> Any:
@@ -80,14 +87,15 @@ def read_config(run_dir: str | Path, cls: type, kind: str) -> Any:
         raise CheckpointError(f"{path} is not a {kind} run config: {error}") from error
 
 
-def _restore_actor(run_dir: Path, saved_config: Any, env, auxiliary_fn=None):
-    """``(networks, actor_params)`` of the latest checkpoint of the SAC run on ``env``, or of
-    its exported actor (``ACTOR_FILE``). Only the actor is read from a checkpoint: the rest of
-    the training state (e.g. the env state its simulator left) need not fit this machine."""
-    sac = make_sac(env, saved_config.sac, devices=[jax.devices()[0]], auxiliary_fn=auxiliary_fn)
+def _restore_actor(run_dir: Path, saved_config: Any, obs_shape: tuple[int, ...],
+                   action_size: int, features=None):
+    """``(networks, actor_params)`` of the latest checkpoint of the SAC run, or of its exported
+    actor (``ACTOR_FILE``). Only the actor's networks are built and only its parameters read:
+    no env, critic, discriminator or training state."""
+    networks = make_networks(obs_shape, action_size, saved_config.sac, features)
     if (run_dir / ACTOR_FILE).is_file():
         params = _read_msgpack(run_dir / ACTOR_FILE)
-        return sac.networks, _fit_actor(params, sac.networks, run_dir / ACTOR_FILE)
+        return networks, _fit_actor(params, networks, run_dir / ACTOR_FILE)
     checkpointer = Checkpointer(run_dir, saved_config, mutable=("sac.num_timesteps",))
     try:
         if checkpointer.latest_step() is None:
@@ -96,7 +104,7 @@ def _restore_actor(run_dir: Path, saved_config: Any, env, auxiliary_fn=None):
         params = checkpointer.restore_subtree("state", ("learner", "actor_params"))
     finally:
         checkpointer.close()
-    return sac.networks, _fit_actor(params, sac.networks, where)
+    return networks, _fit_actor(params, networks, where)
 
 
 def _read_msgpack(path: Path):
@@ -139,11 +147,8 @@ def load_commander(run_dir: str | Path) -> Policy:
     """The Commander saved in ``run_dir`` (e.g. ``runs/paper/commander``)."""
     run_dir = Path(run_dir)
     config = read_config(run_dir, CommanderTrainConfig, COMMANDER)
-    # The state's shapes do not depend on the targets: one dummy target builds the env.
-    env = CommanderEnv(np.ones((1, *config.env.shape), np.float32), config.env)
-    networks, params = _restore_actor(
-        run_dir, config, env, auxiliary_fn=lambda axis: make_auxiliary(config, axis)
-    )
+    networks, params = _restore_actor(run_dir, config, config.env.observation_shape,
+                                      commander_env.ACTION_SIZE, CommanderEnv.features)
     return Policy(config, networks, params)
 
 
@@ -192,7 +197,8 @@ def load_stroker(run_dir: str | Path) -> Policy:
     saved = read_config(run_dir, StrokerTrainConfig, STROKER)
     config = dataclasses.replace(saved, env=resolve_scene(saved.env))
     check_robot(config.env)
-    networks, params = _restore_actor(run_dir, saved, StrokerEnv(config.env))
+    networks, params = _restore_actor(run_dir, saved, (config.env.observation_size,),
+                                      ACTION_SIZE)
     return Policy(config, networks, params)
 
 
@@ -221,8 +227,8 @@ def resolve_checkpoint(ckpt: str | Path) -> Path:
     return path
 
 
-def load_pair(ckpt: str | Path) -> tuple[Policy, Policy]:
-    """``(commander, stroker)`` from ``ckpt/commander`` and ``ckpt/stroker``, checked to fit
+def load_pair(ckpt: str | Path) -> Pair:
+    """The Commander and Stroker from ``ckpt/commander`` and ``ckpt/stroker``, checked to fit
     (``ckpt = "pretrained"``: the shipped models, see ``resolve_checkpoint``)."""
     ckpt = resolve_checkpoint(ckpt)
     if not ckpt.is_dir():
@@ -230,7 +236,7 @@ def load_pair(ckpt: str | Path) -> tuple[Policy, Policy]:
     commander = load_commander(ckpt / COMMANDER)
     stroker = load_stroker(ckpt / STROKER)
     check_pair(commander.config, stroker.config)
-    return commander, stroker
+    return Pair(commander, stroker)
 
 
 def main(argv=None) -> int:

@@ -25,8 +25,8 @@ import jax
 
 from ddhrl.checkpoint import Checkpointer, CheckpointError, from_json_value, write_actor
 from ddhrl.data import DataError
-from ddhrl.envs.base import Env
 from ddhrl.metrics import MetricsLogger
+from ddhrl.protocol import Env
 from ddhrl.sac import NonFiniteError, SACConfig, TrainResult, make_train
 
 EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, FileNotFoundError)

@@ -27,9 +27,17 @@ def _fit_text(draw: ImageDraw.ImageDraw, text: str, font, width: int) -> str:
     return text
 
 
-def save_grid(
+def save_grid(images: np.ndarray, path: str | Path, **layout) -> Path:
+    """Save ``grid_image(images, **layout)`` as a PNG at ``path`` (parent folders are created)
+    and return its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    grid_image(images, **layout).save(path)
+    return path
+
+
+def grid_image(
     images: np.ndarray,
-    path: str | Path,
     *,
     cols: int | None = None,
     labels: Sequence[str] | None = None,
@@ -37,12 +45,11 @@ def save_grid(
     scale: int = 4,
     pad: int = 4,
 ) -> Path:
-    """Save canvases as one PNG grid and return its path.
+    """Canvases as one grid image (greyscale).
 
     Args:
       images: ``(N, H, W)`` laid out ``cols`` per row (default ``ceil(sqrt(N))``), or
         ``(R, C, H, W)`` laid out as ``R`` rows of ``C``.
-      path: the PNG to write (parent folders are created).
       labels: a caption under each tile (``N`` or ``R * C`` strings), shortened to fit.
       row_labels: a caption left of each row.
       scale: screen pixels per canvas pixel.
@@ -56,13 +63,13 @@ def save_grid(
         cols = cols or math.ceil(math.sqrt(len(images)))
         rows = math.ceil(len(images) / cols)
     else:
-        raise ValueError(f"save_grid wants (N, H, W) or (R, C, H, W) images, got {images.shape}")
+        raise ValueError(f"grid_image wants (N, H, W) or (R, C, H, W) images, got {images.shape}")
     if not np.isfinite(images).all():
-        raise ValueError("save_grid: images contain NaN or inf")
+        raise ValueError("grid_image: images contain NaN or inf")
     if labels is not None and len(labels) != len(images):
-        raise ValueError(f"save_grid: {len(labels)} labels for {len(images)} images")
+        raise ValueError(f"grid_image: {len(labels)} labels for {len(images)} images")
     if row_labels is not None and len(row_labels) != rows:
-        raise ValueError(f"save_grid: {len(row_labels)} row labels for {rows} rows")
+        raise ValueError(f"grid_image: {len(row_labels)} row labels for {rows} rows")
 
     font = ImageFont.load_default()
     measure = ImageDraw.Draw(Image.new("L", (1, 1)))
@@ -87,8 +94,4 @@ def save_grid(
             )
     for r, text in enumerate(row_labels or []):
         draw.text((pad, pad + r * (tile_h + pad) + h // 2 - 5), str(text), fill=TEXT, font=font)
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    sheet.save(path)
-    return path
+    return sheet

@@ -12,14 +12,15 @@
   ``metrics.jsonl``;
 * ``fig5_sketches_over_training.png``: the Commander's ``sketches_<step>.png`` of up to six
   evaluations, earliest at the top;
-* ``fig8_unseen.png``: target | imaginary | real rows for unseen hand drawings
-  (``../shared/data/eval``: UNIPEN digits and capitals, Omniglot), through ``ddhrl.eval``;
+* ``fig8_unseen.png``: target | imaginary | real rows for unseen hand drawings (the data
+  root's ``eval/``: UNIPEN digits and capitals, Omniglot), through ``ddhrl.deploy``;
 * ``fig9_conditions.png``: the same for one set of targets under each drawing condition (the
   training scene and the paper's three pairings), each with and without sync (the ablation);
 
 and ``results.json`` (every number behind the figures, with device and commit), whose table
 ``results.md`` goes into the README. Figures 8 and 9 run the composed rollout with physics
-(``--sim``: MJX on a GPU and native MuJoCo on a CPU unless told).
+(``--sim``: MJX on a GPU and native MuJoCo on a CPU unless told), one ``deploy.Deployer`` for
+all of their evaluations (one compile); each evaluation's outputs go to ``--out``/eval/.
 """
 
 from __future__ import annotations
@@ -37,21 +38,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw  # noqa: E402
 
-from ddhrl import eval as deploy_eval  # noqa: E402
+from ddhrl import data, deploy, policy, rollout  # noqa: E402
 from ddhrl.checkpoint import CheckpointError  # noqa: E402
 from ddhrl.envs.stroker import SIMS  # noqa: E402
 from ddhrl.metrics import read_metrics  # noqa: E402
-from ddhrl.policy import resolve_checkpoint  # noqa: E402
 from experiments.common import git_commit  # noqa: E402
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 UNSEEN = {
-    "UNIPEN digits": "eval/unipen_digits.npz",
-    "UNIPEN capitals": "eval/unipen_uppercase.npz",
-    "Omniglot": "eval/omniglot_stroke3.npz",
+    "UNIPEN digits": "data:eval/unipen_digits.npz",
+    "UNIPEN capitals": "data:eval/unipen_uppercase.npz",
+    "Omniglot": "data:eval/omniglot_stroke3.npz",
 }
 FIG9_CONDITIONS = ("sim", "marker_whiteboard", "ballpoint_a4", "crayon_paper")
-FIG9_TARGETS = "eval/unipen_digits.npz"
+FIG9_TARGETS = "data:eval/unipen_digits.npz"
 
 
 def curve(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -133,16 +132,13 @@ def fig5(run: Path, out: Path, max_rows: int = 6) -> dict:
     return {"steps": steps}
 
 
-def run_eval(ckpt: Path, targets: str, out: Path, args, *extra: str) -> dict:
-    argv = ["--ckpt", str(ckpt), "--targets", targets, "--out", str(out), "--limit",
-            str(args.limit), *extra]
-    if args.sim:
-        argv += ["--sim", args.sim]
-    if args.substeps:
-        argv += ["--substeps", str(args.substeps)]
-    if deploy_eval.main(argv) != 0:
-        raise RuntimeError(f"ddhrl.eval failed on {targets} ({' '.join(extra)})")
-    return json.loads((out / "metrics.json").read_text())
+def run_eval(deployer: deploy.Deployer, spec: str, out: Path, limit: int,
+             condition: str = "sim", sync: bool = True) -> deploy.Result:
+    """One evaluation of ``deployer`` on ``limit`` targets of ``spec``, saved into ``out``."""
+    targets = data.load(spec, size=deployer.commander.config.env.size, limit=limit)
+    result = deployer.evaluate(targets, condition=condition, sync=sync)
+    deploy.save(result, out, extra={"targets": spec})
+    return result
 
 
 def summary(metrics: dict) -> dict:
@@ -152,36 +148,35 @@ def summary(metrics: dict) -> dict:
     return {k: metrics[k] for k in keys if k in metrics}
 
 
-def fig8(ckpt: Path, out: Path, args) -> dict:
+def fig8(deployer: deploy.Deployer, out: Path, limit: int) -> dict:
     results, images, labels = {}, [], []
-    for name, rel in UNSEEN.items():
-        spec = str(SHARED / rel)
-        if not Path(spec).is_file():
-            raise FileNotFoundError(f"unseen drawings not found: {spec}")
-        metrics = run_eval(ckpt, spec, out / "eval" / Path(rel).stem, args)
-        results[name] = summary(metrics)
-        images.append(Image.open(out / "eval" / Path(rel).stem / "sketches.png"))
-        labels.append(f"{name}: rel-L2 imaginary {metrics['rel_l2_imaginary']:.3f}, "
-                      f"real {metrics['rel_l2_real']:.3f}")
+    for name, spec in UNSEEN.items():
+        result = run_eval(deployer, spec, out / "eval" / Path(spec).stem, limit)
+        results[name] = summary(result.metrics)
+        images.append(result.grid())
+        labels.append(_caption(name, result.metrics))
     stack_images(images, labels, out / "fig8_unseen.png")
     return results
 
 
-def fig9(ckpt: Path, out: Path, args) -> dict:
-    spec = str(SHARED / FIG9_TARGETS)
-    runs = []
-    for c in FIG9_CONDITIONS:
-        runs += [(c, c, ("--condition", c)),
-                 (f"{c} no sync", f"{c}_nosync", ("--condition", c, "--no-sync"))]
+def fig9(deployer: deploy.Deployer, out: Path, limit: int) -> dict:
     results, images, labels = {}, [], []
-    for name, folder, extra in runs:
-        metrics = run_eval(ckpt, spec, out / "eval" / folder, args, *extra)
-        results[name] = summary(metrics)
-        images.append(Image.open(out / "eval" / folder / "sketches.png"))
-        labels.append(f"{name}: rel-L2 imaginary {metrics['rel_l2_imaginary']:.3f}, "
-                      f"real {metrics['rel_l2_real']:.3f}")
+    for condition in FIG9_CONDITIONS:
+        for sync in (True, False):
+            name = condition + ("" if sync else " no sync")
+            folder = condition + ("" if sync else "_nosync")
+            result = run_eval(deployer, FIG9_TARGETS, out / "eval" / folder, limit, condition,
+                              sync)
+            results[name] = summary(result.metrics)
+            images.append(result.grid())
+            labels.append(_caption(name, result.metrics))
     stack_images(images, labels, out / "fig9_conditions.png")
     return results
+
+
+def _caption(name: str, metrics: dict) -> str:
+    return (f"{name}: rel-L2 imaginary {metrics['rel_l2_imaginary']:.3f}, "
+            f"real {metrics['rel_l2_real']:.3f}")
 
 
 def markdown(results: dict) -> str:
@@ -208,7 +203,7 @@ def main(argv=None) -> int:
     ap.add_argument("--substeps", type=int, help="physics steps per stroke (default: Stroker's)")
     args = ap.parse_args(argv)
     try:
-        ckpt = resolve_checkpoint(args.ckpt)
+        ckpt = policy.resolve_checkpoint(args.ckpt)
         args.out.mkdir(parents=True, exist_ok=True)
         results = {"ckpt": str(ckpt), "commit": git_commit()}
         only = set(args.only.split(","))
@@ -219,11 +214,14 @@ def main(argv=None) -> int:
             results["fig4"] = fig4(ckpt, args.out)
         if "5" in only:
             results["fig5"] = fig5(ckpt, args.out)
+        if only & {"8", "9"}:
+            deployer = deploy.Deployer(policy.load_pair(ckpt), rollout.RolloutConfig(
+                sim=args.sim, n_substeps=args.substeps))
         if "8" in only:
-            results["fig8"] = fig8(ckpt, args.out, args)
+            results["fig8"] = fig8(deployer, args.out, args.limit)
         if "9" in only:
-            results["fig9"] = fig9(ckpt, args.out, args)
-    except (FileNotFoundError, ValueError, RuntimeError, CheckpointError) as err:
+            results["fig9"] = fig9(deployer, args.out, args.limit)
+    except (FileNotFoundError, ValueError, CheckpointError) as err:
         print(f"figures: {err}", file=sys.stderr)
         return 2
     (args.out / "results.json").write_text(json.dumps(results, indent=2))

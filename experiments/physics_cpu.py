@@ -7,14 +7,15 @@
 1. The Stroker alone: 256 arms x 40 consecutive random goals (10,240) from random initial
    poses, an unsafe stroke restarting its arm (``experiments.stroker_drift --sim mujoco``), by
    10-stroke window: ``stroker.json``.
-2. The pair deployed (``ddhrl.eval --sim mujoco``) on ``--limit`` Quick, Draw! test targets and
-   as many UNIPEN digits, in every drawing condition, with and without sync, protective stops
-   on: ``deploy.json``, and ``quickdraw_test_sketches.png`` (the first 16 Quick, Draw! targets
-   in the training scene, with sync: target | imaginary | real). ``--conditions`` keeps some
-   conditions; ``--refine N`` deploys with the Commander's plans refined (``ddhrl.eval``).
+2. The pair deployed (``ddhrl.deploy``, native MuJoCo) on ``--limit`` Quick, Draw! test
+   targets and as many UNIPEN digits, in every drawing condition, with and without sync,
+   protective stops on: ``deploy.json``, and ``quickdraw_test_sketches.png`` (the first 16
+   Quick, Draw! targets in the training scene, with sync: target | imaginary | real).
+   ``--conditions`` keeps some conditions; ``--refine N`` deploys with the Commander's plans
+   refined (``ddhrl.refine``).
 
 Both tables go into ``results.md``, generated from the JSON. The eval outputs (images, per-target
-CSVs) stay under ``--work``. Needs ``../shared/data`` (``DATA``).
+CSVs) stay under ``--work``. Needs the data root (``ddhrl.data.root()``).
 """
 
 from __future__ import annotations
@@ -25,43 +26,38 @@ import shutil
 import sys
 from pathlib import Path
 
-from ddhrl import conditions
-from ddhrl import eval as deploy_eval
+from ddhrl import conditions, data, deploy, policy, refine, rollout
 from experiments import stroker_drift
 from experiments.common import machine_info, write_json
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TARGETS = {
-    "quickdraw_test": "quickdraw/quickdraw_345cat_stroke3.npz:test",
-    "unipen_digits": "eval/unipen_digits.npz",
+    "quickdraw_test": "data:quickdraw/quickdraw_345cat_stroke3.npz:test",
+    "unipen_digits": "data:eval/unipen_digits.npz",
 }
 DEPLOY_KEYS = ("rel_l2_imaginary", "rel_l2_real", "rel_l2_gap", "rel_l2_blur_real",
                "chamfer_px_real", "pos_error_mm",
                "angle_error_deg", "euler_error_deg", "strokes_executed", "stopped",
-               *(f"stopped_by_{c}" for c in deploy_eval.STOP_CAUSES), "sketches_per_s")
+               *(f"stopped_by_{c}" for c in deploy.STOP_CAUSES), "sketches_per_s")
 STROKER_KEYS = ("strokes", "tip_error_mm", "tip_error_mm_p99", "over_half_pixel",
                 "angle_error_deg", "euler_error_deg", "unsafe")
 
 
 def deployments(ckpt: str, limit: int, work: Path, names=tuple(conditions.CONDITIONS),
-                refine: int = 0) -> list[dict]:
+                refine_steps: int = 0) -> list[dict]:
+    pair = policy.load_pair(ckpt)
+    deployer = deploy.Deployer(pair, rollout.RolloutConfig(
+        sim="mujoco", refine=refine.RefineConfig(steps=refine_steps) if refine_steps else None))
     rows = []
     for name, spec in TARGETS.items():
-        path = DATA / spec.split(":")[0]
-        if not path.is_file():
-            raise FileNotFoundError(f"physics_cpu: no {path} (the shared data folder)")
+        targets = data.load(spec, size=pair.commander.config.env.size, limit=limit)
         for condition in names:
             for sync in (True, False):
-                out = work / f"{name}_{condition}{'' if sync else '_nosync'}"
-                argv = ["--ckpt", ckpt, "--targets", str(DATA / spec), "--limit", str(limit),
-                        "--sim", "mujoco", "--condition", condition, "--out", str(out),
-                        "--refine", str(refine)]
-                if deploy_eval.main(argv + ([] if sync else ["--no-sync"])) != 0:
-                    raise RuntimeError(f"ddhrl.eval failed: {' '.join(argv)}")
-                metrics = json.loads((out / "metrics.json").read_text())
+                result = deployer.evaluate(targets, condition=condition, sync=sync)
+                deploy.save(result, work / f"{name}_{condition}{'' if sync else '_nosync'}",
+                             extra={"ckpt": ckpt, "targets": spec})
                 rows.append({"targets": name, "condition": condition, "sync": sync,
-                             "n_targets": metrics["n_targets"], "refine": refine,
-                             **{k: metrics[k] for k in DEPLOY_KEYS}})
+                             "n_targets": result.metrics["n_targets"], "refine": refine_steps,
+                             **{k: result.metrics[k] for k in DEPLOY_KEYS}})
     return rows
 
 
@@ -113,11 +109,11 @@ def main(argv=None) -> int:
                               [*result["rows"], result["all"]], STROKER_KEYS))
         commits.append(f"Stroker part at commit {result['meta']['commit']}")
     if (args.out / "deploy.json").is_file():
-        deploy = json.loads((args.out / "deploy.json").read_text())
-        parts.append(markdown("Deployed pair, native MuJoCo", deploy["rows"],
+        deployed = json.loads((args.out / "deploy.json").read_text())
+        parts.append(markdown("Deployed pair, native MuJoCo", deployed["rows"],
                               ("targets", "condition", "sync", "n_targets", "refine",
                                *DEPLOY_KEYS)))
-        commits.append(f"deployments at {deploy['meta']['commit']}")
+        commits.append(f"deployments at {deployed['meta']['commit']}")
     header = (f"Generated by `python -m experiments.physics_cpu` from the JSON beside this file "
               f"(device {meta['device']}; {', '.join(commits)}).\n\n")
     (args.out / "results.md").write_text(header + "\n".join(parts))

@@ -24,14 +24,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl import data, policy, rollout
-from ddhrl import eval as deploy_eval
+from ddhrl import data, deploy, policy, rollout
 from ddhrl.stroker import deterministic_policy, make_stroke_evaluator
 from experiments.common import machine_info, write_json
 from experiments.stroker_drift import evaluation_env, window_rows
 
-QUICKDRAW_TEST = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "quickdraw"
-                  / "quickdraw_345cat_stroke3.npz:test")
+QUICKDRAW_TEST = "data:quickdraw/quickdraw_345cat_stroke3.npz:test"
 COLUMNS = ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg", "euler_first", "euler_last",
            "unsafe", "rel_l2_real", "stopped", "strokes_executed")
 
@@ -47,10 +45,8 @@ def evaluate_stroker(run: Path, commander, targets: np.ndarray, arms: int, strok
     per_stroke = {k: np.asarray(v).reshape(strokes, arms) for k, v in flat.items()}
     windows = window_rows(per_stroke, 10)
     (overall,) = window_rows(per_stroke, strokes)
-    deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
-    sketches = jax.device_get(deployment.sketch(commander, stroker, targets))
-    deployed = deploy_eval.summarise(deploy_eval.per_target_metrics(targets, sketches),
-                                     np.asarray(sketches.executed))
+    deployer = deploy.Deployer(policy.Pair(commander, stroker), rollout.RolloutConfig(sim="mujoco"))
+    deployed = deployer.evaluate(targets).metrics
     return {
         "run": str(run),
         **{k: overall[k] for k in ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg",
@@ -83,7 +79,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.stroker_compare")
     ap.add_argument("--group", action="append", required=True, metavar="NAME=RUN[,RUN...]")
     ap.add_argument("--commander", default="pretrained", help="pair whose commander/ deploys")
-    ap.add_argument("--targets", default=str(QUICKDRAW_TEST))
+    ap.add_argument("--targets", default=QUICKDRAW_TEST)
     ap.add_argument("--limit", type=int, default=256)
     ap.add_argument("--arms", type=int, default=256)
     ap.add_argument("--strokes", type=int, default=40)

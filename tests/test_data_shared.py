@@ -1,4 +1,4 @@
-"""Every file under ../shared/data/quickdraw and ../shared/data/eval loads with its README counts.
+"""Every file under the data root's quickdraw/ and eval/ loads with its README counts.
 
 Counts are checked on all drawings of every file (``available + dropped`` counts every parsed
 drawing); only an evenly spaced subset of at most ``SUBSET`` per file is rasterised, to stay
@@ -7,14 +7,13 @@ fast on a shared 2-core CPU (rasterising all ~90k drawings takes minutes there).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from ddhrl.data import load, strokes
+from ddhrl.data import root as data_root
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = data_root()
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"shared data not found at {DATA}")
 
 SIZE = 42

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from ddhrl import canvas, conditions, data, policy, refine, robot, rollout, training
+from ddhrl import canvas, conditions, data, deploy, policy, refine, robot, rollout, training
 from ddhrl import commander as tc
 from ddhrl import eval as eval_cli
 from ddhrl import stroker as ts
@@ -459,6 +459,30 @@ def test_a_condition_as_arrays_is_the_condition_compiled_in(name):
 # ----------------------------------------------------------------------------- CLIs
 
 
+def test_a_deployer_measures_every_condition_and_sync_with_one_compile(pair, targets, tmp_path):
+    deployer = deploy.Deployer(pair, rollout.RolloutConfig(sim="kinematic"))
+    synced = deployer.evaluate(targets, sync=True)
+    unsynced = deployer.evaluate(targets, sync=False, batch=1)
+    deployer.evaluate(targets, sync=False)
+    assert len(deployer._compiled) == 2  # batch shapes (2, ...) and (1, ...), not settings
+    assert synced.metrics["sync"] and not unsynced.metrics["sync"]
+    assert synced.metrics["n_targets"] == len(targets) == len(synced.sketches.real)
+    np.testing.assert_allclose(synced.metrics["rel_l2_real"],
+                               synced.sketches.rel_l2_real.mean(), rtol=1e-6)
+    np.testing.assert_allclose(synced.per_target["rel_l2_imaginary"],
+                               synced.sketches.rel_l2_imaginary)
+    assert synced.grid().size[1] > 3 * 42  # three rows of canvases
+    out = deploy.save(synced, tmp_path / "eval", extra={"note": "x"})
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["note"] == "x" and saved["rel_l2_real"] == synced.metrics["rel_l2_real"]
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "keep.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not an evaluation's"):
+        deploy.save(synced, tmp_path / "other")
+    with pytest.raises(ValueError, match="shape"):
+        deployer.evaluate(np.zeros((2, 40, 40), np.float32))
+
+
 def test_eval_cli_writes_metrics_images_and_video(runs, tmp_path):
     out = tmp_path / "eval"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -571,7 +595,6 @@ def test_figures_from_a_run(runs, tmp_path, monkeypatch):
     # builtin targets here.
     monkeypatch.setattr(figures, "FIG9_TARGETS", "builtin:test")
     monkeypatch.setattr(figures, "FIG9_CONDITIONS", ("sim",))
-    monkeypatch.setattr(figures, "SHARED", Path("."))
     assert figures.main(["--ckpt", str(runs), "--out", str(out), "--only", "9", "--limit", "2",
                          "--sim", "kinematic"]) == 0
     results = json.loads((out / "results.json").read_text())

@@ -1,6 +1,7 @@
 """Imports: quiet (MJX's note about its optional Warp backend included), no CLI module under the
 library, and no MuJoCo before a command line has chosen its OpenGL backend."""
 
+import ast
 import os
 import subprocess
 import sys
@@ -19,14 +20,48 @@ def test_importing_ddhrl_prints_nothing():
     assert "warp" not in done.stderr
 
 
+CLI = {"ddhrl.train_commander", "ddhrl.train_stroker", "ddhrl.eval", "ddhrl.demo",
+       "ddhrl.export"}
+"""The command-line modules: nothing in the library imports them."""
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every ``ddhrl`` module ``path`` imports, at the top or inside a function."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+            names |= {f"{node.module}.{alias.name}" for alias in node.names}
+    return {n for n in names if n == "ddhrl" or n.startswith("ddhrl.")}
+
+
+def library_files():
+    for path in sorted((ROOT / "ddhrl").rglob("*.py")):
+        module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        if module not in CLI:
+            yield module.removesuffix(".__init__"), path
+
+
 def test_the_library_imports_no_command_line_module():
     """Deployment and training are library modules: none of them pulls in a CLI."""
-    code = ("import sys, ddhrl.rollout, ddhrl.policy, ddhrl.commander, ddhrl.stroker, "
-            "ddhrl.training, ddhrl.native; "
-            "print(sorted(m for m in sys.modules if m in CLI))")
-    cli = {"ddhrl.train_commander", "ddhrl.train_stroker", "ddhrl.eval", "ddhrl.demo"}
-    done = subprocess.run([sys.executable, "-c", f"CLI = {sorted(cli)!r}; {code}"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
+    offenders = {module: sorted(imported_modules(path) & CLI) for module, path in library_files()}
+    assert {m: cli for m, cli in offenders.items() if cli} == {}
+
+
+def test_sac_imports_no_env():
+    """SAC is generic: the env hands it what it needs (e.g. its feature function)."""
+    offenders = {
+        module: sorted(n for n in imported_modules(path) if n.startswith("ddhrl.envs"))
+        for module, path in library_files() if module.startswith("ddhrl.sac")
+    }
+    assert {m: envs for m, envs in offenders.items() if envs} == {}
+    done = subprocess.run(
+        [sys.executable, "-c", "import sys, ddhrl.sac; print(sorted(m for m in sys.modules "
+         "if m.startswith('ddhrl.envs')))"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
 

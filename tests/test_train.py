@@ -17,6 +17,7 @@ import pytest
 
 from ddhrl import commander, metrics, stroker, train_commander, training
 from ddhrl.checkpoint import CheckpointError
+from experiments import recipes
 from experiments.baselines import sketch_targets
 from experiments.baselines.random_policy import random_sketch
 
@@ -152,13 +153,13 @@ def test_device_chunks_continue_one_run(tmp_path):
     """experiments/device_chunk.sh: each call trains one time-limited chunk and packs the run;
     the next call unpacks it and resumes, so the run advances from call to call."""
     env = device_chunk_env()
-    command = [str(DEVICE_CHUNK), "stroker", "0", "--preset", "tiny"]
+    command = [str(DEVICE_CHUNK), "smoke", "0"]
     steps, walltimes = [], []
     for call in range(2):
         done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True)
         assert done.returncode == 0, done.stderr[-2000:]
-        assert (tmp_path / "runs" / "device" / "stroker.tar.gz.aa").is_file()
-        rows = (tmp_path / "runs" / "device" / "stroker" / "metrics.jsonl").read_text()
+        assert (tmp_path / "runs" / "smoke" / "stroker.tar.gz.aa").is_file()
+        rows = (tmp_path / "runs" / "smoke" / "stroker" / "metrics.jsonl").read_text()
         last = json.loads(rows.splitlines()[-1])
         steps.append(last["step"])
         walltimes.append(last["training/walltime"])
@@ -168,7 +169,7 @@ def test_device_chunks_continue_one_run(tmp_path):
     assert walltimes[1] > walltimes[0]  # the clock runs on across calls
     bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
                          capture_output=True, text=True)
-    assert bad.returncode == 2 and "NAME must be" in bad.stderr
+    assert bad.returncode == 2 and "unknown recipe 'painter'" in bad.stderr
 
 
 @pytest.mark.slow
@@ -176,9 +177,9 @@ def test_device_chunk_stopped_by_sigterm_still_saves_and_packs(tmp_path):
     """An outer kill (SIGTERM to device_chunk.sh, as `timeout` sends) reaches the trainer,
     which stops at its next chunk end with a checkpoint; the run is packed, exit 143."""
     env = device_chunk_env()
-    command = [str(DEVICE_CHUNK), "stroker", "3600", "--preset", "tiny"]
+    command = [str(DEVICE_CHUNK), "smoke", "3600"]
     chunk = subprocess.Popen(command, cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
-    rows = tmp_path / "runs" / "device" / "stroker" / "metrics.jsonl"
+    rows = tmp_path / "runs" / "smoke" / "stroker" / "metrics.jsonl"
     deadline = time.monotonic() + 300
     while not (rows.is_file() and rows.read_text().strip()) and time.monotonic() < deadline:
         assert chunk.poll() is None, chunk.stderr.read()[-2000:]
@@ -187,7 +188,7 @@ def test_device_chunk_stopped_by_sigterm_still_saves_and_packs(tmp_path):
     stderr = chunk.communicate(timeout=300)[1]
     assert chunk.returncode == 128 + signal.SIGTERM, stderr[-2000:]
     assert "SIGTERM: stopped at env step" in stderr
-    assert (tmp_path / "runs" / "device" / "stroker.tar.gz.aa").is_file()
+    assert (tmp_path / "runs" / "smoke" / "stroker.tar.gz.aa").is_file()
     last = json.loads(rows.read_text().splitlines()[-1])["step"]
     assert last < stroker.PRESETS["tiny"].sac.num_timesteps
     saved = [int(d.name) for d in rows.parent.iterdir() if d.name.isdigit()]
@@ -258,3 +259,14 @@ def test_resume_falls_back_past_an_unreadable_checkpoint(tmp_path, capsys):
     listed = ", ".join(map(str, reversed(later)))
     with pytest.raises(CheckpointError, match=rf"no readable checkpoint .* step\(s\) {listed}"):
         stroker.run(_small_stroker(steps[2] + 256), resumed)
+
+
+def test_every_recipe_builds_its_config():
+    for name, recipe in recipes.RECIPES.items():
+        config = recipe.config()
+        assert config.keep == 1, name
+        for key, value in recipe.overrides.items():
+            field = functools.reduce(getattr, key.split("."), config)
+            assert field == (tuple(value) if isinstance(value, list) else value), (name, key)
+    with pytest.raises(ValueError, match="unknown recipe"):
+        recipes.get("painter")

@@ -5,6 +5,9 @@ Specs:
     (:mod:`ddhrl.data.builtin`; ``seed`` picks the set, train and test are disjoint).
   * ``quickdraw:cat,dog`` -- Quick, Draw! categories, downloaded once into a cache
     (:mod:`ddhrl.data.quickdraw`).
+  * ``data:RELATIVE`` -- a file or directory spec below the data root (``root()``:
+    ``$DDHRL_DATA``, else the ``shared/data`` folder beside this checkout), e.g.
+    ``data:quickdraw/quickdraw_345cat_stroke3.npz:test`` or ``data:eval/unipen_digits.npz``.
   * a file: Google simplified or raw ``.ndjson``, sketch-rnn stroke-3 ``.npz`` (``PATH.npz:valid``
     picks a split, default ``train``), Google numpy_bitmap ``.npy``, or a ``.png`` / ``.jpg``.
   * a directory: every such file directly inside it (not in sub-directories), in name order;
@@ -19,6 +22,7 @@ raises :class:`DataError` with a one-line message naming the file (and line) and
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +31,17 @@ import numpy as np
 from ddhrl.data import builtin, images, quickdraw, raster, strokes
 from ddhrl.data.base import DataError, Drawing, Drawings
 
-__all__ = ["DataError", "Drawings", "load"]
+__all__ = ["DataError", "Drawings", "load", "root"]
+
+ROOT_VARIABLE = "DDHRL_DATA"
+ROOT_PREFIX = "data:"
+
+
+def root() -> Path:
+    """The data root of ``data:`` specs: ``$DDHRL_DATA``, else ``../shared/data`` beside this
+    checkout (the Quick, Draw! files under ``quickdraw/``, the held-out sets under ``eval/``)."""
+    where = os.environ.get(ROOT_VARIABLE)
+    return Path(where) if where else Path(__file__).resolve().parents[3] / "shared" / "data"
 
 FILE_SUFFIXES = (".ndjson", ".npz", ".npy", *images.IMAGE_SUFFIXES)
 MIN_SIZE = 8
@@ -123,6 +137,9 @@ def _read(spec: str, size: int, seed: int) -> tuple[list[_Part], tuple[str, ...]
     if spec.startswith("quickdraw:"):
         categories = quickdraw.parse_categories(spec.removeprefix("quickdraw:"))
         return [_Part(*strokes.read_ndjson(quickdraw.category_file(c))) for c in categories], ()
+    below_root = spec.startswith(ROOT_PREFIX)
+    if below_root:
+        spec = str(root() / spec.removeprefix(ROOT_PREFIX))
     path, split = _path_and_split(spec)
     if path.is_dir():
         everything = sorted(p for p in path.iterdir() if p.is_file())
@@ -133,6 +150,9 @@ def _read(spec: str, size: int, seed: int) -> tuple[list[_Part], tuple[str, ...]
         return [_read_file(f, split, size) for f in files], skipped
     if path.is_file():
         return [_read_file(path, split, size)], ()
+    if below_root:
+        raise DataError(f"no {path} under the data root (set {ROOT_VARIABLE} to the folder "
+                        "that holds quickdraw/ and eval/)")
     raise DataError(
         f"unknown data spec {spec!r}: not builtin[:train|test], quickdraw:<categories>, "
         "or an existing file or directory"

@@ -55,9 +55,11 @@ import numpy as np
 from flax import struct
 
 from ddhrl import canvas
-from ddhrl.envs.base import Env, State
+from ddhrl.protocol import Env, State
 
 CANVAS, PEN, TARGET = 0, 1, 2
+ACTION_SIZE = 3
+"""``(down, dx, dy)`` in [-1, 1] (``paper_action`` maps it to the paper's units)."""
 """Channel indices of the canvas, pen-position and target planes in an observation."""
 
 
@@ -108,6 +110,11 @@ class CommanderConfig:
     @property
     def num_channels(self) -> int:
         return 3 + 2 * self.coord_channels + self.step_channel
+
+    @property
+    def observation_shape(self) -> tuple[int, int, int]:
+        """Shape ``(H, W, C)`` of one observation."""
+        return (*self.shape, self.num_channels)
 
 
 def default_config() -> CommanderConfig:
@@ -216,6 +223,9 @@ class CommanderEnv(Env):
     def config(self) -> CommanderConfig:
         return self._config
 
+    features = staticmethod(egocentric_features)
+    """The env's own observation features, for SAC's "ego" encoder."""
+
     @property
     def targets(self) -> jax.Array:
         return self._targets
@@ -306,7 +316,7 @@ class CommanderEnv(Env):
     @property
     def observation_shape(self) -> tuple[int, int, int]:
         """Shape ``(H, W, C)`` of one observation."""
-        return (*self._config.shape, self._config.num_channels)
+        return self._config.observation_shape
 
     @property
     def observation_size(self) -> int:
@@ -315,7 +325,7 @@ class CommanderEnv(Env):
 
     @property
     def action_size(self) -> int:
-        return 3
+        return ACTION_SIZE
 
     @property
     def backend(self) -> str:

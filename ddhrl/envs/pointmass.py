@@ -19,7 +19,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from ddhrl.envs.base import Env, State
+from ddhrl.protocol import Env, State
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ddhrl.envs.base import Env, State
+from ddhrl.protocol import Env, State
 
 
 def _initial(obs: jax.Array) -> State:

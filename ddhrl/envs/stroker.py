@@ -82,7 +82,7 @@ import numpy as np
 from mujoco import mjx
 
 from ddhrl import canvas, robot
-from ddhrl.envs.base import Env, State
+from ddhrl.protocol import Env, State
 
 XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
 MODES = ("kinematic", "physics")
@@ -201,6 +201,10 @@ class StrokerConfig:
     False: the paper's observation."""
     physics: PhysicsOptions = field(default_factory=PhysicsOptions)
     xml_path: str = str(XML_PATH)
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE + (FEATURES_SIZE if self.kinematic_features else 0)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -402,7 +406,7 @@ class StrokerEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return OBS_SIZE + (FEATURES_SIZE if self.config.kinematic_features else 0)
+        return self.config.observation_size
 
     @property
     def action_size(self) -> int:

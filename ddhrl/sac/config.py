@@ -67,8 +67,9 @@ class SACConfig:
     """Hidden widths of the actor and critic MLP heads (CollageRL: 128)."""
     encoder: str = "mlp"
     """Observation encoder: "mlp" (flatten; for joint angles etc.) or "cnn" (conv stack on
-    (H, W, C) images, e.g. the Commander's 42x42 canvas) or "ego" (the Commander's pen-centred
-    fovea + pooled surround, ``ddhrl.envs.commander.egocentric_features``, then the MLP head).
+    (H, W, C) images, e.g. the Commander's 42x42 canvas) or "ego" (the env's own feature
+    function ``env.features``, then the MLP head: the Commander's pen-centred fovea + pooled
+    surround, ``ddhrl.envs.commander.egocentric_features``).
     Each network owns its encoder."""
     cnn_channels: tuple[int, ...] = (32, 32, 32)
     """Channels per conv layer (our pick; SAC-AE style, sized for 42x42 inputs)."""

@@ -2,9 +2,9 @@
 
 Both take an observation of a fixed per-sample shape ``obs_shape`` with any leading batch
 axes. The encoder is a config choice: "mlp" flattens the observation; "cnn" runs a small
-VALID-padded conv stack on (H, W, C) images and flattens its output; "ego" takes the
-Commander's pen-centred views (``ddhrl.envs.commander.egocentric_features``). The MLP head
-follows.
+VALID-padded conv stack on (H, W, C) images and flattens its output; "ego" applies a feature
+function the env supplies (``features``: the Commander's pen-centred views). The MLP head
+follows. SAC knows no env: ``make_sac`` hands the networks the env's ``features``.
 With ``encoder="mlp"`` the networks equal Brax's ``make_sac_networks`` (same widths, ReLU,
 lecun-uniform kernels, zero biases, ``softplus(.) + min_std`` scale), so benchmarks compare
 like with like.
@@ -17,14 +17,13 @@ of two separate MLPs; otherwise they are two MLPs, as in Brax (faster on CPU).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from ddhrl.envs.commander import egocentric_features
 from ddhrl.sac.config import SACConfig
 
 _KERNEL_INIT = nn.initializers.lecun_uniform()
@@ -51,6 +50,8 @@ class Encoder(nn.Module):
 
     obs_shape: tuple[int, ...]
     kind: str
+    features: Callable[[jax.Array], jax.Array] | None = None
+    """One observation -> flat features (``kind="ego"``), e.g. ``CommanderEnv.features``."""
     channels: Sequence[int] = ()
     kernels: Sequence[int] = ()
     strides: Sequence[int] = ()
@@ -68,18 +69,22 @@ class Encoder(nn.Module):
                 )(x)
                 x = nn.relu(x)
         elif self.kind == "ego":
-            x = jax.vmap(egocentric_features)(x.reshape((-1, *self.obs_shape)))
+            x = jax.vmap(self.features)(x.reshape((-1, *self.obs_shape)))
         return x.reshape((*batch_shape, -1))
 
 
-def encoder_from_config(obs_shape: tuple[int, ...], config: SACConfig) -> Encoder:
+def encoder_from_config(obs_shape: tuple[int, ...], config: SACConfig,
+                        features: Callable[[jax.Array], jax.Array] | None = None) -> Encoder:
     if config.encoder in ("cnn", "ego") and len(obs_shape) != 3:
         raise ValueError(
             f"encoder {config.encoder!r} needs (H, W, C) observations, got shape {obs_shape}"
         )
+    if config.encoder == "ego" and features is None:
+        raise ValueError("encoder 'ego' needs the env's feature function (its env has none)")
     return Encoder(
         obs_shape=obs_shape,
         kind=config.encoder,
+        features=features if config.encoder == "ego" else None,
         channels=config.cnn_channels,
         kernels=config.cnn_kernels,
         strides=config.cnn_strides,
@@ -153,16 +158,21 @@ class SACNetworks(NamedTuple):
     action_size: int
 
 
-def make_networks(obs_shape: tuple[int, ...], action_size: int, config: SACConfig) -> SACNetworks:
+def make_networks(
+    obs_shape: tuple[int, ...], action_size: int, config: SACConfig,
+    features: Callable[[jax.Array], jax.Array] | None = None,
+) -> SACNetworks:
+    """Actor and twin critic for observations of ``obs_shape``; ``features`` is the env's
+    feature function, used by the "ego" encoder."""
     return SACNetworks(
         actor=Actor(
-            encoder=encoder_from_config(obs_shape, config),
+            encoder=encoder_from_config(obs_shape, config, features),
             hidden=config.hidden,
             action_size=action_size,
             min_std=config.min_std,
         ),
         critic=TwinCritic(
-            encoder=encoder_from_config(obs_shape, config),
+            encoder=encoder_from_config(obs_shape, config, features),
             hidden=config.hidden,
             stacked=config.fused_passes,
         ),

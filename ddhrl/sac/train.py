@@ -40,7 +40,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from ddhrl.checkpoint import Checkpointer, CheckpointError
-from ddhrl.envs.base import Env, State
+from ddhrl.protocol import Env, State
 from ddhrl.sac import buffer as buffer_lib
 from ddhrl.sac.config import SACConfig
 from ddhrl.sac.losses import Transition, make_losses
@@ -219,7 +219,7 @@ def make_sac(
     obs_shape = tuple(example.obs.shape)
     obs_dtype = example.obs.dtype
     action_size = int(env.action_size)
-    networks = make_networks(obs_shape, action_size, config)
+    networks = make_networks(obs_shape, action_size, config, getattr(env, "features", None))
     actor_critic_loss_fn, alpha_loss_fn = make_losses(networks, config)
     # Iterations after the prefill each take ``updates_per_step`` gradient steps.
     iterations = _total_iterations(config) - _prefill_iterations(config, 0)

@@ -15,8 +15,8 @@ import jax.numpy as jnp
 
 from ddhrl import refine
 from ddhrl.commander import play_episode
-from ddhrl.envs.base import State
 from ddhrl.envs.commander import CommanderEnv
+from ddhrl.protocol import State
 from experiments.baselines.greedy import greedy_episode
 
 FLOOR_REFINE = refine.RefineConfig(steps=600)

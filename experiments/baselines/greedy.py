@@ -11,8 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ddhrl.envs.base import State
 from ddhrl.envs.commander import CommanderEnv, l2_distance
+from ddhrl.protocol import State
 
 
 def greedy_episode(

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import jax
 
-from ddhrl.envs.base import State
 from ddhrl.envs.commander import CommanderEnv
+from ddhrl.protocol import State
 
 
 def random_sketch(env: CommanderEnv, target: jax.Array, key: jax.Array) -> State:

@@ -1,0 +1,124 @@
+"""The GPU training runs behind the results, as named recipes: a trainer, a preset, overrides.
+
+    python -m experiments.recipes list
+    python -m experiments.recipes trainer NAME          # prints commander or stroker
+    python -m experiments.recipes train NAME --out RUN [--time-limit S] [--resume]
+
+``train`` builds the recipe's config (``ddhrl.commander`` / ``ddhrl.stroker`` preset, then
+the overrides, dotted as ``--set`` takes them) and trains it into ``RUN/<trainer>``;
+``experiments/device_chunk.sh`` runs one recipe for one `device` call and packs the run for the
+next, and ``experiments/gpu_session.sh train SECONDS NAME...`` runs several side by side. Every
+recipe keeps one checkpoint (``keep=1``): the run is carried from call to call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from ddhrl import commander, stroker, training
+
+TRAINERS = {"commander": commander, "stroker": stroker}
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    trainer: str  # "commander" or "stroker"
+    preset: str
+    overrides: dict[str, Any]
+    """Dotted config field -> value (a JSON value, as ``--set`` reads it)."""
+    why: str
+
+    def config(self):
+        config = TRAINERS[self.trainer].PRESETS[self.preset]
+        for key, value in {"keep": 1, **self.overrides}.items():
+            config = training.override(config, key, json.dumps(value))
+        return config
+
+
+_LR_1E3 = {"sac.actor_lr": 1e-3, "sac.critic_lr": 1e-3, "sac.alpha_lr": 1e-3}
+_TINY_2M = {"sac.num_timesteps": 2_000_000, "sac.hidden": [256, 256],
+            "sac.final_lr_fraction": 0.1, "save_every": 100_000_000, "eval_envs": 256,
+            "eval_strokes": 50, "sac.eval_every": 500_000}
+# MJX physics at 512 arms and 64 updates a step keeps the tiny preset's 8 strokes per update
+# and its 250k updates; at 64 arms the GPU waits on each substep's launches.
+_PHYSICS_512 = {"env.mode": "physics", "sac.num_envs": 512, "sac.updates_per_step": 64}
+_STROKER = {"save_replay": False}
+
+RECIPES: dict[str, Recipe] = {
+    "smoke": Recipe("stroker", "tiny", {}, "the tiny Stroker preset: a machine's first check"),
+    "paper": Recipe("commander", "paper", {}, "the Commander as the paper trains it (Eq. 1)"),
+    "ego": Recipe("commander", "paper", {
+        "reward": "l2", "sac.encoder": "ego", "sac.reward_scale": 50, "sac.init_alpha": 0.1,
+        "env.pen_start": "ink"}, "the shipped Commander's recipe: L2 reward, ego encoder"),
+    "stroker": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": True},
+                      "the paper Stroker with the kinematic observation features"),
+    "s5m": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": False},
+                  "the paper Stroker, joint angles only (the paper's observation)"),
+    "decay": Recipe("stroker", "paper", {**_STROKER, "sac.final_lr_fraction": 0.1},
+                    "learning rates decayed linearly to 10%"),
+    "box12": Recipe("stroker", "paper", {**_STROKER, "sac.final_lr_fraction": 0.1,
+                                         "env.max_joint_delta": 0.12},
+                    "decay at a 0.12 rad action box (fewer goals out of reach)"),
+    "kin": Recipe("stroker", "paper", {**_STROKER, "env.mode": "kinematic"},
+                  "the paper preset trained in forward kinematics"),
+    "lr3": Recipe("stroker", "paper", {**_STROKER, **_LR_1E3}, "1e-3 learning rates"),
+    "kinlr3": Recipe("stroker", "paper", {**_STROKER, "env.mode": "kinematic", **_LR_1E3},
+                     "the tiny recipe's two changes at the paper's size"),
+    **{f"tiny{seed}d": Recipe("stroker", "tiny", {"seed": seed, **_TINY_2M},
+                              "the tiny recipe at 256 x 256, 2M strokes, decayed rates")
+       for seed in (1, 3, 4)},
+    **{f"tinyp{seed}": Recipe("stroker", "tiny", {"seed": seed, **_TINY_2M, **_PHYSICS_512},
+                              "tiny2m trained in MJX physics")
+       for seed in (1, 2)},
+    "tinypb1": Recipe("stroker", "tiny", {"seed": 1, **_TINY_2M, **_PHYSICS_512,
+                                          "env.reward_scales.tilt_excess": -20},
+                      "tinyp1 with the tilt band, against Eq. 2 as written (tinyp1)"),
+}
+
+
+def get(name: str) -> Recipe:
+    if name not in RECIPES:
+        raise ValueError(f"unknown recipe {name!r}; choose from {', '.join(RECIPES)}")
+    return RECIPES[name]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.recipes",
+                                 description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    sub.add_parser("list", help="the recipes and why each exists")
+    trainer = sub.add_parser("trainer", help="the trainer of a recipe")
+    trainer.add_argument("name")
+    train = sub.add_parser("train", help="train a recipe")
+    train.add_argument("name")
+    train.add_argument("--out", type=Path, required=True, help="run directory")
+    train.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS")
+    train.add_argument("--resume", action="store_true")
+    args = ap.parse_args(argv)
+
+    def go() -> int:
+        if args.command == "list":
+            for name, recipe in RECIPES.items():
+                print(f"{name:8} {recipe.trainer:9} {recipe.preset:6} {recipe.why}")
+            return 0
+        recipe = get(args.name)
+        if args.command == "trainer":
+            print(recipe.trainer)
+            return 0
+        options = training.RunOptions(out=args.out, resume=args.resume, progress=False,
+                                      time_limit=args.time_limit)
+        config = recipe.config()
+        result = TRAINERS[recipe.trainer].run(config, options)
+        training.report_early_stop(args.name, result, config)
+        return 0
+
+    return training.cli("recipes", go)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
