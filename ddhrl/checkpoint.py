@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import shutil
@@ -193,7 +194,9 @@ def _drop_late_read_callbacks() -> None:
     """Orbax runs a read's TensorStore operations in an event loop of its own and closes it at
     the first failure (an unreadable checkpoint); the operations still in flight then finish on
     TensorStore's threads, and each callback into the closed loop would print a traceback
-    ("Event loop is closed") over the one-line error. Those, and only those, are dropped."""
+    ("Event loop is closed") over the one-line error, as would asyncio for each abandoned read
+    whose failure nobody retrieved ("Task exception was never retrieved": a TensorStore error
+    of the same step). Those, and only those, are dropped."""
     previous = sys.unraisablehook
     if getattr(previous, "drops_late_read_callbacks", False):
         return
@@ -205,6 +208,14 @@ def _drop_late_read_callbacks() -> None:
 
     hook.drops_late_read_callbacks = True
     sys.unraisablehook = hook
+    logging.getLogger("asyncio").addFilter(_keep_unless_abandoned_read)
+
+
+def _keep_unless_abandoned_read(record: logging.LogRecord) -> bool:
+    error = record.exc_info[1] if record.exc_info else None
+    abandoned = (str(record.msg).startswith("Task exception was never retrieved")
+                 and error is not None and "tensorstore_spec" in str(error))
+    return not abandoned
 
 
 def _unreadable(where: str, error: BaseException) -> UnreadableCheckpoint:

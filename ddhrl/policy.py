@@ -15,8 +15,8 @@ and check exported parameters against the networks their config describes.
 
 Everything that makes a pair unusable raises ``CheckpointError`` with one line: a missing
 directory, no checkpoint, an unreadable one, a run of the other kind, a Stroker scene that is
-not the robot ``ddhrl.robot`` models, a Stroker whose canvas or stroke square differs from the
-Commander's.
+not the robot ``ddhrl.robot`` models, a policy trained on another canvas geometry than
+``ddhrl.geometry.GEOMETRY`` (so the Commander and the Stroker always share one).
 """
 
 from __future__ import annotations
@@ -202,21 +202,6 @@ def load_stroker(run_dir: str | Path) -> Policy:
     return Policy(config, networks, params)
 
 
-def check_pair(commander: CommanderTrainConfig, stroker: StrokerTrainConfig) -> None:
-    """The Stroker draws on the Commander's canvas: same size and stroke square."""
-    c, s = commander.env, stroker.env
-    if c.size != s.canvas_px:
-        raise CheckpointError(
-            f"canvas size mismatch: the Commander draws on {c.size} px, the Stroker on "
-            f"{s.canvas_px} px"
-        )
-    if c.half_size != s.half_size_px:
-        raise CheckpointError(
-            f"stroke square mismatch: the Commander's half-size is {c.half_size} px, the "
-            f"Stroker's {s.half_size_px} px"
-        )
-
-
 def resolve_checkpoint(ckpt: str | Path) -> Path:
     """``ckpt`` as a path; the bare name ``pretrained`` (no such folder here) is ``PRETRAINED``."""
     path = Path(ckpt)
@@ -228,15 +213,13 @@ def resolve_checkpoint(ckpt: str | Path) -> Path:
 
 
 def load_pair(ckpt: str | Path) -> Pair:
-    """The Commander and Stroker from ``ckpt/commander`` and ``ckpt/stroker``, checked to fit
-    (``ckpt = "pretrained"``: the shipped models, see ``resolve_checkpoint``)."""
+    """The Commander and Stroker from ``ckpt/commander`` and ``ckpt/stroker``, both on
+    ``ddhrl.geometry.GEOMETRY`` (``ckpt = "pretrained"``: the shipped models, see
+    ``resolve_checkpoint``)."""
     ckpt = resolve_checkpoint(ckpt)
     if not ckpt.is_dir():
         raise CheckpointError(f"no checkpoint directory at {ckpt}")
-    commander = load_commander(ckpt / COMMANDER)
-    stroker = load_stroker(ckpt / STROKER)
-    check_pair(commander.config, stroker.config)
-    return Pair(commander, stroker)
+    return Pair(load_commander(ckpt / COMMANDER), load_stroker(ckpt / STROKER))
 
 
 def main(argv=None) -> int:

@@ -61,7 +61,7 @@ from ddhrl.commander import play_episode
 from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, relative_l2
 from ddhrl.envs.stroker import SIMS, StrokerEnv, default_sim, kinematic_tip
 from ddhrl.native import NativeStrokes
-from ddhrl.policy import Policy, check_pair
+from ddhrl.policy import Policy
 from ddhrl.sac.networks import deterministic_action
 
 ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg", "unsafe",
@@ -222,7 +222,6 @@ def make_rollout(
 ) -> Deployment:
     """Compose ``commander`` and ``stroker`` (``ddhrl.policy`` loads them) for deployment."""
     config = config or RolloutConfig()
-    check_pair(commander.config, stroker.config)
     sim = config.sim or default_sim()
     c_cfg = commander.config.env
     s_cfg = stroker.config.env

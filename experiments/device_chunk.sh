@@ -2,10 +2,11 @@
 # One chunk of a long training run on a machine that is lent for minutes at a time (the GPU
 # `device`), continued from call to call.
 #
-#   experiments/device_chunk.sh RECIPE SECONDS
+#   experiments/device_chunk.sh RECIPE SECONDS [SEED]
 #
-# RECIPE names one of experiments/recipes.py; RUN (default runs/RECIPE) is the run directory,
-# so that several runs can share a call. If RUN/TRAINER.tar.gz.* exists (TRAINER: the recipe's,
+# RECIPE names one of experiments/recipes.py (SEED: another seed than the recipe's); RUN
+# (default runs/RECIPE, or runs/RECIPE_sSEED) is the run directory, so that several runs can
+# share a call. If RUN/TRAINER.tar.gz.* exists (TRAINER: the recipe's,
 # commander or stroker; the previous chunk's result, in 15 MB parts because `device` returns
 # files of at most 16 MiB; carried into the checkout), it is unpacked and the run resumes; then
 # `python -m experiments.recipes train RECIPE --out RUN --time-limit SECONDS` trains until done
@@ -14,10 +15,11 @@
 # next call. The trainer's exit status is this script's; a TERM (e.g. from an outer `timeout`)
 # stops the trainer at its next chunk end, checkpointed, and the run is still packed.
 set -uo pipefail
-recipe=${1:?usage: device_chunk.sh RECIPE SECONDS}
-seconds=${2:?usage: device_chunk.sh RECIPE SECONDS}
+recipe=${1:?usage: device_chunk.sh RECIPE SECONDS [SEED]}
+seconds=${2:?usage: device_chunk.sh RECIPE SECONDS [SEED]}
+seed=${3:-}
 name=$(python3 -m experiments.recipes trainer "$recipe") || exit 2
-run=${RUN:-runs/$recipe}
+run=${RUN:-runs/$recipe${seed:+_s$seed}}
 pack=${OUT:+$OUT/$(basename "$run")}
 pack=${pack:-$run}
 mkdir -p "$run" "$pack"
@@ -27,7 +29,8 @@ if [ -f "${parts[0]}" ]; then
   cat "${parts[@]}" | tar -xz -C "$run" || { echo "device_chunk: cannot unpack ${parts[*]}" >&2; exit 2; }
   resume=(--resume)
 fi
-python3 -m experiments.recipes train "$recipe" --out "$run" --time-limit "$seconds" "${resume[@]}" &
+python3 -m experiments.recipes train "$recipe" --out "$run" --time-limit "$seconds" \
+  ${seed:+--seed "$seed"} "${resume[@]}" &
 trainer=$!
 # A TERM or INT here (e.g. an outer `timeout`) goes to the trainer, which stops at its next
 # chunk end with a checkpoint; the run is packed all the same.

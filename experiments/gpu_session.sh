@@ -2,7 +2,8 @@
 # The GPU runs behind the README's GPU numbers, one PHASE per `device` call (a call lasts at
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
-#   experiments/gpu_session.sh train SECONDS RECIPE...  # side by side (experiments/recipes.py)
+#   experiments/gpu_session.sh train SECONDS RECIPE[:SEED]...  # side by side
+#                                               # (experiments/recipes.py), bundled into $OUT
 #   experiments/gpu_session.sh eval CKPT...     # physics drift, deployments (sync, no sync,
 #                                               # 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
@@ -41,14 +42,18 @@ throughput() {
 
 case $phase in
 train)
-  seconds=${2:?usage: gpu_session.sh train SECONDS RECIPE...}
+  seconds=${2:?usage: gpu_session.sh train SECONDS RECIPE[:SEED]...}
   shift 2
   # Side by side on one GPU: each alone would leave it mostly idle (small batches).
-  for recipe in "$@"; do
-    experiments/device_chunk.sh "$recipe" "$seconds" >"$out/$recipe.log" 2>&1 &
+  for job in "$@"; do
+    recipe=${job%%:*} seed=$([ "$job" = "$recipe" ] || echo "${job#*:}")
+    experiments/device_chunk.sh "$recipe" "$seconds" $seed >"$out/${job/:/_s}.log" 2>&1 &
   done
   wait
   tail -n 3 "$out"/*.log
+  # At most 8 files come back: the logs and every run's parts as one tarball in 15 MB parts.
+  (cd "$out" && tar -c --remove-files -- * | split -b 15M - /tmp/train.tar.) &&
+    mv /tmp/train.tar.?? "$out"/ && ls -l "$out"
   ;;
 eval | figures | throughput)
   shift

@@ -2,7 +2,7 @@
 
     python -m experiments.recipes list
     python -m experiments.recipes trainer NAME          # prints commander or stroker
-    python -m experiments.recipes train NAME --out RUN [--time-limit S] [--resume]
+    python -m experiments.recipes train NAME --out RUN [--seed S] [--time-limit S] [--resume]
 
 ``train`` builds the recipe's config (``ddhrl.commander`` / ``ddhrl.stroker`` preset, then
 the overrides, dotted as ``--set`` takes them) and trains it into ``RUN/<trainer>``;
@@ -48,13 +48,16 @@ _TINY_2M = {"sac.num_timesteps": 2_000_000, "sac.hidden": [256, 256],
 # and its 250k updates; at 64 arms the GPU waits on each substep's launches.
 _PHYSICS_512 = {"env.mode": "physics", "sac.num_envs": 512, "sac.updates_per_step": 64}
 _STROKER = {"save_replay": False}
+_EGO = {"reward": "l2", "sac.encoder": "ego", "sac.reward_scale": 50, "sac.init_alpha": 0.1,
+        "env.pen_start": "ink"}
 
 RECIPES: dict[str, Recipe] = {
     "smoke": Recipe("stroker", "tiny", {}, "the tiny Stroker preset: a machine's first check"),
     "paper": Recipe("commander", "paper", {}, "the Commander as the paper trains it (Eq. 1)"),
-    "ego": Recipe("commander", "paper", {
-        "reward": "l2", "sac.encoder": "ego", "sac.reward_scale": 50, "sac.init_alpha": 0.1,
-        "env.pen_start": "ink"}, "the shipped Commander's recipe: L2 reward, ego encoder"),
+    "ego": Recipe("commander", "paper", _EGO,
+                  "the shipped Commander's recipe: L2 reward, ego encoder"),
+    "eq1": Recipe("commander", "paper", {**_EGO, "reward": "discriminator"},
+                  "ego with the paper's discriminator reward (Eq. 1): the reward alone changed"),
     "stroker": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": True},
                       "the paper Stroker with the kinematic observation features"),
     "s5m": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": False},
@@ -97,6 +100,7 @@ def main(argv=None) -> int:
     train = sub.add_parser("train", help="train a recipe")
     train.add_argument("name")
     train.add_argument("--out", type=Path, required=True, help="run directory")
+    train.add_argument("--seed", type=int, help="the recipe's seed otherwise (the preset's)")
     train.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS")
     train.add_argument("--resume", action="store_true")
     args = ap.parse_args(argv)
@@ -113,6 +117,8 @@ def main(argv=None) -> int:
         options = training.RunOptions(out=args.out, resume=args.resume, progress=False,
                                       time_limit=args.time_limit)
         config = recipe.config()
+        if args.seed is not None:
+            config = dataclasses.replace(config, seed=args.seed)
         result = TRAINERS[recipe.trainer].run(config, options)
         training.report_early_stop(args.name, result, config)
         return 0

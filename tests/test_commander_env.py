@@ -16,6 +16,7 @@ from ddhrl.envs.commander import (
     egocentric_features,
     relative_l2,
 )
+from ddhrl.geometry import Geometry
 
 SIZE = 42
 
@@ -166,8 +167,15 @@ def test_bad_targets_are_rejected(targets, message):
 
 
 def test_bad_config_is_rejected():
-    with pytest.raises(ValueError, match="half_size"):
-        CommanderConfig(half_size=0.0)
+    with pytest.raises(ValueError, match="half_size_px"):
+        Geometry(half_size_px=0.0)
+    with pytest.raises(ValueError, match="drawing area"):
+        Geometry(canvas_px=21)
+    # One geometry for every env: a Commander of another canvas cannot be built.
+    with pytest.raises(ValueError, match="not this build's"):
+        CommanderConfig(geometry=Geometry(canvas_px=21, metres_per_px=0.01))
+    with pytest.raises(ValueError, match="pen_sigma"):
+        CommanderConfig(pen_sigma=0.0)
 
 
 def _obs_at(env_, target, pen):

@@ -228,19 +228,22 @@ def test_load_errors_are_one_line(runs, tmp_path):
         assert "\n" not in str(error.value), name
 
 
-def test_mismatched_canvas_and_robot_are_rejected(runs, pair, tmp_path):
-    commander, stroker = pair
-    small = dataclasses.replace(commander.config.env, size=40)
-    with pytest.raises(CheckpointError, match="canvas size mismatch"):
-        policy.check_pair(dataclasses.replace(commander.config, env=small), stroker.config)
-    square = dataclasses.replace(stroker.config.env, half_size_px=4.0)
-    with pytest.raises(CheckpointError, match="stroke square mismatch"):
-        policy.check_pair(commander.config, dataclasses.replace(stroker.config, env=square))
+def test_other_canvases_and_robots_are_rejected(runs, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(runs, run)
+    for kind, other in [("commander", {"canvas_px": 21, "metres_per_px": 0.01}),
+                        ("stroker", {"half_size_px": 4.0})]:
+        path = run / kind / "config.json"
+        original = path.read_text()
+        saved = json.loads(original)
+        saved["env"]["geometry"] |= other
+        path.write_text(json.dumps(saved))
+        with pytest.raises(CheckpointError, match="not this build's ddhrl.geometry.GEOMETRY"):
+            policy.load_pair(run)
+        path.write_text(original)
     # A different arm: the forearm 3 cm shorter than the UR5e's.
     other = tmp_path / "other_arm.xml"
     other.write_text(XML_PATH.read_text().replace('pos="-0.3922 0 0"', 'pos="-0.3622 0 0"'))
-    run = tmp_path / "run"
-    shutil.copytree(runs, run)
     saved = json.loads((run / "stroker" / "config.json").read_text())
     saved["env"]["xml_path"] = str(other)
     (run / "stroker" / "config.json").write_text(json.dumps(saved))

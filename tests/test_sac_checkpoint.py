@@ -1,6 +1,7 @@
 """Checkpoints: exact resume, refusal of mismatched/corrupt ones, and the NaN guard."""
 
 import dataclasses
+import logging
 import os
 import shutil
 import subprocess
@@ -226,3 +227,18 @@ def test_zero_size_leaves_round_trip(tmp_path):
     assert restored["act"].shape == (4, 0) and restored["nested"]["e"].dtype == jnp.int32
     with pytest.raises(CheckpointError, match="leaf q"):
         ckpt.restore({"state": {**tree, "q": jnp.zeros(4)}})
+
+
+def test_only_abandoned_checkpoint_reads_are_kept_out_of_asyncio_logs():
+    from ddhrl.checkpoint import _keep_unless_abandoned_read
+
+    def record(message, error):
+        info = (type(error), error, None) if error else None
+        return logging.LogRecord("asyncio", logging.ERROR, __file__, 1, message, None, info)
+
+    read = ValueError('DATA_LOSS: Error reading "w1/.zarray" [tensorstore_spec=\'{}\']')
+    assert not _keep_unless_abandoned_read(record("Task exception was never retrieved\n", read))
+    assert _keep_unless_abandoned_read(record("Task exception was never retrieved\n",
+                                              ValueError("some other failure")))
+    assert _keep_unless_abandoned_read(record("Unclosed client session", read))
+    assert _keep_unless_abandoned_read(record("Task exception was never retrieved\n", None))

@@ -10,6 +10,7 @@ import pytest
 from brax.envs.wrappers.training import AutoResetWrapper
 
 from ddhrl import robot
+from ddhrl.geometry import Geometry
 from ddhrl.envs.stroker import (
     PhysicsOptions,
     StrokerConfig,
@@ -52,7 +53,7 @@ def tip_height_gradient(q):
         ({"mode": "dynamic"}, "mode"),
         ({"n_substeps": 0}, "n_substeps"),
         ({"target_ramp": 1.5}, "target_ramp"),
-        ({"canvas_px": 64}, "drawing area"),
+        ({"geometry": Geometry(canvas_px=21, metres_per_px=0.01)}, "not this build's"),
         ({"goals_per_block": 0}, "goals_per_block"),
         ({"press_depth": robot.PEN_TRAVEL}, "press_depth"),
     ],

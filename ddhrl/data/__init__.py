@@ -30,6 +30,7 @@ import numpy as np
 
 from ddhrl.data import builtin, images, quickdraw, raster, strokes
 from ddhrl.data.base import DataError, Drawing, Drawings
+from ddhrl.geometry import GEOMETRY
 
 __all__ = ["DataError", "Drawings", "load", "root"]
 
@@ -61,12 +62,13 @@ class _Part:
         return np.array([len(d) == 0 for d in self.items], dtype=bool)
 
 
-def load(spec: str, size: int = 42, *, limit: int | None = None, seed: int = 0) -> Drawings:
+def load(spec: str, size: int = GEOMETRY.canvas_px, *, limit: int | None = None,
+         seed: int = 0) -> Drawings:
     """Load target drawings as ``(N, size, size)`` float32 ink in [0, 1] (ink = 1).
 
     Args:
       spec: what to load (see the module docstring).
-      size: canvas side in pixels.
+      size: canvas side in pixels (default: the envs', ``ddhrl.geometry.GEOMETRY``).
       limit: keep at most this many drawings, evenly spaced through the source's order (so a
         file sorted by category still yields a spread of categories); only these are rendered.
       seed: seed of the builtin set (files ignore it).

@@ -55,6 +55,8 @@ import numpy as np
 from flax import struct
 
 from ddhrl import canvas
+from ddhrl.geometry import GEOMETRY, Geometry
+from ddhrl.geometry import check as check_geometry
 from ddhrl.protocol import Env, State
 
 CANVAS, PEN, TARGET = 0, 1, 2
@@ -67,14 +69,10 @@ ACTION_SIZE = 3
 class CommanderConfig:
     """Commander env settings; defaults follow the paper where it says, else the module doc."""
 
-    size: int = 42
-    """Canvas height = width in pixels (paper: 42)."""
+    geometry: Geometry = GEOMETRY
+    """Canvas size, stroke square and pen width (``ddhrl.geometry``: the Stroker's too)."""
     episode_length: int = 50
     """Strokes per episode (paper: 50)."""
-    half_size: float = 5.0
-    """Half-size in pixels of the square around the pen that holds a stroke's end point."""
-    pen_width: float = canvas.PEN_WIDTH
-    """Stroke diameter in pixels (the one used to rasterise the target data)."""
     pen_sigma: float = 1.0
     """Width in pixels of the pen-position channel's Gaussian bump."""
     coord_channels: bool = False
@@ -86,26 +84,35 @@ class CommanderConfig:
     ink >= 0.5). ``reset_to`` always uses the centre."""
 
     def __post_init__(self):
-        if self.size < 2:
-            raise ValueError(f"CommanderConfig.size must be >= 2, got {self.size}")
+        check_geometry(self.geometry, "CommanderConfig")
         if self.episode_length < 1:
             raise ValueError(
                 f"CommanderConfig.episode_length must be >= 1, got {self.episode_length}"
-            )
-        if not 0.0 < self.half_size <= self.size:
-            raise ValueError(
-                f"CommanderConfig.half_size must be in (0, size={self.size}], got {self.half_size}"
             )
         if self.pen_start not in ("centre", "ink"):
             raise ValueError(
                 f"CommanderConfig.pen_start must be 'centre' or 'ink', got {self.pen_start!r}"
             )
-        if self.pen_width <= 0.0 or self.pen_sigma <= 0.0:
-            raise ValueError("CommanderConfig.pen_width and pen_sigma must be positive")
+        if self.pen_sigma <= 0.0:
+            raise ValueError("CommanderConfig.pen_sigma must be positive")
+
+    @property
+    def size(self) -> int:
+        """Canvas height = width in pixels (paper: 42)."""
+        return self.geometry.canvas_px
+
+    @property
+    def half_size(self) -> float:
+        """Half-size in pixels of the square around the pen that holds a stroke's end point."""
+        return self.geometry.half_size_px
+
+    @property
+    def pen_width(self) -> float:
+        return self.geometry.pen_width_px
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (self.size, self.size)
+        return self.geometry.shape
 
     @property
     def num_channels(self) -> int:

@@ -82,6 +82,8 @@ import numpy as np
 from mujoco import mjx
 
 from ddhrl import canvas, robot
+from ddhrl.geometry import GEOMETRY, Geometry
+from ddhrl.geometry import check as check_geometry
 from ddhrl.protocol import Env, State
 
 XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
@@ -172,11 +174,8 @@ class StrokerConfig:
     0 steps the targets at once."""
     max_joint_delta: float = 0.1
     """Largest joint change per stroke (rad): ``dq = max_joint_delta * action``."""
-    canvas_px: int = 42
-    metres_per_px: float = 0.005
-    """0.5 cm per pixel: the 42 px canvas is the 21 cm drawing area (paper §IV-A)."""
-    half_size_px: float = 5.0
-    """Half-size of the Commander's stroke square (pixels); must match the Commander's."""
+    geometry: Geometry = GEOMETRY
+    """The canvas on the table and the Commander's stroke square (``ddhrl.geometry``)."""
     lift_height: float = robot.LIFT
     """Target tip height above the surface for a pen-up goal (m)."""
     press_depth: float = 0.002
@@ -206,6 +205,18 @@ class StrokerConfig:
     def observation_size(self) -> int:
         return OBS_SIZE + (FEATURES_SIZE if self.kinematic_features else 0)
 
+    @property
+    def canvas_px(self) -> int:
+        return self.geometry.canvas_px
+
+    @property
+    def metres_per_px(self) -> float:
+        return self.geometry.metres_per_px
+
+    @property
+    def half_size_px(self) -> float:
+        return self.geometry.half_size_px
+
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
@@ -223,14 +234,9 @@ class StrokerConfig:
             )
         if self.tilt_tolerance_deg < 0:
             raise ValueError(f"tilt_tolerance_deg must be >= 0, got {self.tilt_tolerance_deg}")
-        if self.half_size_px <= 0 or self.metres_per_px <= 0 or self.distance_unit_m <= 0:
-            raise ValueError("half_size_px, metres_per_px and distance_unit_m must be > 0")
-        area = self.canvas_px * self.metres_per_px
-        if not np.isclose(area, 2 * robot.DRAWING_HALF_SIZE):
-            raise ValueError(
-                f"canvas_px * metres_per_px = {area} m must equal the drawing area's side "
-                f"{2 * robot.DRAWING_HALF_SIZE} m"
-            )
+        check_geometry(self.geometry, "StrokerConfig")
+        if self.distance_unit_m <= 0:
+            raise ValueError("distance_unit_m must be > 0")
 
 
 def default_config() -> StrokerConfig:
