@@ -1,8 +1,8 @@
 """Train the Commander (paper §III-C, §IV-A): SAC on the imaginary canvas with the SN-GAN reward.
 
     python -m ddhrl.train_commander [--preset paper|tiny] [--data SPEC] [--eval-data SPEC]
-        [--steps N] [--envs N] [--seed S] [--out DIR] [--reward discriminator|l2]
-        [--reward-params polyak|online] [--resume]
+        [--steps N] [--envs N] [--seed S] [--out DIR (default runs/<preset>)]
+        [--reward discriminator|l2] [--reward-params polyak|online] [--resume]
 
 Writes under ``<out>/commander/``: orbax checkpoints (full SAC state with the discriminator,
 plus ``config.json``), ``metrics.jsonl`` / ``metrics.csv`` / ``tb/``, and at every evaluation
@@ -32,7 +32,7 @@ def build_config(args: argparse.Namespace) -> CommanderTrainConfig:
 
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    training.add_common_arguments(ap, PRESETS, default_out="runs/paper")
+    training.add_common_arguments(ap, PRESETS)
     ap.add_argument("--data", help="training targets (ddhrl.data.load spec)")
     ap.add_argument("--eval-data", dest="eval_data", help="held-out targets")
     ap.add_argument("--reward", choices=REWARDS)
@@ -44,11 +44,11 @@ def main(argv=None) -> int:
     args = parse_args(argv)
 
     def go() -> int:
-        config = build_config(args)
-        result = run(config, training.run_options(args))
+        config, options = build_config(args), training.run_options(args)
+        result = run(config, options)
         training.report_early_stop("train_commander", result, config)
         rel = result.metrics.get("eval/rel_l2", float("nan"))
-        print(f"train_commander: eval/rel_l2 {rel:.4f}; run in {args.out / 'commander'}")
+        print(f"train_commander: eval/rel_l2 {rel:.4f}; run in {options.out / 'commander'}")
         return 0
 
     return training.cli("train_commander", go)

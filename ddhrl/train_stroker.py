@@ -1,7 +1,7 @@
 """Train the Stroker (paper §III-D, §IV-A): SAC on the UR5e reaching the Commander's strokes.
 
     python -m ddhrl.train_stroker [--preset paper|tiny] [--mode physics|kinematic]
-        [--steps N] [--envs N] [--seed S] [--out DIR] [--resume]
+        [--steps N] [--envs N] [--seed S] [--out DIR (default runs/<preset>)] [--resume]
 
 Writes under ``<out>/stroker/``: orbax checkpoints + ``config.json``, ``metrics.jsonl`` /
 ``metrics.csv`` / ``tb/``, and ``best/`` (the best-validated actor). The training itself, its
@@ -28,7 +28,7 @@ def build_config(args: argparse.Namespace) -> StrokerTrainConfig:
 
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    training.add_common_arguments(ap, PRESETS, default_out="runs/paper")
+    training.add_common_arguments(ap, PRESETS)
     ap.add_argument("--mode", choices=("physics", "kinematic"), help="training simulation")
     return ap.parse_args(argv)
 
@@ -37,12 +37,12 @@ def main(argv=None) -> int:
     args = parse_args(argv)
 
     def go() -> int:
-        config = build_config(args)
-        result = run(config, training.run_options(args))
+        config, options = build_config(args), training.run_options(args)
+        result = run(config, options)
         training.report_early_stop("train_stroker", result, config)
         tip = result.metrics.get("eval/tip_error_mm", float("nan"))
-        print(f"train_stroker: eval/tip_error_mm {tip:.3f}; run in {args.out / 'stroker'}")
-        about = args.out / "stroker" / training.BEST / "about.json"
+        print(f"train_stroker: eval/tip_error_mm {tip:.3f}; run in {options.out / 'stroker'}")
+        about = options.out / "stroker" / training.BEST / "about.json"
         if about.is_file():
             best = json.loads(about.read_text())
             print(f"train_stroker: best {best['metric']} {best['value']:.3f} at step "

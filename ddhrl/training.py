@@ -65,12 +65,12 @@ class RunOptions:
     ``ddhrl.sac.make_train``); ``--resume`` continues."""
 
 
-def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any], default_out: str):
+def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any]):
     ap.add_argument("--preset", choices=sorted(presets), default="paper")
     ap.add_argument("--steps", type=int, help="env steps in all, warm-up included")
     ap.add_argument("--envs", type=int, help="parallel envs")
     ap.add_argument("--seed", type=int, default=None, help="default: the preset's (0)")
-    ap.add_argument("--out", type=Path, default=Path(default_out), help="run directory")
+    ap.add_argument("--out", type=Path, help="run directory (default runs/<preset>)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --out")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     ap.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS",
@@ -137,7 +137,8 @@ def override(config, key: str, text: str, _whole: str | None = None):
 def run_options(args: argparse.Namespace) -> RunOptions:
     if args.time_limit is not None and args.time_limit < 0:
         raise ValueError(f"--time-limit must be >= 0, got {args.time_limit}")
-    return RunOptions(out=args.out, resume=args.resume, progress=args.progress,
+    out = args.out if args.out is not None else Path("runs") / args.preset
+    return RunOptions(out=out, resume=args.resume, progress=args.progress,
                       time_limit=args.time_limit)
 
 
@@ -157,8 +158,8 @@ def train_sac(
 
     ``config`` is saved as ``config.json`` and must match on ``--resume`` (only
     ``sac.num_timesteps`` may change, to extend a run). ``config.save_every`` (env steps),
-    ``config.keep`` and ``config.save_replay`` set the checkpoint cadence. ``on_eval(sac)``
-    returns the ``on_eval(step, state)`` hook of ``make_train`` once the networks exist.
+    ``config.keep`` and ``config.save_replay`` set the checkpoint cadence. ``on_eval`` is
+    ``make_train``'s: ``on_eval(sac)`` returns the ``hook(step, state)`` of each evaluation.
     ``select``: one of its metrics, lower is better; every evaluation that improves on the
     run's best so far writes its actor to ``<run>/best/`` (``config.json``, the actor and
     ``about.json`` with the step and the metric), loadable like an exported policy.
@@ -180,14 +181,18 @@ def train_sac(
         checkpointer.close()
         raise CheckpointError(refusal)
     start = latest or 0
-    hook: dict[str, Callable] = {}
     best = BestActor(run_dir / BEST, config, select) if select else None
 
-    def eval_hook(step: int, state) -> Mapping[str, float]:
-        metrics = hook["fn"](step, state) if hook else {}
-        if best is not None:
-            best.offer(step, metrics, state.learner.actor_params)
-        return metrics
+    def eval_hooks(sac):
+        evaluate = on_eval(sac)
+
+        def hook(step: int, state) -> Mapping[str, float]:
+            metrics = evaluate(step, state)
+            if best is not None:
+                best.offer(step, metrics, state.learner.actor_params)
+            return metrics
+
+        return hook
 
     with MetricsLogger(
         run_dir, config.sac.num_timesteps, start_step=start, show=show, progress=options.progress
@@ -200,10 +205,8 @@ def train_sac(
         train = make_train(
             env, config.sac, logger, eval_env=eval_env, checkpointer=checkpointer,
             save_replay=config.save_replay, auxiliary_fn=auxiliary_fn,
-            on_eval=eval_hook if on_eval is not None else None, on_restore=restored,
+            on_eval=eval_hooks if on_eval is not None else None, on_restore=restored,
         )
-        if on_eval is not None:
-            hook["fn"] = on_eval(train.sac)
         try:
             with stop_on_sigterm() as stopped:
                 result = train(jax.random.PRNGKey(config.seed), resume=options.resume,

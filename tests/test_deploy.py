@@ -389,7 +389,9 @@ def test_an_unsafe_stroke_is_a_protective_stop(pair, targets):
     assert float(out.tip_contact[:, 1:].sum()) == 0.0
 
 
-@pytest.mark.parametrize("sim", ["mjx", "mujoco"])
+# MJX on a CPU takes a minute here (native MuJoCo seconds): it runs with the slow tests, and
+# tests/test_native.py checks MJX strokes against native ones in the quick ones.
+@pytest.mark.parametrize("sim", [pytest.param("mjx", marks=pytest.mark.slow), "mujoco"])
 def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets, sim):
     commander, stroker = pair
     pressing = _driving(stroker, joint=1, action=0.35)  # lowers the pen ~1 cm a stroke
@@ -465,9 +467,8 @@ def test_a_condition_as_arrays_is_the_condition_compiled_in(name):
 def test_a_deployer_measures_every_condition_and_sync_with_one_compile(pair, targets, tmp_path):
     deployer = deploy.Deployer(pair, rollout.RolloutConfig(sim="kinematic"))
     synced = deployer.evaluate(targets, sync=True)
-    unsynced = deployer.evaluate(targets, sync=False, batch=1)
-    deployer.evaluate(targets, sync=False)
-    assert len(deployer._compiled) == 2  # batch shapes (2, ...) and (1, ...), not settings
+    unsynced = deployer.evaluate(targets, sync=False)
+    assert len(deployer._compiled) == 1  # one per batch shape, whatever the setting
     assert synced.metrics["sync"] and not unsynced.metrics["sync"]
     assert synced.metrics["n_targets"] == len(targets) == len(synced.sketches.real)
     np.testing.assert_allclose(synced.metrics["rel_l2_real"],
@@ -487,13 +488,16 @@ def test_a_deployer_measures_every_condition_and_sync_with_one_compile(pair, tar
 
 
 def test_eval_cli_writes_metrics_images_and_video(runs, tmp_path):
-    out = tmp_path / "eval"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(ROOT)}
     cmd = [sys.executable, "-m", "ddhrl.eval", "--ckpt", str(runs), "--targets", "builtin:test",
            "--limit", "2", "--substeps", str(SUBSTEPS), "--condition", "ballpoint_a4",
-           "--video", "--out", str(out)]
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+           "--video"]
+    checkpoint = sorted(runs.rglob("*"))
+    done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
+    # By default under runs/eval/<checkpoint's name>/<condition>, never inside the checkpoint.
+    out = tmp_path / "runs" / "eval" / runs.name / "ballpoint_a4"
+    assert sorted(runs.rglob("*")) == checkpoint
     metrics = json.loads((out / "metrics.json").read_text())
     for key in ("n_targets", "l2_blank", "l2_imaginary", "l2_real", "rel_l2_imaginary",
                 "rel_l2_real", "rel_l2_blur_imaginary", "rel_l2_blur_real",

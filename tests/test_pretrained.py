@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from ddhrl import data, demo, policy, rollout
-from ddhrl import eval as eval_cli
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import default_sim
@@ -47,16 +46,6 @@ def test_shipped_commander_beats_a_random_policy_on_builtin_targets():
     ours = float(np.mean(trained))
     theirs = float(np.mean(random.metrics["rel_l2"]))
     assert np.isfinite(ours) and ours < 0.9 * theirs, (ours, theirs)
-
-
-def test_evaluating_the_shipped_models_writes_outside_them(tmp_path, monkeypatch):
-    before = sorted(p for p in policy.PRETRAINED.rglob("*"))
-    monkeypatch.chdir(tmp_path)
-    argv = ["--ckpt", "pretrained", "--targets", "builtin:test", "--limit", "1", "--kinematic",
-            "--strokes", "2"]
-    assert eval_cli.main(argv) == 0
-    assert (tmp_path / "runs" / "eval" / "pretrained" / "sim" / "metrics.json").is_file()
-    assert sorted(p for p in policy.PRETRAINED.rglob("*")) == before
 
 
 def test_demo_uses_the_shipped_models(tmp_path, capsys):

@@ -38,7 +38,7 @@ def test_auxiliary_relabels_trains_and_is_checkpointed(tmp_path):
         probes.ConstantReward(), CONFIG, lambda step, m: reports.append(m),
         checkpointer=Checkpointer(tmp_path, CONFIG),
         auxiliary_fn=doubled_reward_auxiliary,
-        on_eval=lambda step, state: evals.append(step) or {"eval/custom": 7.0},
+        on_eval=lambda sac: lambda step, state: evals.append(step) or {"eval/custom": 7.0},
     )
     result = train(jax.random.PRNGKey(0))
     learner = result.state.learner
@@ -46,7 +46,8 @@ def test_auxiliary_relabels_trains_and_is_checkpointed(tmp_path):
     assert result.metrics["training/aux_mean_reward"] == 2.0
     assert result.metrics["training/episode_reward"] == 1.0  # the env's own reward
     assert evals == [256 + 2 * 1600, 256 + 4 * 1600] and result.metrics["eval/custom"] == 7.0
-    q = train.sac.networks.critic.apply(learner.critic_params, jnp.zeros((3, 1)), jnp.zeros((3, 1)))
+    critic = result.sac.networks.critic
+    q = critic.apply(learner.critic_params, jnp.zeros((3, 1)), jnp.zeros((3, 1)))
     np.testing.assert_allclose(q, 2.0, atol=0.1)  # learned from the relabelled rewards
 
     restored = Checkpointer(tmp_path, CONFIG).restore(

@@ -10,7 +10,6 @@ import pytest
 from brax.envs.wrappers.training import AutoResetWrapper
 
 from ddhrl import robot
-from ddhrl.geometry import Geometry
 from ddhrl.envs.stroker import (
     PhysicsOptions,
     StrokerConfig,
@@ -22,6 +21,7 @@ from ddhrl.envs.stroker import (
     reward_terms,
     stroke_both_modes,
 )
+from ddhrl.geometry import Geometry
 
 N_SUBSTEPS = 8
 CONFIG = StrokerConfig(n_substeps=N_SUBSTEPS)

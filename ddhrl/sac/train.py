@@ -525,19 +525,19 @@ def make_train(
     checkpointer: Checkpointer | None = None,
     save_replay: bool = True,
     auxiliary_fn: AuxiliaryFn | None = None,
-    on_eval: EvalFn | None = None,
+    on_eval: Callable[[SAC], EvalFn] | None = None,
     on_restore: Callable[[int], None] | None = None,
 ) -> Callable[..., TrainResult]:
-    """Returns ``train(key, resume=False) -> TrainResult``, the chunked driver; its ``.sac``
-    attribute is the ``SAC`` it runs (networks etc., available before training).
+    """Returns ``train(key, resume=False) -> TrainResult``, the chunked driver.
 
     Chunks are all ``config.log_every // config.num_envs`` iterations long (one compile);
     like Brax, training stops at the first chunk end at or past ``config.num_timesteps``.
     After every chunk: ``progress_fn(env_steps, metrics)``
     with 'training/...' keys (plus 'eval/...' keys every ``config.eval_every`` steps and at
     the end), then ``checkpointer.save`` (which keeps its own cadence; the final state is
-    always saved). ``on_eval(env_steps, state)`` may add metrics (e.g. 'eval/...') at each
-    evaluation. A non-finite loss or parameter raises ``NonFiniteError`` before anything
+    always saved). ``on_eval(sac)`` (called once, with the ``SAC`` built here: its networks)
+    returns ``hook(env_steps, state)``, whose metrics (e.g. 'eval/...') join each
+    evaluation's. A non-finite loss or parameter raises ``NonFiniteError`` before anything
     is saved. ``resume=True`` restores the newest readable checkpoint (RNG included, so
     ``key`` is unused; ``Checkpointer.restore_newest``), tells ``on_restore(step)``, and
     continues to ``config.num_timesteps``; without the replay buffer in the
@@ -548,6 +548,7 @@ def make_train(
     SIGTERM) ends training the same way.
     """
     sac = make_sac(env, config, eval_env=eval_env, devices=devices, auxiliary_fn=auxiliary_fn)
+    eval_hook = None if on_eval is None else on_eval(sac)
     progress_fn = progress_fn or (lambda step, metrics: None)
     iterations_per_chunk = max(1, config.log_every // config.num_envs)
     abstract = jax.eval_shape(sac.init, jax.random.PRNGKey(0))
@@ -624,8 +625,8 @@ def make_train(
                 eval_key = jax.random.fold_in(state.eval_key, step)
                 evaluation = evaluate_fn(state.learner.actor_params, eval_key)
                 metrics |= {k: float(v) for k, v in evaluation.items()}
-                if on_eval is not None:
-                    metrics |= {k: float(v) for k, v in on_eval(step, state).items()}
+                if eval_hook is not None:
+                    metrics |= {k: float(v) for k, v in eval_hook(step, state).items()}
             progress_fn(step, metrics)
             if checkpointer is not None:
                 checkpointer.save(step, checkpoint_items(state), force=done)
@@ -633,5 +634,4 @@ def make_train(
                 break
         return TrainResult(state=state, metrics=metrics, sac=sac)
 
-    train.sac = sac
     return train
