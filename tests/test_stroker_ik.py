@@ -1,9 +1,10 @@
 """The analytic Stroker baseline (damped Gauss-Newton IK) reaches Eq. 2's targets."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddhrl import robot
+from ddhrl import ik, robot
 from ddhrl.envs.stroker import StrokerConfig, goal_position
 from experiments.baselines import stroker_ik
 
@@ -25,8 +26,36 @@ def test_ik_iterations_close_in_on_a_long_stroke():
     def miss_mm(iterations):
         action = stroker_ik.ik_action(q, goal, config, iterations)
         assert float(jnp.max(jnp.abs(action))) <= 1.0 + 1e-6
-        reached = stroker_ik.scored(q + config.max_joint_delta * action, config)
+        reached = ik.scored(q + config.max_joint_delta * action, config)
         return 10.0 * float(np.hypot(*(reached[:2] - target[:2] / config.distance_unit_m)))
 
     one, four = miss_mm(1), miss_mm(4)
     assert four < 0.05 and four < 0.5 * one, (one, four)
+
+
+def test_ik_moves_the_other_joints_when_the_box_stops_one():
+    # Pen down from hovering, at the square's far left corner, with a box that stops the
+    # shoulder and the elbow: holding them and solving over the rest reaches the goal, where
+    # clipping each step leaves it short.
+    config = StrokerConfig(mode="kinematic", max_joint_delta=0.05)
+    q = jnp.asarray(robot.INITIAL_POSES[4])
+    goal = jnp.array([0.0, 1.0, 1.0])
+    flange = robot.flange_pose(q)
+    tip, _ = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
+    target = goal_position(tip, goal, config)
+    want = ik.wanted(target, config)
+
+    def clipped_gauss_newton():
+        dq = jnp.zeros(6)
+        for _ in range(ik.ITERATIONS):
+            jac = jax.jacfwd(ik.scored)(q + dq, config)
+            error = want - ik.scored(q + dq, config)
+            step = jac.T @ jnp.linalg.solve(jac @ jac.T + ik.DAMPING * jnp.eye(5), error)
+            dq = jnp.clip(dq + step, -config.max_joint_delta, config.max_joint_delta)
+        return dq
+
+    dq = ik.ik_dq(q, target, config)
+    assert float(jnp.max(jnp.abs(dq))) <= config.max_joint_delta + 1e-7
+    cost = lambda d: float(jnp.sum((want - ik.scored(q + d, config)) ** 2))  # noqa: E731
+    assert cost(dq) < 0.01 < 0.1 * cost(clipped_gauss_newton()), (cost(dq),
+                                                                 cost(clipped_gauss_newton()))

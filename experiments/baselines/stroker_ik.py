@@ -5,14 +5,14 @@
 
 Each stroke solves, by forward kinematics from the joint angles, for the joint change that puts
 what Eq. 2 scores (the pressed tip's xy, the free tip's height, the pen's Euler angles) on the
-goal's, in Eq. 2's units (centimetres, the height weighted by ``sqrt(z_weight)``, radians):
-``iterations`` damped Gauss-Newton steps, the change clipped to the action box after each. It
-is evaluated exactly as the trained Stroker is (``stroker.make_stroke_evaluator``: arms
-from random initial poses, consecutive random goals, the same metrics), in forward kinematics
-and in physics (MJX on a GPU, native MuJoCo on a CPU). What it reaches is what the arm, its
-servos and the action box allow, so the learned Stroker's remaining error is the learner's.
-``--boxes`` repeats the forward-kinematics evaluation at other action boxes (how many goals
-each box leaves out of reach).
+goal's: ``ddhrl.ik.ik_dq``, the same step the "ik_residual" Stroker adds its residual to. It
+sees only the observation, so it aims from the tip that forward kinematics puts at the joint
+angles (the env aims from the simulated one). It is evaluated exactly as the trained Stroker
+is (``stroker.make_stroke_evaluator``: arms from random initial poses, consecutive random
+goals, the same metrics), in forward kinematics and in physics (MJX on a GPU, native MuJoCo on
+a CPU). What it reaches is what the arm, its servos and the action box allow, so the learned
+Stroker's remaining error is the learner's. ``--boxes`` repeats the forward-kinematics
+evaluation at other action boxes (how many goals each box leaves out of reach).
 """
 
 from __future__ import annotations
@@ -23,10 +23,9 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ddhrl import robot
+from ddhrl import ik
 from ddhrl.envs.stroker import (
     StrokerConfig,
     StrokerEnv,
@@ -38,48 +37,24 @@ from ddhrl.stroker import make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, print_table, write_json
 
 
-def scored(q: jax.Array, config: StrokerConfig) -> jax.Array:
-    """What Eq. 2 scores at joint angles ``q``, in its units (5,): pressed tip xy and free tip
-    height (cm, the height times ``sqrt(z_weight)``), pen Euler angles (rad)."""
-    flange = robot.flange_pose(q)
-    axis = robot.pen_axis(flange)
-    free = robot.nominal_tip(flange)
-    pressed, _ = robot.pressed_tip(free, axis)
-    return jnp.concatenate([_in_units(pressed[:2], free[2:], config), robot.pen_angles(axis)])
-
-
-def _in_units(xy: jax.Array, z: jax.Array, config: StrokerConfig) -> jax.Array:
-    return jnp.concatenate([xy, jnp.sqrt(config.z_weight) * z]) / config.distance_unit_m
-
-
-def ik_action(q: jax.Array, goal: jax.Array, config: StrokerConfig, iterations: int = 4,
-              damping: float = 1e-4) -> jax.Array:
+def ik_action(q: jax.Array, goal: jax.Array, config: StrokerConfig,
+              iterations: int = ik.ITERATIONS) -> jax.Array:
     """The action (6,) in [-1, 1] for the Commander's ``goal`` from joint angles ``q``."""
     # The stroke starts where the pressed tip is: its xy, and (as the env) its height.
     target = goal_position(kinematic_tip(q)[0], goal, config)
-    want = jnp.concatenate([_in_units(target[:2], target[2:], config),
-                            jnp.asarray(config.preferred_pen_angles)])
-    box, dq = config.max_joint_delta, jnp.zeros_like(q)
-    # One forward-kinematics pass per iteration gives both the Jacobian and the value.
-    scored_and_value = jax.jacfwd(lambda x: (scored(x, config),) * 2, has_aux=True)
-    for _ in range(iterations):
-        jac, value = scored_and_value(q + dq)
-        error = want - value
-        step = jac.T @ jnp.linalg.solve(jac @ jac.T + damping * jnp.eye(len(want)), error)
-        dq = jnp.clip(dq + step, -box, box)
-    return dq / box
+    return ik.ik_dq(q, target, config, iterations) / config.max_joint_delta
 
 
-def ik_policy(config: StrokerConfig, iterations: int = 4, damping: float = 1e-4):
+def ik_policy(config: StrokerConfig, iterations: int = ik.ITERATIONS):
     """``policy(params, obs) -> actions`` for ``make_stroke_evaluator`` (``params`` unused)."""
 
     def policy(_, obs):
-        return jax.vmap(lambda o: ik_action(o[:6], o[6:9], config, iterations, damping))(obs)
+        return jax.vmap(lambda o: ik_action(o[:6], o[6:9], config, iterations))(obs)
 
     return policy
 
 
-def evaluate(sim: str, arms: int, strokes: int, seed: int = 0, iterations: int = 4,
+def evaluate(sim: str, arms: int, strokes: int, seed: int = 0, iterations: int = ik.ITERATIONS,
              max_joint_delta: float = StrokerConfig.max_joint_delta) -> dict:
     """The IK Stroker's evaluation row, simulated by ``sim`` (``ddhrl.envs.stroker.SIMS``);
     ``over_half_px`` is the fraction of safe strokes that miss by more than half a pixel
