@@ -2,6 +2,7 @@
 
 import dataclasses
 import functools
+import json
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 from brax.envs.wrappers.training import AutoResetWrapper
 
-from ddhrl import robot
+from ddhrl import ik, robot
+from ddhrl.checkpoint import from_jsonable, to_jsonable
 from ddhrl.envs.stroker import (
     PhysicsOptions,
     StrokerConfig,
@@ -21,6 +23,7 @@ from ddhrl.envs.stroker import (
     reward_terms,
     stroke_both_modes,
 )
+from ddhrl.stroker import PRESETS, StrokerTrainConfig
 
 N_SUBSTEPS = 8
 CONFIG = StrokerConfig(n_substeps=N_SUBSTEPS)
@@ -322,3 +325,57 @@ def test_physics_stroke_presses_the_pen_and_agrees_with_kinematics():
     np.testing.assert_allclose(trace[:, -1], phys.pipeline_state.qpos[:, :6], atol=1e-6)
     estimated = jax.vmap(kinematic_tip)(trace[:, -1])[0]
     np.testing.assert_allclose(estimated, phys.info["tip_trace"][:, -1], atol=5e-4)
+
+
+RESIDUAL = dataclasses.replace(CONFIG, action="ik_residual", residual_scale=0.25)
+
+
+def test_the_paper_joint_deltas_stay_the_default_action():
+    assert CONFIG.action == "joint_delta"
+    with pytest.raises(ValueError, match="action"):
+        StrokerConfig(action="torque")
+    with pytest.raises(ValueError, match="residual_scale"):
+        StrokerConfig(residual_scale=1.5)
+
+
+def test_a_zero_residual_commands_the_ik_step(reset):
+    env = StrokerEnv(RESIDUAL)
+    state = reset(jax.random.split(jax.random.key(5), 4))
+    command = jax.vmap(env.command)(state, jnp.zeros((4, 6)))
+    q0 = state.obs[:, :6]
+    expected = jax.vmap(lambda q, goal: q + ik.ik_dq(q, goal, RESIDUAL))(q0, command.goal_tip)
+    np.testing.assert_allclose(command.q_target, expected, atol=1e-6)
+    # The IK step moves the arm (the goals are random) and reaches its target in kinematics.
+    assert np.all(np.abs(np.asarray(command.q_target - q0)).max(-1) > 1e-3)
+    nxt = jax.vmap(env.step)(state, jnp.zeros((4, 6)))
+    assert np.all(nxt.metrics["tip_error_mm"] < 0.5), nxt.metrics["tip_error_mm"]
+
+
+def test_the_residual_is_bounded_and_the_sum_stays_in_the_box(reset):
+    # A small box and far goals (the square's corners, pen down) saturate the IK step; a full
+    # residual must not exceed the box however it points, and moves the target by at most its
+    # share of the box.
+    config = dataclasses.replace(RESIDUAL, max_joint_delta=0.02)
+    env = StrokerEnv(config)
+    state = reset(jax.random.split(jax.random.key(6), 16))
+    corners = jax.random.bernoulli(jax.random.key(7), 0.5, (16, 2)).astype(jnp.float32)
+    state = state.replace(obs=state.obs.at[:, 6:8].set(corners).at[:, 8].set(1.0))
+    box = config.max_joint_delta
+    ik_only = jax.vmap(env.command)(state, jnp.zeros((16, 6))).q_target
+    for sign in (-1.0, 1.0):
+        q_target = jax.vmap(env.command)(state, jnp.full((16, 6), 3.0 * sign)).q_target
+        change = np.asarray(q_target - state.obs[:, :6])
+        assert np.all(np.abs(change) <= box + 1e-6)
+        assert np.all(np.abs(np.asarray(q_target - ik_only)) <= config.residual_scale * box
+                      + 1e-6)
+    assert np.any(np.isclose(np.abs(np.asarray(ik_only - state.obs[:, :6])), box))
+
+
+def test_a_saved_config_round_trips_and_old_ones_load_as_joint_deltas():
+    preset = PRESETS["residual"]
+    assert preset.env.action == "ik_residual" and preset.env.mode == "physics"
+    saved = json.loads(json.dumps(to_jsonable(preset)))
+    assert from_jsonable(StrokerTrainConfig, saved) == preset
+    new = ("action", "residual_scale", "ik_iterations")
+    old = {**saved, "env": {k: v for k, v in saved["env"].items() if k not in new}}
+    assert from_jsonable(StrokerTrainConfig, old).env.action == "joint_delta"

@@ -7,7 +7,9 @@ kinematics (``mode="kinematic"``: cheap training and tests).
 
 Observation (9,): ``[q_1 .. q_6 (rad), down, dx, dy]``; the goal part is the Commander action
 in [0, 1]^3 exactly as the Commander emits it.
-Action (6,): in [-1, 1]^6, scaled to joint deltas ``dq = max_joint_delta * action`` (rad).
+Action (6,): in [-1, 1]^6, scaled to joint deltas ``dq = max_joint_delta * action`` (rad);
+with ``action="ik_residual"`` a bounded correction to an inverse-kinematics step instead
+(``joint_change``).
 
 Goal -> target tip (metres, world frame of ``ddhrl.robot``): ``(dx, dy)`` picks the stroke end
 inside the Commander's square of half-size ``half_size_px`` around the pen, through
@@ -81,11 +83,12 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from ddhrl import canvas, robot
+from ddhrl import canvas, ik, robot
 from ddhrl.envs.base import Env, State
 
 XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
 MODES = ("kinematic", "physics")
+ACTIONS = ("joint_delta", "ik_residual")
 SIMS = ("mjx", "mujoco", "kinematic")
 """Who executes a stroke: MJX (jitted, vmapped; any device), native MuJoCo (``ddhrl.native``:
 the host's cores, a host loop over strokes) or forward kinematics (no dynamics)."""
@@ -172,6 +175,15 @@ class StrokerConfig:
     0 steps the targets at once."""
     max_joint_delta: float = 0.1
     """Largest joint change per stroke (rad): ``dq = max_joint_delta * action``."""
+    action: str = "joint_delta"
+    """What the policy's action is (``ACTIONS``): "joint_delta", the paper's joint changes, or
+    "ik_residual", a correction of ``residual_scale * max_joint_delta * action`` added to the
+    analytic inverse-kinematics step ``ddhrl.ik.ik_dq`` towards the goal, the sum clipped to
+    the box: forward kinematics cannot know the servos' lag and sag, the policy can learn them."""
+    residual_scale: float = 0.1
+    """Largest residual of "ik_residual" as a fraction of the box (0: the IK step alone)."""
+    ik_iterations: int = 4
+    """Gauss-Newton iterations of the "ik_residual" IK step."""
     canvas_px: int = 42
     metres_per_px: float = 0.005
     """0.5 cm per pixel: the 42 px canvas is the 21 cm drawing area (paper §IV-A)."""
@@ -211,6 +223,12 @@ class StrokerConfig:
             raise ValueError(f"target_ramp must be in [0, 1], got {self.target_ramp}")
         if self.max_joint_delta <= 0:
             raise ValueError(f"max_joint_delta must be > 0, got {self.max_joint_delta}")
+        if self.action not in ACTIONS:
+            raise ValueError(f"action must be one of {ACTIONS}, got {self.action!r}")
+        if not 0.0 <= self.residual_scale <= 1.0:
+            raise ValueError(f"residual_scale must be in [0, 1], got {self.residual_scale}")
+        if self.ik_iterations < 1:
+            raise ValueError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
         if self.goals_per_block < 1:
             raise ValueError(f"goals_per_block must be >= 1, got {self.goals_per_block}")
         if not 0.0 <= self.press_depth < robot.PEN_TRAVEL:
@@ -343,6 +361,18 @@ def stroke_errors(
         "angle_error_deg": jnp.degrees(jnp.arccos(jnp.clip(terms["direction"], -1.0, 1.0))),
         "euler_error_deg": jnp.degrees(terms["orientation"]),
     }
+
+
+def joint_change(q: jax.Array, goal_tip: jax.Array, action: jax.Array,
+                 config: StrokerConfig) -> jax.Array:
+    """The stroke's joint change (6,, rad) for the policy's ``action`` from joint angles ``q``
+    towards ``goal_tip`` (``StrokerConfig.action``)."""
+    box = config.max_joint_delta
+    action = jnp.clip(action, -1.0, 1.0)
+    if config.action == "joint_delta":
+        return box * action
+    step = ik.ik_dq(q, goal_tip, config, config.ik_iterations)
+    return jnp.clip(step + config.residual_scale * box * action, -box, box)
 
 
 def kinematic_tip(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -521,8 +551,7 @@ class StrokerEnv(Env):
         q0 = self.joint_angles(state.pipeline_state)
         start_tip = self.pen_tip(state.pipeline_state)
         goal_tip = goal_position(start_tip, state.obs[6:9], cfg)
-        q_target = q0 + cfg.max_joint_delta * jnp.clip(action, -1.0, 1.0)
-        return StrokeCommand(start_tip, goal_tip, q_target)
+        return StrokeCommand(start_tip, goal_tip, q0 + joint_change(q0, goal_tip, action, cfg))
 
     def execute(self, pipeline_state, q_target: jax.Array) -> StrokeResult:
         """The arm moving to ``q_target``: forward kinematics or MJX (native MuJoCo strokes run
