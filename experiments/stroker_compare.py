@@ -4,8 +4,10 @@
         [--commander pretrained] [--targets SPEC] [--limit 256] [--arms 256] [--strokes 40]
         [--out experiments/results/stroker_compare.json]
 
-Each RUN is a Stroker run directory (``runs/X/stroker``) or a pair (``runs/X``); a group holds
-the seeds of one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
+Each RUN is a Stroker run directory (``runs/X/stroker``, or its ``best/``) or a pair
+(``runs/X``), or ``ik``: the inverse-kinematics step alone (``ddhrl.ik``) as a Stroker, the
+shipped one's config with the "ik_residual" action and no residual; a group holds the seeds of
+one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
 ``--arms`` arms x ``--strokes`` consecutive random goals of ``--goal-seed``
 (``experiments.stroker_drift``: the
 first and the last 10-stroke window and all goals), then deployed with the ``--commander``'s
@@ -17,6 +19,7 @@ holds a row per Stroker and per group the mean and the spread (min, max) over it
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -24,7 +27,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl import data, policy, rollout
+from ddhrl import data, policy, rollout, training
 from ddhrl import eval as deploy_eval
 from ddhrl.stroker import deterministic_policy, make_stroke_evaluator
 from experiments.common import machine_info, write_json
@@ -32,14 +35,41 @@ from experiments.stroker_drift import evaluation_env, window_rows
 
 QUICKDRAW_TEST = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "quickdraw"
                   / "quickdraw_345cat_stroke3.npz:test")
-COLUMNS = ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg", "euler_first", "euler_last",
+WORST = ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg")
+"""Also reported by their worst 10-stroke window: the goal holds in every window or not at all."""
+COLUMNS = ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg",
+           *(f"{k}_worst" for k in WORST), "euler_first", "euler_last",
            "unsafe", "rel_l2_real", "stopped", "strokes_executed")
 
 
-def evaluate_stroker(run: Path, commander, targets: np.ndarray, arms: int, strokes: int,
+IK = "ik"
+
+
+def load_stroker(run: str) -> policy.Policy:
+    """RUN's Stroker (see the module docstring)."""
+    if run == IK:
+        # A residual scale of 0 multiplies the shipped actor's output away: the IK step alone.
+        shipped = policy.load_stroker(policy.PRETRAINED / policy.STROKER)
+        env = dataclasses.replace(shipped.config.env, action="ik_residual", residual_scale=0.0)
+        return shipped._replace(config=dataclasses.replace(shipped.config, env=env))
+    path = Path(run)
+    return policy.load_stroker(path / policy.STROKER if (path / policy.STROKER).is_dir()
+                               else path)
+
+
+def validation(run: str) -> dict:
+    """How the actor was chosen (``best/about.json``: step and validation metric), if it was."""
+    path = Path(run)
+    for about in (path / "about.json", path / training.BEST / "about.json",
+                  path / policy.STROKER / training.BEST / "about.json"):
+        if about.is_file():
+            return json.loads(about.read_text())
+    return {}
+
+
+def evaluate_stroker(run: str, commander, targets: np.ndarray, arms: int, strokes: int,
                      goal_seed: int) -> dict:
-    stroker = policy.load_stroker(run / policy.STROKER if (run / policy.STROKER).is_dir()
-                                  else run)
+    stroker = load_stroker(run)
     env = evaluation_env(stroker.config.env, "mujoco")
     evaluate = make_stroke_evaluator(env, deterministic_policy(stroker.networks.actor), arms,
                                      strokes)
@@ -52,9 +82,11 @@ def evaluate_stroker(run: Path, commander, targets: np.ndarray, arms: int, strok
     deployed = deploy_eval.summarise(deploy_eval.per_target_metrics(targets, sketches),
                                      np.asarray(sketches.executed))
     return {
-        "run": str(run),
+        "run": run,
+        "validation": validation(run),
         **{k: overall[k] for k in ("tip_error_mm", "tip_error_mm_p99", "angle_error_deg",
                                    "unsafe")},
+        **{f"{k}_worst": max(w[k] for w in windows) for k in WORST},
         "euler_first": windows[0]["euler_error_deg"],
         "euler_last": windows[-1]["euler_error_deg"],
         "windows": windows,
@@ -100,7 +132,7 @@ def main(argv=None) -> int:
         name, _, runs = spec.partition("=")
         rows = []
         for run in runs.split(","):
-            rows.append(evaluate_stroker(Path(run), commander, targets, args.arms, args.strokes,
+            rows.append(evaluate_stroker(run, commander, targets, args.arms, args.strokes,
                                          args.goal_seed))
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "windows"}))
         groups[name] = {"rows": rows, "summary": summarise_group(rows)}
