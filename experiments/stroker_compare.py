@@ -5,9 +5,9 @@
         [--out experiments/results/stroker_compare.json]
 
 Each RUN is a Stroker run directory (``runs/X/stroker``, or its ``best/``) or a pair
-(``runs/X``), or ``ik``: the inverse-kinematics step alone (``ddhrl.ik``) as a Stroker, the
-shipped one's config with the "ik_residual" action and no residual; a group holds the seeds of
-one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
+(``runs/X``, ``pretrained``), or ``ik``: the inverse-kinematics step alone (``ddhrl.ik``) as a
+Stroker, the shipped one's config with the "ik_residual" action and no residual; a group holds
+the seeds of one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
 ``--arms`` arms x ``--strokes`` consecutive random goals of ``--goal-seed``
 (``experiments.stroker_drift``: the
 first and the last 10-stroke window and all goals), then deployed with the ``--commander``'s
@@ -52,14 +52,14 @@ def load_stroker(run: str) -> policy.Policy:
         shipped = policy.load_stroker(policy.PRETRAINED / policy.STROKER)
         env = dataclasses.replace(shipped.config.env, action="ik_residual", residual_scale=0.0)
         return shipped._replace(config=dataclasses.replace(shipped.config, env=env))
-    path = Path(run)
+    path = policy.resolve_checkpoint(run)
     return policy.load_stroker(path / policy.STROKER if (path / policy.STROKER).is_dir()
                                else path)
 
 
 def validation(run: str) -> dict:
     """How the actor was chosen (``best/about.json``: step and validation metric), if it was."""
-    path = Path(run)
+    path = policy.resolve_checkpoint(run)
     for about in (path / "about.json", path / training.BEST / "about.json",
                   path / policy.STROKER / training.BEST / "about.json"):
         if about.is_file():

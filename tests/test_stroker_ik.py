@@ -1,11 +1,14 @@
 """The analytic Stroker baseline (damped Gauss-Newton IK) reaches Eq. 2's targets."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ddhrl import ik, robot
-from ddhrl.envs.stroker import StrokerConfig, goal_position
+from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, goal_position
+from experiments import stroker_compare
 from experiments.baselines import stroker_ik
 
 
@@ -59,3 +62,14 @@ def test_ik_moves_the_other_joints_when_the_box_stops_one():
     cost = lambda d: float(jnp.sum((want - ik.scored(q + d, config)) ** 2))  # noqa: E731
     assert cost(dq) < 0.01 < 0.1 * cost(clipped_gauss_newton()), (cost(dq),
                                                                  cost(clipped_gauss_newton()))
+
+
+def test_stroker_compare_runs_the_ik_step_alone_as_a_stroker():
+    ik_stroker = stroker_compare.load_stroker(stroker_compare.IK)
+    env = StrokerEnv(dataclasses.replace(ik_stroker.config.env, n_substeps=2))
+    assert env.config.action == "ik_residual" and env.config.residual_scale == 0.0
+    state = env.reset(jax.random.PRNGKey(0))
+    # Whatever the shipped actor outputs is scaled away.
+    loc, _ = ik_stroker.networks.actor.apply(ik_stroker.actor_params, state.obs[None])
+    acted = env.command(state, jnp.tanh(loc[0])).q_target
+    np.testing.assert_allclose(acted, env.command(state, jnp.zeros(6)).q_target)
