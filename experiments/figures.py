@@ -138,6 +138,7 @@ def run_eval(deployer: deploy.Deployer, spec: str, out: Path, limit: int,
     targets = data.load(spec, size=deployer.commander.config.env.size, limit=limit)
     result = deployer.evaluate(targets, condition=condition, sync=sync)
     deploy.save(result, out, extra={"targets": spec})
+    print(f"figures: {_caption(out.name, result.metrics)}", flush=True)
     return result
 
 

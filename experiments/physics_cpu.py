@@ -55,6 +55,10 @@ def deployments(ckpt: str, limit: int, work: Path, names=tuple(conditions.CONDIT
                 result = deployer.evaluate(targets, condition=condition, sync=sync)
                 deploy.save(result, work / f"{name}_{condition}{'' if sync else '_nosync'}",
                              extra={"ckpt": ckpt, "targets": spec})
+                m = result.metrics
+                print(f"physics_cpu: {name} {condition}{'' if sync else ' no sync'}: rel-L2 "
+                      f"imaginary {m['rel_l2_imaginary']:.4f} real {m['rel_l2_real']:.4f}, "
+                      f"stopped {m['stopped']:.3f}", flush=True)
                 rows.append({"targets": name, "condition": condition, "sync": sync,
                              "n_targets": result.metrics["n_targets"], "refine": refine_steps,
                              **{k: result.metrics[k] for k in DEPLOY_KEYS}})
