@@ -1,0 +1,79 @@
+"""Would the arm's motion pass the export's checks? Sketches of pairs against ``trajectory.UR5E``.
+
+    python -m experiments.trajectory_limits --ckpt pretrained [--ckpt RUN ...] [--limit 16]
+        [--out experiments/results/trajectory_limits.json]
+
+Each pair sketches the first ``--limit`` builtin test targets in native physics (50 strokes,
+sync, the training scene); each sketch is made a trajectory and replayed as
+``python -m ddhrl.export`` does (``ddhrl.trajectory``), and checked against the UR5e limits.
+A row per pair: how many sketches breach a limit (the export would refuse them) and which,
+and per joint the largest acceleration (rad/s^2, per 2 ms substep) over the sketches, its
+median, and the limit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ddhrl import data, policy, robot, rollout, trajectory
+from experiments.common import machine_info, print_table, write_json
+
+
+def joint_accelerations(path: trajectory.Trajectory, replayed) -> np.ndarray:
+    """(6,) the largest |acceleration| of each joint over the sketch, as ``violations``."""
+    dt = path.substep_s
+    q = np.concatenate([np.concatenate([path.start, [0.0]])[None], replayed.qpos.reshape(-1, 7)])
+    velocity = np.diff(q[:, :6], axis=0) / dt
+    return np.abs(np.diff(np.concatenate([np.zeros((1, 6)), velocity]), axis=0) / dt).max(0)
+
+
+def check_pair(ckpt: str, limit: int) -> dict:
+    commander, stroker = policy.load_pair(ckpt)
+    targets = data.load("builtin:test", limit=limit).images
+    deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
+    sketches = jax.device_get(deployment.sketch(commander, stroker, targets))
+    worst, breaches = [], collections.Counter()
+    refused = 0
+    for i in range(len(targets)):
+        path = trajectory.from_sketches(sketches, i, deployment.stroker_env)
+        replayed = trajectory.replay(path, deployment.stroker_env)
+        found = trajectory.violations(path, replayed)
+        refused += bool(found)
+        breaches.update(f"{v.what} {v.joint or ''}".strip() for v in found)
+        worst.append(joint_accelerations(path, replayed))
+    worst = np.asarray(worst)
+    return {
+        "ckpt": ckpt, "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
+        "max_acceleration": dict(zip(robot.JOINT_NAMES, worst.max(0).round(1).tolist(),
+                                     strict=True)),
+        "median_max_acceleration": dict(zip(robot.JOINT_NAMES,
+                                            np.median(worst, 0).round(1).tolist(), strict=True)),
+        "acceleration_limit": trajectory.UR5E.joint_acceleration,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.trajectory_limits")
+    ap.add_argument("--ckpt", action="append", required=True, help="a pair (repeatable)")
+    ap.add_argument("--limit", type=int, default=16)
+    ap.add_argument("--out", type=Path, default=Path("experiments/results/trajectory_limits.json"))
+    args = ap.parse_args(argv)
+    rows = [check_pair(ckpt, args.limit) for ckpt in args.ckpt]
+    print_table([{**{k: r[k] for k in ("ckpt", "sketches", "refused")},
+                  "worst_joint_acceleration": max(r["max_acceleration"].values())} for r in rows],
+                ["ckpt", "sketches", "refused", "worst_joint_acceleration"])
+    command = " ".join(["python -m experiments.trajectory_limits",
+                        *(argv if argv is not None else sys.argv[1:])])
+    write_json(args.out, {"meta": {**machine_info(), "command": command}, "rows": rows})
+    print(f"trajectory_limits: wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
