@@ -107,11 +107,13 @@ class Deployer:
         return self.commander.actor_params, self.stroker.actor_params
 
     def _compile(self, chunk: jax.Array, setting: rollout.Setting):
+        if chunk.shape in self._compiled:
+            return self._compiled[chunk.shape]
         if self.config.sim == "mujoco":  # a host loop: one stroke compiles its pieces
             jax.block_until_ready(self.deployment.run(*self._params(), chunk, setting,
                                                       strokes_=1))
-            return self.deployment.run
-        if chunk.shape not in self._compiled:
+            self._compiled[chunk.shape] = self.deployment.run
+        else:
             self._compiled[chunk.shape] = self.deployment.run.lower(
                 *self._params(), chunk, setting).compile()
         return self._compiled[chunk.shape]

@@ -181,6 +181,18 @@ class Violation(NamedTuple):
                 f"{self.limit:.4g}")
 
 
+def joint_motion(trajectory: Trajectory, replayed: Replay
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, velocity, acceleration)`` of the replay, per substep: ``q`` (1 + K*S, 7) from the
+    start pose, the six arm joints' finite-difference velocity and acceleration (K*S, 6)."""
+    dt = trajectory.substep_s
+    q = np.concatenate([np.broadcast_to(np.concatenate([trajectory.start, [0.0]]), (1, 7)),
+                        replayed.qpos.reshape(-1, 7)])
+    velocity = np.diff(q[:, :6], axis=0) / dt
+    acceleration = np.diff(np.concatenate([np.zeros((1, 6)), velocity]), axis=0) / dt
+    return q, velocity, acceleration
+
+
 def violations(trajectory: Trajectory, replayed: Replay, limits: Limits | None = None,
                contact_tolerance: float = 5e-4, sheet_centre=robot.DRAWING_CENTRE
                ) -> list[Violation]:
@@ -188,10 +200,7 @@ def violations(trajectory: Trajectory, replayed: Replay, limits: Limits | None =
     must land on the sheet centred at ``sheet_centre`` (base-frame xy, m)."""
     limits = limits or UR5E
     dt = trajectory.substep_s
-    q = np.concatenate([np.broadcast_to(np.concatenate([trajectory.start, [0.0]]), (1, 7)),
-                        replayed.qpos.reshape(-1, 7)])
-    velocity = np.diff(q[:, :6], axis=0) / dt
-    acceleration = np.diff(np.concatenate([np.zeros((1, 6)), velocity]), axis=0) / dt
+    q, velocity, acceleration = joint_motion(trajectory, replayed)
     start_tip = np.asarray(scene_tip(jnp.asarray(q[0], jnp.float32)))
     tips = np.concatenate([start_tip[None], replayed.tips.reshape(-1, 3)])
     tcp_speed = np.linalg.norm(np.diff(tips, axis=0), axis=-1) / dt

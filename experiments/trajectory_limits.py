@@ -25,14 +25,6 @@ from ddhrl import data, policy, robot, rollout, trajectory
 from experiments.common import machine_info, print_table, write_json
 
 
-def joint_accelerations(path: trajectory.Trajectory, replayed) -> np.ndarray:
-    """(6,) the largest |acceleration| of each joint over the sketch, as ``violations``."""
-    dt = path.substep_s
-    q = np.concatenate([np.concatenate([path.start, [0.0]])[None], replayed.qpos.reshape(-1, 7)])
-    velocity = np.diff(q[:, :6], axis=0) / dt
-    return np.abs(np.diff(np.concatenate([np.zeros((1, 6)), velocity]), axis=0) / dt).max(0)
-
-
 def check_pair(ckpt: str, limit: int) -> dict:
     commander, stroker = policy.load_pair(ckpt)
     targets = data.load("builtin:test", limit=limit).images
@@ -46,7 +38,7 @@ def check_pair(ckpt: str, limit: int) -> dict:
         found = trajectory.violations(path, replayed)
         refused += bool(found)
         breaches.update(f"{v.what} {v.joint or ''}".strip() for v in found)
-        worst.append(joint_accelerations(path, replayed))
+        worst.append(np.abs(trajectory.joint_motion(path, replayed)[2]).max(0))
     worst = np.asarray(worst)
     return {
         "ckpt": ckpt, "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
