@@ -109,9 +109,11 @@ def test_discriminator_separates_real_from_fake():
         fakes = drawings(kf, batch)  # wrong drawings of the same target
         return D.update(config, state, fakes, targets)
 
-    state, metrics = jax.jit(
-        lambda s: jax.lax.scan(one_update, s, jax.random.split(jax.random.key(1), updates))
-    )(state)
+    train = jax.jit(
+        lambda s: jax.lax.scan(one_update, s, jax.random.split(jax.random.key(1), updates)))
+    # At full optimisation: the suite's lowest level (conftest) runs these convolutions a
+    # dozen times slower, and this is the one test that runs many of them.
+    state, metrics = train.lower(state).compile({"xla_backend_optimization_level": 2})(state)
     loss = np.asarray(metrics["discriminator/loss"])
     assert loss[-20:].mean() < 0.5 * loss[:20].mean()
     held_targets = drawings(jax.random.key(2), 32)

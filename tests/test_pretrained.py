@@ -48,6 +48,7 @@ def test_shipped_commander_beats_a_random_policy_on_builtin_targets():
     assert np.isfinite(ours) and ours < 0.9 * theirs, (ours, theirs)
 
 
+@pytest.mark.slow
 def test_demo_uses_the_shipped_models(tmp_path, capsys):
     out = tmp_path / "demo"
     assert demo.main(["--out", str(out), "--sketches", "2", "--no-video"]) == 0

@@ -56,6 +56,7 @@ def test_auxiliary_relabels_trains_and_is_checkpointed(tmp_path):
     assert int(restored.learner.auxiliary) == int(learner.auxiliary)
 
 
+@pytest.mark.slow
 def test_env_metrics_are_reported_per_finished_episode():
     config = SACConfig(
         num_timesteps=512, num_envs=8, episode_length=10, replay_size=512, min_replay_size=64,

@@ -4,6 +4,7 @@ import functools
 
 import jax
 import numpy as np
+import pytest
 from brax import envs as brax_envs
 from brax.training.agents.sac import networks as brax_networks
 from brax.training.agents.sac import train as brax_sac
@@ -11,6 +12,8 @@ from brax.training.agents.sac import train as brax_sac
 from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_train
 from experiments.bench_sac import brax_compat
+
+pytestmark = pytest.mark.slow  # compatibility, not SAC itself (test_sac_pointmass)
 
 
 def test_brax_sac_trains_our_point_mass():

@@ -48,6 +48,7 @@ def test_constant_reward_q_is_one():
     assert_q(q(0.0), 1.0)
 
 
+@pytest.mark.slow
 def test_obs_dependent_reward_q_is_obs():
     _, _, q, _, _ = train_probe(probes.ObsDependentReward())
     assert_q(q(1.0), 1.0)

@@ -175,7 +175,7 @@ def test_reset_and_step_shapes(env, reset, step):
 
 def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     env = StrokerEnv(dataclasses.replace(CONFIG, kinematic_features=True))
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), 4))
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(3), 4))
     assert state.obs.shape == (4, env.observation_size) == (4, 24)
     q, goal, features = state.obs[:, :6], state.obs[:, 6:9], np.asarray(state.obs[:, 9:])
     # The initial poses hover over the drawing area.
@@ -194,7 +194,7 @@ def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     np.testing.assert_allclose(features[:, 6:].reshape(4, 3, 3), flanges[:, :3, :3], atol=1e-6)
     # The next observation is the reached state's, for the next goal; the paper's env agrees
     # on the stroke itself.
-    nxt = jax.vmap(env.step)(state, jnp.full((4, 6), 0.3))
+    nxt = jax.jit(jax.vmap(env.step))(state, jnp.full((4, 6), 0.3))
     plain = step(state.replace(obs=state.obs[:, :9]), jnp.full((4, 6), 0.3))
     np.testing.assert_allclose(nxt.obs[:, :9], plain.obs, atol=1e-6)
     np.testing.assert_allclose(nxt.reward, plain.reward, atol=1e-5)
@@ -342,13 +342,14 @@ def test_the_paper_joint_deltas_stay_the_default_action():
 def test_a_zero_residual_commands_the_ik_step(reset):
     env = StrokerEnv(RESIDUAL)
     state = reset(jax.random.split(jax.random.key(5), 4))
-    command = jax.vmap(env.command)(state, jnp.zeros((4, 6)))
+    command = jax.jit(jax.vmap(env.command))(state, jnp.zeros((4, 6)))
     q0 = state.obs[:, :6]
-    expected = jax.vmap(lambda q, goal: q + ik.ik_dq(q, goal, RESIDUAL))(q0, command.goal_tip)
+    expected = jax.jit(jax.vmap(lambda q, goal: q + ik.ik_dq(q, goal, RESIDUAL)))(
+        q0, command.goal_tip)
     np.testing.assert_allclose(command.q_target, expected, atol=1e-6)
     # The IK step moves the arm (the goals are random) and reaches its target in kinematics.
     assert np.all(np.abs(np.asarray(command.q_target - q0)).max(-1) > 1e-3)
-    nxt = jax.vmap(env.step)(state, jnp.zeros((4, 6)))
+    nxt = jax.jit(jax.vmap(env.step))(state, jnp.zeros((4, 6)))
     assert np.all(nxt.metrics["tip_error_mm"] < 0.5), nxt.metrics["tip_error_mm"]
 
 
@@ -362,9 +363,10 @@ def test_the_residual_is_bounded_and_the_sum_stays_in_the_box(reset):
     corners = jax.random.bernoulli(jax.random.key(7), 0.5, (16, 2)).astype(jnp.float32)
     state = state.replace(obs=state.obs.at[:, 6:8].set(corners).at[:, 8].set(1.0))
     box = config.max_joint_delta
-    ik_only = jax.vmap(env.command)(state, jnp.zeros((16, 6))).q_target
+    command = jax.jit(jax.vmap(env.command))
+    ik_only = command(state, jnp.zeros((16, 6))).q_target
     for sign in (-1.0, 1.0):
-        q_target = jax.vmap(env.command)(state, jnp.full((16, 6), 3.0 * sign)).q_target
+        q_target = command(state, jnp.full((16, 6), 3.0 * sign)).q_target
         change = np.asarray(q_target - state.obs[:, :6])
         assert np.all(np.abs(change) <= box + 1e-6)
         assert np.all(np.abs(np.asarray(q_target - ik_only)) <= config.residual_scale * box
