@@ -548,6 +548,7 @@ def test_eval_cli_exit_code_2_on_bad_input(runs, tmp_path, capsys):
     assert a_file.read_text() == "mine" and (theirs / "notes.txt").read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_eval_counts_what_it_did_not_sketch(runs, tmp_path, capsys):
     folder = tmp_path / "targets"
     folder.mkdir()
@@ -563,6 +564,7 @@ def test_eval_counts_what_it_did_not_sketch(runs, tmp_path, capsys):
             metrics["targets_skipped_files"]) == (1, 1, 1)
 
 
+@pytest.mark.slow
 def test_eval_replaces_its_own_earlier_output_whole(runs, tmp_path):
     out = tmp_path / "eval"
     common = ["--ckpt", str(runs), "--targets", "builtin:test", "--sim", "kinematic",

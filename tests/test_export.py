@@ -89,6 +89,7 @@ def _raster(lines_mm, width):
     return np.asarray(ink)
 
 
+@pytest.mark.slow
 def test_svg_and_gcode_re_rasterised_match_their_canvas(deployed, path):
     deployment, sketches = deployed
     width = deployment.commander_env.config.pen_width

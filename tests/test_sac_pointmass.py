@@ -79,6 +79,7 @@ def test_same_seed_same_numbers_and_seeds_vmap():
     )
 
 
+@pytest.mark.slow
 def test_learning_rates_decay_to_their_final_fraction_at_the_last_update():
     config = dataclasses.replace(TINY, final_lr_fraction=0.25)
     state, _ = jax.jit(make_pure_train(PointMass(), config))(jax.random.key(0))

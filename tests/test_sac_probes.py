@@ -55,6 +55,7 @@ def test_obs_dependent_reward_q_is_obs():
     assert_q(q(-1.0), -1.0)
 
 
+@pytest.mark.slow
 def test_action_dependent_reward_q_is_reward_and_policy_finds_max():
     sac, learner, q, _, _ = train_probe(probes.ActionDependentReward())
     assert_q(q(0.0), probes.action_reward(jnp.asarray(ACTIONS)[:, None]))

@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ddhrl import ik, robot
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, goal_position
@@ -18,6 +19,7 @@ def test_ik_reaches_kinematic_goals():
     assert row["euler_error_deg"] < 1.0 and row["unsafe"] == 0.0, row
 
 
+@pytest.mark.slow
 def test_ik_iterations_close_in_on_a_long_stroke():
     config = StrokerConfig(mode="kinematic")
     q = jnp.asarray(robot.INITIAL_POSES[4])
