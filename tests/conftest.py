@@ -1,8 +1,10 @@
 """Shared by every test: compiles made cheaper, and a persistent XLA compilation cache.
 
-Compiling, not running, is most of what the tests spend: they run tiny programs once or a
-few times, so XLA's backend compiles them at its lowest optimisation level (about half the
-compile time; the programs compute the same).
+Compiling, not running, is most of what the fast tests spend: they run tiny programs once or
+a few times, so ``make test`` has XLA's backend compile them at its lowest optimisation level
+(about half the compile time; the programs compute the same). The slow tests (``-m slow``)
+run physics and training for longer, which that level makes many times slower: they compile
+as usual.
 
 Many tests build the same tiny SAC, rollout or deployment in fresh closures, which jit
 recompiles each time; the cache is keyed by the compiled program, so the second build of a
@@ -16,15 +18,21 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import jax
+
 CACHE = Path(os.environ.get("DDHRL_TEST_JAX_CACHE",
                             Path(__file__).resolve().parents[1] / ".cache" / "jax"))
-os.environ["XLA_FLAGS"] = " ".join(
-    [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
-os.environ["JAX_COMPILATION_CACHE_DIR"] = str(CACHE)
 # Most of the tests' compiles take well under JAX's default threshold of a second.
-os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
+MIN_COMPILE_SECONDS = 0.2
+FAST_COMPILE = "--xla_backend_optimization_level=0"
 
-import jax  # noqa: E402  (after the environment, which configures it on import)
 
-jax.config.update("jax_compilation_cache_dir", str(CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+def pytest_configure(config):
+    # Before any test module computes anything, when XLA reads its flags; the subprocesses
+    # that tests start inherit the environment.
+    if config.getoption("markexpr") != "slow":
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(CACHE)
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(MIN_COMPILE_SECONDS)
+    jax.config.update("jax_compilation_cache_dir", str(CACHE))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
