@@ -6,7 +6,8 @@
 
 Each RUN is a Stroker run directory (``runs/X/stroker``, or its ``best/``) or a pair
 (``runs/X``, ``pretrained``), or ``ik``: the inverse-kinematics step alone (``ddhrl.ik``) as a
-Stroker, the shipped one's config with the "ik_residual" action and no residual; a group holds
+Stroker, the shipped one's config with the "ik_residual" action, no residual and the residual
+recipe's servo ramp (``PRESETS["residual"]``); a group holds
 the seeds of one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
 ``--arms`` arms x ``--strokes`` consecutive random goals of ``--goal-seed``
 (``experiments.stroker_drift``: the
@@ -28,6 +29,7 @@ import jax
 import numpy as np
 
 from ddhrl import data, deploy, policy, rollout, training
+from ddhrl import stroker as stroker_presets
 from ddhrl.stroker import deterministic_policy, make_stroke_evaluator
 from experiments.common import machine_info, write_json
 from experiments.stroker_drift import evaluation_env, window_rows
@@ -46,9 +48,13 @@ IK = "ik"
 def load_stroker(run: str) -> policy.Policy:
     """RUN's Stroker (see the module docstring)."""
     if run == IK:
-        # A residual scale of 0 multiplies the shipped actor's output away: the IK step alone.
+        # A residual scale of 0 multiplies the shipped actor's output away: the IK step alone,
+        # with the servo ramp of the residual recipe.
         shipped = policy.load_stroker(policy.PRETRAINED / policy.STROKER)
-        env = dataclasses.replace(shipped.config.env, action="ik_residual", residual_scale=0.0)
+        recipe = stroker_presets.PRESETS["residual"].env
+        env = dataclasses.replace(shipped.config.env, action="ik_residual", residual_scale=0.0,
+                                  target_ramp=recipe.target_ramp,
+                                  target_profile=recipe.target_profile)
         return shipped._replace(config=dataclasses.replace(shipped.config, env=env))
     path = policy.resolve_checkpoint(run)
     return policy.load_stroker(path / policy.STROKER if (path / policy.STROKER).is_dir()

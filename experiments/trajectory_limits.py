@@ -1,9 +1,11 @@
 """Would the arm's motion pass the export's checks? Sketches of pairs against ``trajectory.UR5E``.
 
-    python -m experiments.trajectory_limits --ckpt pretrained [--ckpt RUN ...] [--limit 16]
-        [--out experiments/results/trajectory_limits.json]
+    python -m experiments.trajectory_limits [--ckpt PAIR ...] [--stroker SPEC ...]
+        [--commander pretrained] [--limit 16] [--out experiments/results/trajectory_limits.json]
 
-Each pair sketches the first ``--limit`` builtin test targets in native physics (50 strokes,
+A row per ``--ckpt`` pair, and per ``--stroker`` (a Stroker as ``experiments.stroker_compare``
+names them: a run, ``pretrained``, or ``ik``) deployed with ``--commander``'s Commander. Each
+pair sketches the first ``--limit`` builtin test targets in native physics (50 strokes,
 sync, the training scene); each sketch is made a trajectory and replayed as
 ``python -m ddhrl.export`` does (``ddhrl.trajectory``), and checked against the UR5e limits.
 A row per pair: how many sketches breach a limit (the export would refuse them) and which,
@@ -22,11 +24,11 @@ import jax
 import numpy as np
 
 from ddhrl import data, policy, robot, rollout, trajectory
+from experiments import stroker_compare
 from experiments.common import machine_info, print_table, write_json
 
 
-def check_pair(ckpt: str, limit: int) -> dict:
-    commander, stroker = policy.load_pair(ckpt)
+def check_pair(name: str, commander: policy.Policy, stroker: policy.Policy, limit: int) -> dict:
     targets = data.load("builtin:test", limit=limit).images
     deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
     sketches = jax.device_get(deployment.sketch(commander, stroker, targets))
@@ -41,7 +43,7 @@ def check_pair(ckpt: str, limit: int) -> dict:
         worst.append(np.abs(trajectory.joint_motion(path, replayed)[2]).max(0))
     worst = np.asarray(worst)
     return {
-        "ckpt": ckpt, "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
+        "ckpt": name, "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
         "max_acceleration": dict(zip(robot.JOINT_NAMES, worst.max(0).round(1).tolist(),
                                      strict=True)),
         "median_max_acceleration": dict(zip(robot.JOINT_NAMES,
@@ -52,11 +54,20 @@ def check_pair(ckpt: str, limit: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.trajectory_limits")
-    ap.add_argument("--ckpt", action="append", required=True, help="a pair (repeatable)")
+    ap.add_argument("--ckpt", action="append", default=[], help="a pair (repeatable)")
+    ap.add_argument("--stroker", action="append", default=[],
+                    help="a Stroker deployed with --commander's Commander (repeatable)")
+    ap.add_argument("--commander", default="pretrained", help="pair whose commander/ deploys")
     ap.add_argument("--limit", type=int, default=16)
     ap.add_argument("--out", type=Path, default=Path("experiments/results/trajectory_limits.json"))
     args = ap.parse_args(argv)
-    rows = [check_pair(ckpt, args.limit) for ckpt in args.ckpt]
+    if not args.ckpt and not args.stroker:
+        ap.error("give at least one --ckpt or --stroker")
+    rows = [check_pair(ckpt, *policy.load_pair(ckpt), args.limit) for ckpt in args.ckpt]
+    if args.stroker:
+        commander = policy.load_pair(args.commander).commander
+        rows += [check_pair(spec, commander, stroker_compare.load_stroker(spec), args.limit)
+                 for spec in args.stroker]
     print_table([{**{k: r[k] for k in ("ckpt", "sketches", "refused")},
                   "worst_joint_acceleration": max(r["max_acceleration"].values())} for r in rows],
                 ["ckpt", "sketches", "refused", "worst_joint_acceleration"])

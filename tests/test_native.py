@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from ddhrl import conditions, data, policy, rollout
+from ddhrl import conditions, data, policy, robot, rollout
 from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, scene_tip
 from ddhrl.native import NativeStrokerEnv, NativeStrokes
 from ddhrl.stroker import make_stroke_evaluator
@@ -156,3 +156,38 @@ def test_the_shipped_pair_sketches_alike_in_mjx_and_native_mujoco():
     gap = np.abs(out["mjx"].tip_trace - out["mujoco"].tip_trace).max()
     assert 1000 * gap <= TIP_TOLERANCE_MM
     np.testing.assert_array_equal(out["mjx"].executed, out["mujoco"].executed)
+
+
+def test_a_smooth_ramp_moves_the_arm_as_far_with_a_fraction_of_the_acceleration():
+    """The linear ramp's velocity jump at a stroke's start is what the servos turn into the
+    joint-acceleration spikes the export checks; the smoothstep ramp starts and ends at rest."""
+    dt = StrokerEnv(CONFIG, sim="mujoco").mj_model.opt.timestep
+    q0 = np.asarray(robot.INITIAL_POSES[:4], np.float64)
+    target = q0 + np.array([0.1, -0.1, 0.1, -0.1, 0.1, 0.1])
+
+    def stroke(profile):
+        config = dataclasses.replace(CONFIG, n_substeps=100, target_profile=profile)
+        native = NativeStrokes(StrokerEnv(config, sim="mujoco"), threads=1)
+        trace, _, _ = native.simulate(np.concatenate([q0, np.zeros((4, 1))], 1),
+                                      np.zeros((4, 7)), q0, target)
+        q = np.concatenate([np.broadcast_to(q0[:, None], (4, 2, 6)), trace[..., :6]], 1)
+        return trace[:, -1, :6], np.abs(np.diff(q, 2, axis=1)).max() / dt**2
+
+    linear_end, linear_peak = stroke("linear")
+    smooth_end, smooth_peak = stroke("smooth")
+    assert smooth_peak < 0.6 * linear_peak
+    np.testing.assert_allclose(smooth_end, target, atol=2e-3)
+    np.testing.assert_allclose(smooth_end, linear_end, atol=1e-3)
+
+
+def test_the_ramp_profiles_start_at_the_old_targets_and_end_at_the_new():
+    from ddhrl.envs.stroker import _ramp_fractions
+
+    for profile in ("linear", "smooth"):
+        f = np.asarray(_ramp_fractions(dataclasses.replace(CONFIG, target_profile=profile)))
+        assert f[0] > 0 and np.all(np.diff(f) >= 0) and f[-1] == 1.0
+    smooth = np.asarray(_ramp_fractions(dataclasses.replace(CONFIG, target_profile="smooth")))
+    linear = np.asarray(_ramp_fractions(CONFIG))
+    assert smooth[0] < linear[0] and np.argmax(smooth == 1.0) == np.argmax(linear == 1.0)
+    with pytest.raises(ValueError, match="target_profile"):
+        StrokerConfig(target_profile="cubic")

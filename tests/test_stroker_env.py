@@ -379,6 +379,7 @@ def test_a_saved_config_round_trips_and_old_ones_load_as_joint_deltas():
     assert preset.env.action == "ik_residual" and preset.env.mode == "physics"
     saved = json.loads(json.dumps(to_jsonable(preset)))
     assert from_jsonable(StrokerTrainConfig, saved) == preset
-    new = ("action", "residual_scale", "ik_iterations")
+    new = ("action", "residual_scale", "ik_iterations", "target_profile")
     old = {**saved, "env": {k: v for k, v in saved["env"].items() if k not in new}}
     assert from_jsonable(StrokerTrainConfig, old).env.action == "joint_delta"
+    assert from_jsonable(StrokerTrainConfig, old).env.target_profile == "linear"

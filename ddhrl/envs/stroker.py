@@ -91,6 +91,7 @@ from ddhrl.protocol import Env, State
 XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
 MODES = ("kinematic", "physics")
 ACTIONS = ("joint_delta", "ik_residual")
+RAMP_PROFILES = ("linear", "smooth")
 SIMS = ("mjx", "mujoco", "kinematic")
 """Who executes a stroke: MJX (jitted, vmapped; any device), native MuJoCo (``ddhrl.native``:
 the host's cores, a host loop over strokes) or forward kinematics (no dynamics)."""
@@ -175,6 +176,11 @@ class StrokerConfig:
     """Fraction of the substeps over which the position targets ramp from the previous
     targets to ``q + dq`` (a servo's trajectory interpolation); the rest lets the arm settle.
     0 steps the targets at once."""
+    target_profile: str = "linear"
+    """How the targets move over the ramp (``RAMP_PROFILES``): "linear", at constant speed, so
+    each joint's velocity jumps where a stroke starts and ends and the servo turns the jump
+    into an acceleration spike; or "smooth", a smoothstep (velocity zero at both ends, the
+    acceleration bounded by 6 * dq / ramp time^2), at 1.5 times the linear peak speed."""
     max_joint_delta: float = 0.1
     """Largest joint change per stroke (rad): ``dq = max_joint_delta * action``."""
     action: str = "joint_delta"
@@ -236,6 +242,9 @@ class StrokerConfig:
             raise ValueError(f"n_substeps must be >= 1, got {self.n_substeps}")
         if not 0.0 <= self.target_ramp <= 1.0:
             raise ValueError(f"target_ramp must be in [0, 1], got {self.target_ramp}")
+        if self.target_profile not in RAMP_PROFILES:
+            raise ValueError(f"target_profile must be one of {RAMP_PROFILES}, got "
+                             f"{self.target_profile!r}")
         if self.max_joint_delta <= 0:
             raise ValueError(f"max_joint_delta must be > 0, got {self.max_joint_delta}")
         if self.action not in ACTIONS:
@@ -397,7 +406,8 @@ def kinematic_tip(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
 def _ramp_fractions(config: StrokerConfig) -> jax.Array:
     """Fraction of the way to the new targets at each substep (1 from ``target_ramp * n``)."""
     n_ramp = max(1, round(config.target_ramp * config.n_substeps))
-    return jnp.minimum(jnp.arange(1, config.n_substeps + 1) / n_ramp, 1.0)
+    s = jnp.minimum(jnp.arange(1, config.n_substeps + 1) / n_ramp, 1.0)
+    return s * s * (3.0 - 2.0 * s) if config.target_profile == "smooth" else s
 
 
 # ----------------------------------------------------------------------------- the env
