@@ -161,7 +161,6 @@ def test_the_shipped_pair_sketches_alike_in_mjx_and_native_mujoco():
 def test_a_smooth_ramp_moves_the_arm_as_far_with_a_fraction_of_the_acceleration():
     """The linear ramp's velocity jump at a stroke's start is what the servos turn into the
     joint-acceleration spikes the export checks; the smoothstep ramp starts and ends at rest."""
-    dt = StrokerEnv(CONFIG, sim="mujoco").mj_model.opt.timestep
     q0 = np.asarray(robot.INITIAL_POSES[:4], np.float64)
     target = q0 + np.array([0.1, -0.1, 0.1, -0.1, 0.1, 0.1])
 
@@ -171,7 +170,7 @@ def test_a_smooth_ramp_moves_the_arm_as_far_with_a_fraction_of_the_acceleration(
         trace, _, _ = native.simulate(np.concatenate([q0, np.zeros((4, 1))], 1),
                                       np.zeros((4, 7)), q0, target)
         q = np.concatenate([np.broadcast_to(q0[:, None], (4, 2, 6)), trace[..., :6]], 1)
-        return trace[:, -1, :6], np.abs(np.diff(q, 2, axis=1)).max() / dt**2
+        return trace[:, -1, :6], np.abs(np.diff(q, 2, axis=1)).max() / native.model.opt.timestep**2
 
     linear_end, linear_peak = stroke("linear")
     smooth_end, smooth_peak = stroke("smooth")
