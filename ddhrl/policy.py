@@ -44,7 +44,6 @@ from ddhrl.checkpoint import (
 )
 from ddhrl.commander import CommanderTrainConfig
 from ddhrl.envs import commander as commander_env
-from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import ACTION_SIZE, XML_PATH, StrokerConfig, load_mj_model
 from ddhrl.sac.networks import SACNetworks, make_networks
 from ddhrl.stroker import StrokerTrainConfig
@@ -148,7 +147,8 @@ def load_commander(run_dir: str | Path) -> Policy:
     run_dir = Path(run_dir)
     config = read_config(run_dir, CommanderTrainConfig, COMMANDER)
     networks, params = _restore_actor(run_dir, config, config.env.observation_shape,
-                                      commander_env.ACTION_SIZE, CommanderEnv.features)
+                                      commander_env.ACTION_SIZE,
+                                      commander_env.ego_features(config.env))
     return Policy(config, networks, params)
 
 

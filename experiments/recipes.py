@@ -58,6 +58,16 @@ RECIPES: dict[str, Recipe] = {
                   "the shipped Commander's recipe: L2 reward, ego encoder"),
     "eq1": Recipe("commander", "paper", {**_EGO, "reward": "discriminator"},
                   "ego with the paper's discriminator reward (Eq. 1): the reward alone changed"),
+    # The controlled ablation (issue 29): from ego, one factor back to the paper's each.
+    "cnn": Recipe("commander", "paper", {**_EGO, "sac.encoder": "cnn"},
+                  "ego with the paper's CNN on canvas, pen and target: the encoder alone"),
+    "egoraw": Recipe("commander", "paper", {**_EGO, "env.ego_surround": "raw"},
+                     "ego with raw canvas and target planes in its surround, no hand-made "
+                     "difference maps"),
+    "scale1": Recipe("commander", "paper", {**_EGO, "sac.reward_scale": 1, "sac.init_alpha": 1},
+                     "ego at the paper preset's reward scale and initial temperature (1, 1)"),
+    "centre": Recipe("commander", "paper", {**_EGO, "env.pen_start": "centre"},
+                     "ego with training episodes starting at the centre, as the paper's do"),
     "stroker": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": True},
                       "the paper Stroker with the kinematic observation features"),
     "s5m": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": False},

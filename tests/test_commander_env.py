@@ -211,6 +211,26 @@ def test_egocentric_features_follow_the_pen():
     assert not np.allclose(corner, a)
 
 
+def test_raw_ego_surround_pools_canvas_and_target_instead_of_their_difference():
+    """``ego_surround="raw"``: the same fovea, and the surround's first two planes are the
+    pooled canvas and target, whose difference is the hand-made planes' (missing - excess)."""
+    target = np.zeros((1, 42, 42), np.float32)
+    target[0, 12:20, 15] = 1.0
+    env_ = CommanderEnv(target, CommanderConfig(ego_surround="raw"))
+    state = env_.reset_to(target[0])
+    state = env_.step(state, jnp.array([1.0, 0.6, 0.8]))  # a stroke that misses the bar
+    obs = env_.observe(state.pipeline_state)
+    raw, made = env_.features(obs), CommanderEnv(target).features(obs)
+    n_fovea = 15 * 15 * 4
+    np.testing.assert_array_equal(raw[:n_fovea], made[:n_fovea])
+    raw_s, made_s = (np.asarray(f[n_fovea:]).reshape(-1, 3) for f in (raw, made))
+    np.testing.assert_allclose(raw_s[:, 1] - raw_s[:, 0], made_s[:, 0] - made_s[:, 1], atol=1e-6)
+    assert raw_s[:, 0].max() > 0 and made_s[:, 1].max() > 0  # the canvas has ink off the target
+    assert not np.allclose(raw_s[:, :2], made_s[:, :2])
+    with pytest.raises(ValueError, match="ego_surround"):
+        CommanderConfig(ego_surround="diff")
+
+
 def test_ink_start_puts_the_pen_on_target_ink():
     targets = line_targets(4, seed=3)
     env_ = CommanderEnv(targets, CommanderConfig(pen_start="ink"))

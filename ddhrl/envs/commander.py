@@ -47,6 +47,7 @@ blank canvas), ``ink`` (mean ink of the canvas), and the last action's ``pen_dow
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -60,6 +61,7 @@ from ddhrl.geometry import check as check_geometry
 from ddhrl.protocol import Env, State
 
 CANVAS, PEN, TARGET = 0, 1, 2
+EGO_SURROUNDS = ("ink_difference", "raw")
 ACTION_SIZE = 3
 """``(down, dx, dy)`` in [-1, 1] (``paper_action`` maps it to the paper's units)."""
 """Channel indices of the canvas, pen-position and target planes in an observation."""
@@ -82,6 +84,10 @@ class CommanderConfig:
     pen_start: str = "centre"
     """Where ``reset`` puts the pen: "centre", or "ink" (a random pixel where the target has
     ink >= 0.5). ``reset_to`` always uses the centre."""
+    ego_surround: str = "ink_difference"
+    """Planes of the "ego" encoder's pooled surround (``egocentric_features``):
+    "ink_difference" (missing and excess ink, made by hand from canvas and target) or "raw"
+    (the canvas and target themselves: what the paper's encoder sees, re-centred on the pen)."""
 
     def __post_init__(self):
         check_geometry(self.geometry, "CommanderConfig")
@@ -93,6 +99,9 @@ class CommanderConfig:
             raise ValueError(
                 f"CommanderConfig.pen_start must be 'centre' or 'ink', got {self.pen_start!r}"
             )
+        if self.ego_surround not in EGO_SURROUNDS:
+            raise ValueError(f"CommanderConfig.ego_surround must be one of {EGO_SURROUNDS}, "
+                             f"got {self.ego_surround!r}")
         if self.pen_sigma <= 0.0:
             raise ValueError("CommanderConfig.pen_sigma must be positive")
 
@@ -160,7 +169,8 @@ def canvas_and_target(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     return obs[..., CANVAS], obs[..., TARGET]
 
 
-def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7) -> jax.Array:
+def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
+                        surround: str = "ink_difference") -> jax.Array:
     """Flat pen-centred features of one observation ``(H, W, C)`` (the "ego" SAC encoder).
 
     Strokes are relative to the pen, so the policy's job is nearly translation-equivariant:
@@ -173,7 +183,8 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7) ->
       target, pen, inside]`` (the pen plane's bump gives the sub-pixel position);
     * surround: the whole ``(2H - 1) x (2W - 1)`` pen-centred window, average-pooled in
       ``pool`` x ``pool`` cells symmetric about the pen, planes ``[missing ink = relu(I - V),
-      excess ink = relu(V - I), inside]``: where to go next.
+      excess ink = relu(V - I), inside]``: where to go next. With ``surround="raw"`` the
+      planes are ``[canvas, target, inside]``: no hand-made difference, the network forms it.
     """
     h, w = obs.shape[:2]
     canvas_, pen, target = obs[..., CANVAS], obs[..., PEN], obs[..., TARGET]
@@ -188,8 +199,11 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7) ->
     fovea = fovea * inside[..., None]
     # An odd number of cells covering 2n - 1 pixels, the middle one centred on the pen.
     cells_h, cells_w = (2 * ((n + pool - 1) // (2 * pool)) + 1 for n in (2 * h - 1, 2 * w - 1))
-    ink = jnp.stack([jax.nn.relu(target - canvas_), jax.nn.relu(canvas_ - target),
-                     jnp.ones_like(pen)], axis=-1)
+    if surround == "raw":
+        ink = jnp.stack([canvas_, target, jnp.ones_like(pen)], axis=-1)
+    else:
+        ink = jnp.stack([jax.nn.relu(target - canvas_), jax.nn.relu(canvas_ - target),
+                         jnp.ones_like(pen)], axis=-1)
 
     def cells(centre, n_cells, n):  # (n_cells, n) membership of pixels in the cells
         first = centre - (n_cells // 2) * pool - pool // 2 + pool * jnp.arange(n_cells)
@@ -201,6 +215,16 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7) ->
     sums = jnp.einsum("ai,ijc,bj->abc", cells(row, cells_h, h), ink, cells(col, cells_w, w))
     surround = sums / pool**2
     return jnp.concatenate([fovea.reshape(-1), surround.reshape(-1)])
+
+
+def ego_features(config: CommanderConfig):
+    """One observation -> the "ego" encoder's features under ``config`` (one function per
+    surround, so networks built twice from one config compare equal)."""
+    return _EGO_FEATURES[config.ego_surround]
+
+
+_EGO_FEATURES = {name: functools.partial(egocentric_features, surround=name)
+                 for name in EGO_SURROUNDS}
 
 
 def check_targets(targets, size: int) -> np.ndarray:
@@ -230,8 +254,10 @@ class CommanderEnv(Env):
     def config(self) -> CommanderConfig:
         return self._config
 
-    features = staticmethod(egocentric_features)
-    """The env's own observation features, for SAC's "ego" encoder."""
+    @property
+    def features(self):
+        """The env's own observation features, for SAC's "ego" encoder."""
+        return ego_features(self._config)
 
     @property
     def targets(self) -> jax.Array:
