@@ -58,6 +58,10 @@ RECIPES: dict[str, Recipe] = {
                   "the shipped Commander's recipe: L2 reward, ego encoder"),
     "eq1": Recipe("commander", "paper", {**_EGO, "reward": "discriminator"},
                   "ego with the paper's discriminator reward (Eq. 1): the reward alone changed"),
+    "eq1w": Recipe("commander", "paper", {**_EGO, "reward": "discriminator",
+                                          "discriminator.loss": "wgan"},
+                   "eq1 with the Wasserstein critic loss (Learning to Paint's): hinge stops "
+                   "grading fakes once they are past its margin"),
     # The controlled ablation (issue 29): from ego, one factor back to the paper's each.
     "cnn": Recipe("commander", "paper", {**_EGO, "sac.encoder": "cnn"},
                   "ego with the paper's CNN on canvas, pen and target: the encoder alone"),
