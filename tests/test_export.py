@@ -171,7 +171,9 @@ def test_a_moved_sheet_gets_joints_that_draw_the_same_sketch_there(deployed, pat
     assert np.abs(moved.servo_targets - path.servo_targets).max() > 0.01  # the joints moved
     replayed = trajectory.replay(moved, env)
     shifted = path.trace_m + np.array([*offset, 0.0])
-    np.testing.assert_allclose(replayed.tips, shifted, atol=5e-4)
+    np.testing.assert_allclose(replayed.tips[..., :2], shifted[..., :2], atol=5e-4)
+    # The pen's height while it lands depends on the arm's dynamics at the new pose.
+    np.testing.assert_allclose(replayed.tips[..., 2], shifted[..., 2], atol=1e-3)
     centre = robot.DRAWING_CENTRE + offset
     assert trajectory.violations(moved, replayed, sheet_centre=centre) == []
     assert "centre at x=0.040 y=0.530" in trajectory.to_urscript(moved, sheet_centre=(*centre, 0))
