@@ -40,6 +40,7 @@ def test_physics_evaluates_a_kinematically_trained_stroker_in_physics():
 
 
 @pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained")
+@pytest.mark.slow  # the shipped IK-residual Stroker compiles its IK step; the others run fast
 def test_drift_runs_on_the_shipped_stroker(tmp_path):
     out = tmp_path / "drift.json"
     assert stroker_drift.main(["--arms", "4", "--strokes", "4", "--window", "2",

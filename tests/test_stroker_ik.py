@@ -66,6 +66,7 @@ def test_ik_moves_the_other_joints_when_the_box_stops_one():
                                                                  cost(clipped_gauss_newton()))
 
 
+@pytest.mark.slow  # a minute of native physics and deployment: an experiment's plumbing
 def test_stroker_compare_runs_the_ik_step_alone_as_a_stroker():
     ik_stroker = stroker_compare.load_stroker(stroker_compare.IK)
     env = StrokerEnv(dataclasses.replace(ik_stroker.config.env, n_substeps=2))
