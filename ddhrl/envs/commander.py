@@ -61,10 +61,11 @@ from ddhrl.geometry import check as check_geometry
 from ddhrl.protocol import Env, State
 
 CANVAS, PEN, TARGET = 0, 1, 2
-EGO_SURROUNDS = ("ink_difference", "raw")
+"""Channel indices of the canvas, pen-position and target planes in an observation."""
 ACTION_SIZE = 3
 """``(down, dx, dy)`` in [-1, 1] (``paper_action`` maps it to the paper's units)."""
-"""Channel indices of the canvas, pen-position and target planes in an observation."""
+EGO_SURROUNDS = ("ink_difference", "raw")
+"""The choices of ``CommanderConfig.ego_surround``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,7 +171,7 @@ def canvas_and_target(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
-                        surround: str = "ink_difference") -> jax.Array:
+                        surround_planes: str = "ink_difference") -> jax.Array:
     """Flat pen-centred features of one observation ``(H, W, C)`` (the "ego" SAC encoder).
 
     Strokes are relative to the pen, so the policy's job is nearly translation-equivariant:
@@ -183,7 +184,7 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
       target, pen, inside]`` (the pen plane's bump gives the sub-pixel position);
     * surround: the whole ``(2H - 1) x (2W - 1)`` pen-centred window, average-pooled in
       ``pool`` x ``pool`` cells symmetric about the pen, planes ``[missing ink = relu(I - V),
-      excess ink = relu(V - I), inside]``: where to go next. With ``surround="raw"`` the
+      excess ink = relu(V - I), inside]``: where to go next. With ``surround_planes="raw"`` the
       planes are ``[canvas, target, inside]``: no hand-made difference, the network forms it.
     """
     h, w = obs.shape[:2]
@@ -199,7 +200,7 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
     fovea = fovea * inside[..., None]
     # An odd number of cells covering 2n - 1 pixels, the middle one centred on the pen.
     cells_h, cells_w = (2 * ((n + pool - 1) // (2 * pool)) + 1 for n in (2 * h - 1, 2 * w - 1))
-    if surround == "raw":
+    if surround_planes == "raw":
         ink = jnp.stack([canvas_, target, jnp.ones_like(pen)], axis=-1)
     else:
         ink = jnp.stack([jax.nn.relu(target - canvas_), jax.nn.relu(canvas_ - target),
@@ -223,7 +224,7 @@ def ego_features(config: CommanderConfig):
     return _EGO_FEATURES[config.ego_surround]
 
 
-_EGO_FEATURES = {name: functools.partial(egocentric_features, surround=name)
+_EGO_FEATURES = {name: functools.partial(egocentric_features, surround_planes=name)
                  for name in EGO_SURROUNDS}
 
 
