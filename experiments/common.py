@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 
 def time_call(fn, *args, min_time: float = 0.5, min_reps: int = 3) -> float:
@@ -73,3 +74,22 @@ def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"
     return str(v)
+
+
+def seed_spread(rows: list[dict], columns) -> dict:
+    """Per column, the mean and the spread (min, max) over ``rows`` (a recipe's seeds)."""
+    return {k: {"mean": float(np.mean([r[k] for r in rows])),
+                "min": float(np.min([r[k] for r in rows])),
+                "max": float(np.max([r[k] for r in rows]))} for k in columns}
+
+
+def seed_spread_table(groups: dict[str, dict], columns, label: str, fmt: str = ".3g") -> str:
+    """Markdown table of ``groups`` (name -> ``{"rows", "summary"}``, the summary from
+    ``seed_spread``): a line per group, each cell "mean (min-max)"."""
+    lines = [f"| {label} | seeds | " + " | ".join(columns) + " |",
+             "|---|---:|" + "---:|" * len(columns)]
+    for name, group in groups.items():
+        cells = [f"{s['mean']:{fmt}} ({s['min']:{fmt}}-{s['max']:{fmt}})"
+                 for s in (group["summary"][k] for k in columns)]
+        lines.append(f"| {name} | {len(group['rows'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
