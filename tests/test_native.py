@@ -2,7 +2,11 @@
 
 The tolerances: MJX runs in float32 and carries its solver's warm start from stroke to stroke,
 native MuJoCo runs in float64 and does not; over a few strokes the two tip traces stay within
-a few hundredths of a millimetre, well inside ``TIP_TOLERANCE_MM``.
+a few hundredths of a millimetre, well inside ``TIP_TOLERANCE_MM``. A Stroker whose command
+includes the inverse-kinematics step (``ddhrl.ik``) is held to ``SKETCH_TIP_TOLERANCE_MM``
+instead: that step's backtracking and active set are branches, and joint angles a float32
+rounding apart can take different ones, so the same goal is reached by a slightly different
+stroke (both within the Stroker's accuracy, not within a hundredth of a millimetre).
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from ddhrl.stroker import make_stroke_evaluator
 pytestmark = pytest.mark.xdist_group("native")
 
 TIP_TOLERANCE_MM = 0.1
+SKETCH_TIP_TOLERANCE_MM = 0.5
+"""A tenth of a canvas pixel (5 mm)."""
 CONFIG = StrokerConfig(mode="physics", n_substeps=25)
 
 
@@ -154,7 +160,9 @@ def test_the_shipped_pair_sketches_alike_in_mjx_and_native_mujoco():
         np.testing.assert_allclose(getattr(out["mjx"], key), getattr(out["mujoco"], key),
                                    atol=0.01, err_msg=key)
     gap = np.abs(out["mjx"].tip_trace - out["mujoco"].tip_trace).max()
-    assert 1000 * gap <= TIP_TOLERANCE_MM
+    tolerance = (SKETCH_TIP_TOLERANCE_MM if stroker.config.env.action == "ik_residual"
+                 else TIP_TOLERANCE_MM)
+    assert 1000 * gap <= tolerance
     np.testing.assert_array_equal(out["mjx"].executed, out["mujoco"].executed)
 
 
