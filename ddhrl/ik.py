@@ -70,19 +70,26 @@ def ik_dq(q: jax.Array, target: jax.Array, config: StrokerConfig,
     def solve(jac, error):
         return jac.T @ jnp.linalg.solve(jac @ jac.T + damping * jnp.eye(len(want)), error)
 
-    dq = jnp.zeros_like(q)
-    best = cost(dq)
-    for _ in range(iterations):
+    def iteration(_, carry):
+        dq, best = carry
         jac, value = scored_and_value(q + dq)
         error = want - value
         step = solve(jac, error)
         held = ((dq >= box) & (step > 0)) | ((dq <= -box) & (step < 0))
         step = solve(jac * ~held[None, :], error)
-        taken = jnp.zeros((), bool)
-        for fraction in BACKTRACK:
+
+        def backtrack(carry, fraction):
+            dq, best, taken = carry
             candidate = jnp.clip(dq + fraction * step, -box, box)
             c = cost(candidate)
             take = ~taken & (c < best)
-            dq, best = jnp.where(take, candidate, dq), jnp.where(take, c, best)
-            taken = taken | take
+            return (jnp.where(take, candidate, dq), jnp.where(take, c, best), taken | take), None
+
+        (dq, best, _), _ = jax.lax.scan(backtrack, (dq, best, jnp.zeros((), bool)),
+                                        jnp.asarray(BACKTRACK, q.dtype))
+        return dq, best
+
+    # Loops, not unrolled Python: a third of the compile time of every program holding the step.
+    dq = jnp.zeros_like(q)
+    dq, _ = jax.lax.fori_loop(0, iterations, iteration, (dq, cost(dq)))
     return dq

@@ -84,17 +84,16 @@ LIFT = 0.015
 
 def dh_transform(theta: jax.Array, d: float, a: float, alpha: float) -> jax.Array:
     """``Rz(theta) Tz(d) Tx(a) Rx(alpha)`` as a 4x4 homogeneous matrix."""
-    ct, st = jnp.cos(theta), jnp.sin(theta)
+    # Each entry is cos(theta), sin(theta) or 1 times a constant: three constant matrices keep
+    # the traced program to a few operations (forward kinematics is traced inside every
+    # Jacobian, IK iteration and stroke).
     ca, sa = np.cos(alpha), np.sin(alpha)
-    zero, one = jnp.zeros_like(ct), jnp.ones_like(ct)
-    return jnp.stack(
-        [
-            jnp.stack([ct, -st * ca, st * sa, a * ct]),
-            jnp.stack([st, ct * ca, -ct * sa, a * st]),
-            jnp.stack([zero, sa * one, ca * one, d * one]),
-            jnp.stack([zero, zero, zero, one]),
-        ]
-    )
+    by_cos = np.array([[1, 0, 0, a], [0, ca, -sa, 0], [0, 0, 0, 0], [0, 0, 0, 0]])
+    by_sin = np.array([[0, -ca, sa, 0], [1, 0, 0, a], [0, 0, 0, 0], [0, 0, 0, 0]])
+    fixed = np.array([[0, 0, 0, 0], [0, 0, 0, 0], [0, sa, ca, d], [0, 0, 0, 1]])
+    dtype = jnp.result_type(theta, float)
+    return (jnp.cos(theta) * by_cos.astype(dtype) + jnp.sin(theta) * by_sin.astype(dtype)
+            + fixed.astype(dtype))
 
 
 def link_frames(q: jax.Array) -> jax.Array:
