@@ -75,17 +75,29 @@ def _sac(**overrides) -> SACConfig:
     return SACConfig(**(base | overrides))
 
 
+# The paper: SAC, 3M steps, 50 strokes, Quick, Draw! targets, Eq. 1, a CNN on canvas, pen and
+# target. Parallelism, replay ratio and replay size are ours (the paper is silent): 256 envs, 1
+# update per 16 env steps, 200k transitions (~8 GB of float32 observations).
+_PAPER = CommanderTrainConfig(
+    data="data:quickdraw/quickdraw_345cat_stroke3.npz:train",
+    eval_data="data:quickdraw/quickdraw_345cat_stroke3.npz:test",
+    sac=_sac(
+        num_timesteps=3_000_000, num_envs=256, updates_per_step=16, replay_size=200_000,
+        min_replay_size=10_000, log_every=25_600, eval_every=250_000, num_eval_envs=256,
+    ),
+)
+
 PRESETS: dict[str, CommanderTrainConfig] = {
-    # The paper: SAC, 3M steps, 50 strokes, Quick, Draw! targets. Parallelism, replay ratio
-    # and replay size are ours (the paper is silent): 256 envs, 1 update per 16 env steps,
-    # 200k transitions (~8 GB of float32 observations).
-    "paper": CommanderTrainConfig(
-        data="data:quickdraw/quickdraw_345cat_stroke3.npz:train",
-        eval_data="data:quickdraw/quickdraw_345cat_stroke3.npz:test",
-        sac=_sac(
-            num_timesteps=3_000_000, num_envs=256, updates_per_step=16, replay_size=200_000,
-            min_replay_size=10_000, log_every=25_600, eval_every=250_000, num_eval_envs=256,
-        ),
+    "paper": _PAPER,
+    # The shipped Commander's recipe: the paper preset with the L2 reward (decrease of L2 to the
+    # target), the "ego" encoder (pen-centred crop and pooled surround with missing- and
+    # excess-ink maps), reward scale 50, initial temperature 0.1, and training episodes
+    # starting on the target's ink. What each of these changes buys: issue 29's ablation
+    # (``experiments/recipes.py``, ``experiments/commander_ablation.py``).
+    "ego": dataclasses.replace(
+        _PAPER, reward="l2",
+        env=dataclasses.replace(_PAPER.env, pen_start="ink"),
+        sac=dataclasses.replace(_PAPER.sac, encoder="ego", reward_scale=50.0, init_alpha=0.1),
     ),
     # Minutes on 2 CPU cores with builtin targets: small replay, few envs, and an MLP encoder
     # (XLA's CPU convolutions made the CNN ~10x slower per update).

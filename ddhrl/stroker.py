@@ -71,11 +71,12 @@ PRESETS: dict[str, StrokerTrainConfig] = {
     # (fewer leave the GPU waiting on each MJX substep's launches), 1 update per 16 strokes,
     # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
     # consecutive goals per arm, a sketch's worth, and the drift that fewer would hide. The
-    # observation gets the kinematic features (``StrokerEnv.observe``; their effect:
-    # ``experiments/results/stroker_features.json``).
+    # observation is the paper's, joint angles and goal; ``env.kinematic_features`` adds the
+    # forward-kinematics features (``StrokerEnv.observe``), which every shipped Stroker sees
+    # (what they buy: ``experiments/results/stroker_observation_tiny300k.md``).
     "paper": StrokerTrainConfig(
         eval_strokes=50,
-        env=StrokerConfig(mode="physics", kinematic_features=True),
+        env=StrokerConfig(mode="physics"),
         sac=_sac(
             num_timesteps=5_000_000, num_envs=4096, updates_per_step=256, batch_size=512,
             hidden=(256, 256), replay_size=1_000_000, min_replay_size=20_000,

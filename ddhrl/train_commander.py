@@ -1,6 +1,6 @@
 """Train the Commander (paper §III-C, §IV-A): SAC on the imaginary canvas with the SN-GAN reward.
 
-    python -m ddhrl.train_commander [--preset paper|tiny] [--data SPEC] [--eval-data SPEC]
+    python -m ddhrl.train_commander [--preset paper|ego|tiny] [--data SPEC] [--eval-data SPEC]
         [--steps N] [--envs N] [--seed S] [--out DIR (default runs/<preset>)]
         [--reward discriminator|l2] [--reward-params polyak|online] [--resume]
 

@@ -1,6 +1,6 @@
 """Train the Stroker (paper §III-D, §IV-A): SAC on the UR5e reaching the Commander's strokes.
 
-    python -m ddhrl.train_stroker [--preset paper|tiny] [--mode physics|kinematic]
+    python -m ddhrl.train_stroker [--preset paper|residual|tiny] [--mode physics|kinematic]
         [--steps N] [--envs N] [--seed S] [--out DIR (default runs/<preset>)] [--resume]
 
 Writes under ``<out>/stroker/``: orbax checkpoints + ``config.json``, ``metrics.jsonl`` /

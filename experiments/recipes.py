@@ -47,32 +47,31 @@ _TINY_2M = {"sac.num_timesteps": 2_000_000, "sac.hidden": [256, 256],
 # MJX physics at 512 arms and 64 updates a step keeps the tiny preset's 8 strokes per update
 # and its 250k updates; at 64 arms the GPU waits on each substep's launches.
 _PHYSICS_512 = {"env.mode": "physics", "sac.num_envs": 512, "sac.updates_per_step": 64}
-_STROKER = {"save_replay": False}
-_EGO = {"reward": "l2", "sac.encoder": "ego", "sac.reward_scale": 50, "sac.init_alpha": 0.1,
-        "env.pen_start": "ink"}
+# The GPU Stroker runs saw the kinematic features (the paper preset's observation is the paper's).
+_STROKER = {"save_replay": False, "env.kinematic_features": True}
 
 RECIPES: dict[str, Recipe] = {
     "smoke": Recipe("stroker", "tiny", {}, "the tiny Stroker preset: a machine's first check"),
     "paper": Recipe("commander", "paper", {}, "the Commander as the paper trains it (Eq. 1)"),
-    "ego": Recipe("commander", "paper", _EGO,
+    "ego": Recipe("commander", "ego", {},
                   "the shipped Commander's recipe: L2 reward, ego encoder"),
-    "eq1": Recipe("commander", "paper", {**_EGO, "reward": "discriminator"},
+    "eq1": Recipe("commander", "ego", {"reward": "discriminator"},
                   "ego with the paper's discriminator reward (Eq. 1): the reward alone changed"),
-    "eq1w": Recipe("commander", "paper", {**_EGO, "reward": "discriminator",
-                                          "discriminator.loss": "wgan"},
+    "eq1w": Recipe("commander", "ego", {"reward": "discriminator",
+                                        "discriminator.loss": "wgan"},
                    "eq1 with the Wasserstein critic loss (Learning to Paint's): hinge stops "
                    "grading fakes once they are past its margin"),
     # The controlled ablation (issue 29): from ego, one factor back to the paper's each.
-    "cnn": Recipe("commander", "paper", {**_EGO, "sac.encoder": "cnn"},
+    "cnn": Recipe("commander", "ego", {"sac.encoder": "cnn"},
                   "ego with the paper's CNN on canvas, pen and target: the encoder alone"),
-    "egoraw": Recipe("commander", "paper", {**_EGO, "env.ego_surround": "raw"},
+    "egoraw": Recipe("commander", "ego", {"env.ego_surround": "raw"},
                      "ego with raw canvas and target planes in its surround, no hand-made "
                      "difference maps"),
-    "scale1": Recipe("commander", "paper", {**_EGO, "sac.reward_scale": 1, "sac.init_alpha": 1},
+    "scale1": Recipe("commander", "ego", {"sac.reward_scale": 1, "sac.init_alpha": 1},
                      "ego at the paper preset's reward scale and initial temperature (1, 1)"),
-    "centre": Recipe("commander", "paper", {**_EGO, "env.pen_start": "centre"},
+    "centre": Recipe("commander", "ego", {"env.pen_start": "centre"},
                      "ego with training episodes starting at the centre, as the paper's do"),
-    "stroker": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": True},
+    "stroker": Recipe("stroker", "paper", _STROKER,
                       "the paper Stroker with the kinematic observation features"),
     "s5m": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": False},
                   "the paper Stroker, joint angles only (the paper's observation)"),

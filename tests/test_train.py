@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import commander, metrics, stroker, train_commander, training
+from ddhrl import commander, metrics, stroker, train_commander, train_stroker, training
 from ddhrl.checkpoint import CheckpointError
 from experiments import recipes
 from experiments.baselines import sketch_targets
@@ -212,6 +212,22 @@ def test_set_overrides_any_config_field():
                          ("sac.encoder", "KEY=VALUE")]:
         with pytest.raises(ValueError, match=message):
             train_commander.build_config(train_commander.parse_args(["--set", bad]))
+
+
+def test_the_trainers_default_to_the_paper_as_written_and_name_the_shipped_recipes():
+    paper_c = train_commander.build_config(train_commander.parse_args([]))
+    assert (paper_c.reward, paper_c.sac.encoder, paper_c.env.pen_start) == (
+        "discriminator", "cnn", "centre")
+    assert paper_c.sac.num_timesteps == 3_000_000 and paper_c.env.episode_length == 50
+    paper_s = train_stroker.build_config(train_stroker.parse_args([]))
+    assert paper_s.env.observation_size == 6 + 3 and paper_s.env.action == "joint_delta"
+    assert paper_s.env.mode == "physics" and paper_s.sac.num_timesteps == 5_000_000
+    ego = commander.PRESETS["ego"]
+    assert (ego.reward, ego.sac.encoder, ego.env.pen_start) == ("l2", "ego", "ink")
+    as_paper = dataclasses.replace(ego.sac, encoder="cnn", reward_scale=1.0, init_alpha=1.0)
+    assert dataclasses.replace(ego, reward="discriminator", env=paper_c.env,
+                               sac=as_paper) == paper_c
+    assert stroker.PRESETS["residual"].env.action == "ik_residual"
 
 
 def _small_stroker(steps: int) -> stroker.StrokerTrainConfig:
