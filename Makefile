@@ -18,7 +18,8 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# `make test` leaves out the tests marked slow (more than ~30 s each on 2 cores); CI runs both.
+# `make test` leaves out the tests marked slow (learning checks and end-to-end runs of 20 s or
+# more each on 2 cores); CI runs both.
 test: install
 	$(PY) -m pytest -n 2 --dist loadgroup -m "not slow" $(ARGS)
 

@@ -45,8 +45,10 @@ SUBSTEPS = 4
 
 def _commander_config() -> tc.CommanderTrainConfig:
     c = tc.PRESETS["tiny"]
+    # The L2 reward: deployment loads only the actor, and the discriminator's training is a
+    # third of the fixture's compile time (test_train trains a Commander with it).
     return dataclasses.replace(
-        c, data_limit=8, eval_limit=4, sketches=2, save_every=64,
+        c, reward="l2", data_limit=8, eval_limit=4, sketches=2, save_every=64,
         env=dataclasses.replace(c.env, episode_length=STROKES),
         sac=dataclasses.replace(
             c.sac, episode_length=STROKES, num_timesteps=64, num_envs=16, min_replay_size=32,
@@ -577,6 +579,7 @@ def test_eval_replaces_its_own_earlier_output_whole(runs, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["eval"]  # no staging folder left behind
 
 
+@pytest.mark.slow
 def test_demo_sketches_with_an_existing_checkpoint(runs, tmp_path, capsys):
     from ddhrl import demo
 
@@ -613,6 +616,7 @@ def test_figures_from_a_run(runs, tmp_path, monkeypatch):
     assert figures.main(["--ckpt", str(tmp_path / "none"), "--out", str(out)]) == 2
 
 
+@pytest.mark.slow
 def test_notebook_runs_headless(runs, tmp_path):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")

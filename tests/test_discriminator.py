@@ -97,6 +97,7 @@ def test_discriminator_layers_are_normalised_at_init_and_while_training():
         assert values == pytest.approx(dict.fromkeys(values, 1.0), abs=2e-2)
 
 
+@pytest.mark.slow
 def test_discriminator_separates_real_from_fake():
     """A few hundred tiny updates, scanned inside jit as a SAC step would run them."""
     config = TINY
@@ -160,6 +161,7 @@ def test_update_from_obs_uses_next_canvases_as_fakes():
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_data_parallel_update_equals_full_batch_update():
     """Two 'devices' (vmap with an axis name) with half a batch each = one full-batch update."""
     state = D.init(TINY, jax.random.key(0), (SIZE, SIZE))

@@ -25,6 +25,7 @@ TINY = SACConfig(
 )
 
 
+@pytest.mark.slow
 def test_point_mass_is_solved():
     history = []
     result = make_train(PointMass(), SOLVE_CONFIG, lambda step, m: history.append((step, m)))(

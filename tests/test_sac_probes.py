@@ -63,12 +63,14 @@ def test_action_dependent_reward_q_is_reward_and_policy_finds_max():
     assert float(deterministic_action(loc)[0, 0]) == pytest.approx(0.5, abs=0.1)
 
 
+@pytest.mark.slow
 def test_two_step_q_is_discounted_soft_value():
     _, _, q, entropy, alpha = train_probe(probes.TwoStep())
     assert_q(q(1.0), 1.0)
     assert_q(q(0.0), CONFIG.gamma * (1.0 + alpha * entropy(1.0)))
 
 
+@pytest.mark.slow
 def test_time_limit_is_bootstrapped_not_terminal():
     _, _, q, entropy, alpha = train_probe(probes.Endless())
     soft_value = (1.0 + CONFIG.gamma * alpha * entropy(0.0)) / (1.0 - CONFIG.gamma)
