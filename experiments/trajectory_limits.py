@@ -1,12 +1,14 @@
 """Would the arm's motion pass the export's checks? Sketches of pairs against ``trajectory.UR5E``.
 
     python -m experiments.trajectory_limits [--ckpt PAIR ...] [--stroker SPEC ...]
-        [--commander pretrained] [--limit 16] [--out experiments/results/trajectory_limits.json]
+        [--commander pretrained] [--limit 16] [--substeps N]
+        [--out experiments/results/trajectory_limits.json]
 
 A row per ``--ckpt`` pair, and per ``--stroker`` (a Stroker as ``experiments.stroker_compare``
 names them: a run, ``pretrained``, or ``ik``) deployed with ``--commander``'s Commander. Each
 pair sketches the first ``--limit`` builtin test targets in native physics (50 strokes,
-sync, the training scene); each sketch is made a trajectory and replayed as
+sync, the training scene; ``--substeps`` shortens or lengthens each stroke's 2 ms physics
+steps, as ``ddhrl.eval --substeps`` does); each sketch is made a trajectory and replayed as
 ``python -m ddhrl.export`` does (``ddhrl.trajectory``), and checked against the UR5e limits.
 A row per pair: how many sketches breach a limit (the export would refuse them) and which,
 and per joint the largest acceleration (rad/s^2, per 2 ms substep) over the sketches, its
@@ -28,9 +30,11 @@ from experiments import stroker_compare
 from experiments.common import machine_info, print_table, write_json
 
 
-def check_pair(name: str, commander: policy.Policy, stroker: policy.Policy, limit: int) -> dict:
+def check_pair(name: str, commander: policy.Policy, stroker: policy.Policy, limit: int,
+               substeps: int | None = None) -> dict:
     targets = data.load("builtin:test", limit=limit).images
-    deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
+    deployment = rollout.make_rollout(commander, stroker,
+                                      rollout.RolloutConfig(sim="mujoco", n_substeps=substeps))
     sketches = jax.device_get(deployment.sketch(commander, stroker, targets))
     worst, breaches = [], collections.Counter()
     refused = 0
@@ -43,7 +47,8 @@ def check_pair(name: str, commander: policy.Policy, stroker: policy.Policy, limi
         worst.append(np.abs(trajectory.joint_motion(path, replayed)[2]).max(0))
     worst = np.asarray(worst)
     return {
-        "ckpt": name, "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
+        "ckpt": name, "substeps": deployment.stroker_env.config.n_substeps,
+        "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
         "max_acceleration": dict(zip(robot.JOINT_NAMES, worst.max(0).round(1).tolist(),
                                      strict=True)),
         "median_max_acceleration": dict(zip(robot.JOINT_NAMES,
@@ -59,15 +64,17 @@ def main(argv=None) -> int:
                     help="a Stroker deployed with --commander's Commander (repeatable)")
     ap.add_argument("--commander", default="pretrained", help="pair whose commander/ deploys")
     ap.add_argument("--limit", type=int, default=16)
+    ap.add_argument("--substeps", type=int, help="physics steps a stroke (default: the Stroker's)")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/trajectory_limits.json"))
     args = ap.parse_args(argv)
     if not args.ckpt and not args.stroker:
         ap.error("give at least one --ckpt or --stroker")
-    rows = [check_pair(ckpt, *policy.load_pair(ckpt), args.limit) for ckpt in args.ckpt]
+    rows = [check_pair(ckpt, *policy.load_pair(ckpt), args.limit, args.substeps)
+            for ckpt in args.ckpt]
     if args.stroker:
         commander = policy.load_pair(args.commander).commander
-        rows += [check_pair(spec, commander, stroker_compare.load_stroker(spec), args.limit)
-                 for spec in args.stroker]
+        rows += [check_pair(spec, commander, stroker_compare.load_stroker(spec), args.limit,
+                            args.substeps) for spec in args.stroker]
     print_table([{**{k: r[k] for k in ("ckpt", "sketches", "refused")},
                   "worst_joint_acceleration": max(r["max_acceleration"].values())} for r in rows],
                 ["ckpt", "sketches", "refused", "worst_joint_acceleration"])
