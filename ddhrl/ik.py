@@ -89,7 +89,7 @@ def ik_dq(q: jax.Array, target: jax.Array, config: StrokerConfig,
                                         jnp.asarray(BACKTRACK, q.dtype))
         return dq, best
 
-    # Loops, not unrolled Python: a third of the compile time of every program holding the step.
+    # Loops, not unrolled Python: every program holding the step traces one iteration, once.
     dq = jnp.zeros_like(q)
     dq, _ = jax.lax.fori_loop(0, iterations, iteration, (dq, cost(dq)))
     return dq

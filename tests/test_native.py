@@ -2,11 +2,12 @@
 
 The tolerances: MJX runs in float32 and carries its solver's warm start from stroke to stroke,
 native MuJoCo runs in float64 and does not; over a few strokes the two tip traces stay within
-a few hundredths of a millimetre, well inside ``TIP_TOLERANCE_MM``. A Stroker whose command
-includes the inverse-kinematics step (``ddhrl.ik``) is held to ``SKETCH_TIP_TOLERANCE_MM``
-instead: that step's backtracking and active set are branches, and joint angles a float32
-rounding apart can take different ones, so the same goal is reached by a slightly different
-stroke (both within the Stroker's accuracy, not within a hundredth of a millimetre).
+a few hundredths of a millimetre, well inside ``TIP_TOLERANCE_MM``. The shipped pair's
+sketches are held to ``SKETCH_TIP_TOLERANCE_MM`` instead: its Stroker's command includes the
+inverse-kinematics step (``ddhrl.ik``), whose backtracking and active set are branches, and joint
+angles a float32 rounding apart can take different ones, so the same goal is reached by a
+slightly different stroke (both within the Stroker's accuracy, not within a hundredth of a
+millimetre).
 """
 
 from __future__ import annotations
@@ -160,9 +161,7 @@ def test_the_shipped_pair_sketches_alike_in_mjx_and_native_mujoco():
         np.testing.assert_allclose(getattr(out["mjx"], key), getattr(out["mujoco"], key),
                                    atol=0.01, err_msg=key)
     gap = np.abs(out["mjx"].tip_trace - out["mujoco"].tip_trace).max()
-    tolerance = (SKETCH_TIP_TOLERANCE_MM if stroker.config.env.action == "ik_residual"
-                 else TIP_TOLERANCE_MM)
-    assert 1000 * gap <= tolerance
+    assert 1000 * gap <= SKETCH_TIP_TOLERANCE_MM
     np.testing.assert_array_equal(out["mjx"].executed, out["mujoco"].executed)
 
 
