@@ -45,6 +45,7 @@ from PIL import Image
 from ddhrl import conditions, quality, rollout, viz
 from ddhrl.data import Drawings
 from ddhrl.envs.commander import check_targets, l2_distance
+from ddhrl.envs.stroker import integrator_name
 from ddhrl.policy import Pair
 from ddhrl.video import render_sketch
 
@@ -157,6 +158,8 @@ class Deployer:
             "strokes": int(sketches.executed.shape[1]),
             "substeps": int(sketches.tip_contact.shape[-1]),
             "timestep": float(self.deployment.stroker_env.mj_model.opt.timestep)
+            if config.sim != "kinematic" else None,
+            "integrator": integrator_name(self.deployment.stroker_env.mj_model)
             if config.sim != "kinematic" else None,
             "sketches_per_s": len(images) / seconds,
             "device": device_name(),

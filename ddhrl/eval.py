@@ -2,7 +2,8 @@
 
     python -m ddhrl.eval --ckpt DIR --targets SPEC [--out DIR] [--no-sync]
         [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
-        [--timestep S] [--batch N] [--sim mjx|mujoco|kinematic] [--no-stop] [--refine N]
+        [--timestep S] [--integrator NAME] [--batch N] [--sim mjx|mujoco|kinematic] [--no-stop]
+        [--refine N]
 
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
 shipped in ``checkpoints/pretrained``); ``SPEC`` is any
@@ -37,7 +38,7 @@ import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from ddhrl import conditions, data, deploy, policy, refine, rollout, training  # noqa: E402
-from ddhrl.envs.stroker import SIMS  # noqa: E402
+from ddhrl.envs.stroker import INTEGRATORS, SIMS  # noqa: E402
 from ddhrl.video import VideoError  # noqa: E402
 
 EVAL_ROOT = Path("runs") / "eval"
@@ -62,6 +63,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--strokes", type=int, help="Commander steps (default: its episode length)")
     ap.add_argument("--substeps", type=int, help="physics steps per stroke (default: Stroker's)")
     ap.add_argument("--timestep", type=float, help="physics timestep in s (default: the scene's)")
+    ap.add_argument("--integrator", choices=INTEGRATORS,
+                    help="physics integrator (default: the scene's, explicit Euler)")
     ap.add_argument("--batch", type=int, default=256, help="targets per jitted call")
     ap.add_argument("--sim", choices=SIMS, help="simulator (default: mjx on a GPU, else mujoco)")
     ap.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
@@ -97,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)
     config = rollout.RolloutConfig(
         strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
+        integrator=args.integrator,
         sim=args.sim, stop_on_unsafe=args.stop,
         refine=refine.RefineConfig(steps=args.refine) if args.refine else None,
     )

@@ -59,7 +59,7 @@ import numpy as np
 from ddhrl import canvas, conditions, refine, robot
 from ddhrl.commander import play_episode
 from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, relative_l2
-from ddhrl.envs.stroker import SIMS, StrokerEnv, default_sim, kinematic_tip
+from ddhrl.envs.stroker import INTEGRATORS, SIMS, StrokerEnv, default_sim, kinematic_tip
 from ddhrl.native import NativeStrokes
 from ddhrl.policy import Policy
 from ddhrl.sac.networks import deterministic_action
@@ -82,6 +82,10 @@ class RolloutConfig:
     timestep: float | None = None
     """Physics timestep (s); None: the Stroker's scene's (2 ms). With ``n_substeps`` it sets a
     stroke's duration: 50 x 4 ms is the training's 0.2 s in half the MJX steps."""
+    integrator: str | None = None
+    """Physics integrator (``ddhrl.envs.stroker.INTEGRATORS``); None: the scene's (explicit
+    Euler). The scene's servo gains keep explicit Euler stable at 2 ms only; "implicitfast"
+    integrates the servos' damping implicitly, so longer timesteps stay stable."""
     sim: str | None = None
     """Who simulates the arm (``ddhrl.envs.stroker.SIMS``): "mjx" (the whole rollout one
     jitted function), "mujoco" (native MuJoCo on the host's cores, a host loop over strokes:
@@ -106,6 +110,9 @@ class RolloutConfig:
             raise ValueError(f"RolloutConfig.n_substeps must be >= 1, got {self.n_substeps}")
         if self.timestep is not None and not self.timestep > 0:
             raise ValueError(f"RolloutConfig.timestep must be > 0, got {self.timestep}")
+        if self.integrator is not None and self.integrator not in INTEGRATORS:
+            raise ValueError(f"RolloutConfig.integrator must be one of {INTEGRATORS}, got "
+                             f"{self.integrator!r}")
         if self.sim is not None and self.sim not in SIMS:
             raise ValueError(f"RolloutConfig.sim must be one of {SIMS}, got {self.sim!r}")
         if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
@@ -230,7 +237,8 @@ def make_rollout(
         mode="kinematic" if sim == "kinematic" else "physics",
         n_substeps=config.n_substeps or s_cfg.n_substeps,
         physics=dataclasses.replace(
-            s_cfg.physics, timestep=config.timestep or s_cfg.physics.timestep
+            s_cfg.physics, timestep=config.timestep or s_cfg.physics.timestep,
+            integrator=config.integrator or s_cfg.physics.integrator,
         ),
     )
     config = dataclasses.replace(config, sim=sim)

@@ -7,13 +7,13 @@
 #   experiments/gpu_session.sh eval CKPT...     # physics drift, deployments (sync, no sync,
 #                                               # 1,024 UNIPEN)
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
-#   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each of $SUBSTEPS
-#                                               # (and refined by each of $REFINE steps)
+#   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each physics setting
+#                                               # of $SUBSTEPS (and refined by $REFINE steps)
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
 # Environment: figures take ONLY (figure numbers), LIMIT (targets each) and FIG_S (its time
-# limit, s); throughput takes SUBSTEPS (e.g. "100 50"), REFINE (e.g. "300") and TP_S (each
-# evaluation's limit).
+# limit, s); throughput takes SUBSTEPS (e.g. "100 40:0.005:implicitfast"), REFINE (e.g. "300")
+# and TP_S (each evaluation's limit).
 # CKPT: pretrained (the shipped pair) or a recipe's run under runs/ (e.g. ego, s5m, or ego_pair:
 # the ego Commander with the s5m Stroker).
 # The data root is shared/data/ (DDHRL_DATA; ../shared/data does not travel): copy
@@ -30,16 +30,19 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 
 export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
 
-# The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics steps per
-# stroke (default: the Stroker's 100), into DIR/unipen_digits_1024[_<substeps>]; then with the
-# plan refined by each of $REFINE gradient steps (default none) at 100 substeps, into
-# DIR/unipen_digits_1024_refine<steps>.
+# The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics settings
+# (each N, N physics steps a stroke at the scene's 2 ms, or N:TIMESTEP:INTEGRATOR, e.g.
+# 40:0.005:implicitfast; default: the Stroker's 100) into DIR/unipen_digits_1024[_<setting>];
+# then with the plan refined by each of $REFINE gradient steps (default none) at the Stroker's
+# physics, into DIR/unipen_digits_1024_refine<steps>.
 throughput() {
-  local ckpt=$1 dir=$2 s suffix
-  for s in ${SUBSTEPS:-100}; do
-    suffix=$([ "$s" = 100 ] || echo "_$s")
+  local ckpt=$1 dir=$2 setting s dt integrator suffix physics
+  for setting in ${SUBSTEPS:-100}; do
+    IFS=: read -r s dt integrator <<<"$setting"
+    physics=(--substeps "$s" ${dt:+--timestep "$dt"} ${integrator:+--integrator "$integrator"})
+    suffix=$([ "$setting" = 100 ] || echo "_${setting//:/_}")
     timeout "${TP_S:-200}" python3 -m ddhrl.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
-      --limit 1024 --batch 1024 --substeps "$s" --out "$dir/unipen_digits_1024$suffix" 2>&1 |
+      --limit 1024 --batch 1024 "${physics[@]}" --out "$dir/unipen_digits_1024$suffix" 2>&1 |
       tail -n 1
   done
   for s in ${REFINE:-}; do

@@ -1,17 +1,18 @@
 """Would the arm's motion pass the export's checks? Sketches of pairs against ``trajectory.UR5E``.
 
     python -m experiments.trajectory_limits [--ckpt PAIR ...] [--stroker SPEC ...]
-        [--commander pretrained] [--limit 16] [--substeps N]
+        [--commander pretrained] [--limit 16] [--substeps N] [--timestep S] [--integrator NAME]
         [--out experiments/results/trajectory_limits.json]
 
 A row per ``--ckpt`` pair, and per ``--stroker`` (a Stroker as ``experiments.stroker_compare``
 names them: a run, ``pretrained``, or ``ik``) deployed with ``--commander``'s Commander. Each
 pair sketches the first ``--limit`` builtin test targets in native physics (50 strokes,
-sync, the training scene; ``--substeps`` shortens or lengthens each stroke's 2 ms physics
-steps, as ``ddhrl.eval --substeps`` does); each sketch is made a trajectory and replayed as
+sync, the training scene; ``--substeps``, ``--timestep`` and ``--integrator`` change the
+physics as ``ddhrl.eval``'s do: fewer substeps shorten a stroke, a longer timestep with fewer
+substeps keeps its duration); each sketch is made a trajectory and replayed as
 ``python -m ddhrl.export`` does (``ddhrl.trajectory``), and checked against the UR5e limits.
 A row per pair: how many sketches breach a limit (the export would refuse them) and which,
-and per joint the largest acceleration (rad/s^2, per 2 ms substep) over the sketches, its
+and per joint the largest acceleration (rad/s^2, per substep) over the sketches, its
 median, and the limit.
 """
 
@@ -26,15 +27,19 @@ import jax
 import numpy as np
 
 from ddhrl import data, policy, robot, rollout, trajectory
+from ddhrl.envs.stroker import INTEGRATORS, integrator_name
 from experiments import stroker_compare
 from experiments.common import machine_info, print_table, write_json
 
 
 def check_pair(name: str, commander: policy.Policy, stroker: policy.Policy, limit: int,
-               substeps: int | None = None) -> dict:
+               physics: rollout.RolloutConfig | None = None) -> dict:
+    """``physics``: its ``n_substeps``, ``timestep`` and ``integrator`` (None: the Stroker's)."""
+    physics = physics or rollout.RolloutConfig()
     targets = data.load("builtin:test", limit=limit).images
-    deployment = rollout.make_rollout(commander, stroker,
-                                      rollout.RolloutConfig(sim="mujoco", n_substeps=substeps))
+    deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(
+        sim="mujoco", n_substeps=physics.n_substeps, timestep=physics.timestep,
+        integrator=physics.integrator))
     sketches = jax.device_get(deployment.sketch(commander, stroker, targets))
     worst, breaches = [], collections.Counter()
     refused = 0
@@ -48,6 +53,8 @@ def check_pair(name: str, commander: policy.Policy, stroker: policy.Policy, limi
     worst = np.asarray(worst)
     return {
         "ckpt": name, "substeps": deployment.stroker_env.config.n_substeps,
+        "timestep": float(deployment.stroker_env.mj_model.opt.timestep),
+        "integrator": integrator_name(deployment.stroker_env.mj_model),
         "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
         "max_acceleration": dict(zip(robot.JOINT_NAMES, worst.max(0).round(1).tolist(),
                                      strict=True)),
@@ -65,16 +72,19 @@ def main(argv=None) -> int:
     ap.add_argument("--commander", default="pretrained", help="pair whose commander/ deploys")
     ap.add_argument("--limit", type=int, default=16)
     ap.add_argument("--substeps", type=int, help="physics steps a stroke (default: the Stroker's)")
+    ap.add_argument("--timestep", type=float, help="physics timestep in s (default: the scene's)")
+    ap.add_argument("--integrator", choices=INTEGRATORS, help="default: the scene's")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/trajectory_limits.json"))
     args = ap.parse_args(argv)
     if not args.ckpt and not args.stroker:
         ap.error("give at least one --ckpt or --stroker")
-    rows = [check_pair(ckpt, *policy.load_pair(ckpt), args.limit, args.substeps)
-            for ckpt in args.ckpt]
+    physics = rollout.RolloutConfig(n_substeps=args.substeps, timestep=args.timestep,
+                                    integrator=args.integrator)
+    rows = [check_pair(ckpt, *policy.load_pair(ckpt), args.limit, physics) for ckpt in args.ckpt]
     if args.stroker:
         commander = policy.load_pair(args.commander).commander
         rows += [check_pair(spec, commander, stroker_compare.load_stroker(spec), args.limit,
-                            args.substeps) for spec in args.stroker]
+                            physics) for spec in args.stroker]
     print_table([{**{k: r[k] for k in ("ckpt", "sketches", "refused")},
                   "worst_joint_acceleration": max(r["max_acceleration"].values())} for r in rows],
                 ["ckpt", "sketches", "refused", "worst_joint_acceleration"])

@@ -107,6 +107,13 @@ _INTEGRATORS = {
     "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
     "rk4": mujoco.mjtIntegrator.mjINT_RK4,
 }
+INTEGRATORS = tuple(_INTEGRATORS)
+
+
+def integrator_name(model: mujoco.MjModel) -> str:
+    """``model``'s integrator as ``PhysicsOptions.integrator`` names it."""
+    names = {int(v): k for k, v in _INTEGRATORS.items()}
+    return names.get(int(model.opt.integrator), mujoco.mjtIntegrator(model.opt.integrator).name)
 OBS_SIZE = 9
 FEATURES_SIZE = 15
 ACTION_SIZE = 6
