@@ -9,6 +9,7 @@ the ones that test physics, which keep to a few strokes and substeps.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -414,10 +415,15 @@ def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets, sim)
     assert float(out.real.max()) > 0.5
     # A stroke's 0.2 s in fewer, longer physics steps: the scene's timestep is overridden.
     assert deployment.stroker_env.mj_model.opt.timestep == pytest.approx(0.002)
-    coarse = rollout.make_rollout(commander, pressing, dataclasses.replace(config, timestep=0.004))
+    coarse = rollout.make_rollout(commander, pressing, dataclasses.replace(
+        config, timestep=0.004, integrator="implicitfast"))
     assert coarse.stroker_env.mj_model.opt.timestep == pytest.approx(0.004)
+    assert coarse.stroker_env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert deployment.stroker_env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     with pytest.raises(ValueError, match="timestep"):
         rollout.RolloutConfig(timestep=0.0)
+    with pytest.raises(ValueError, match="integrator"):
+        rollout.RolloutConfig(integrator="verlet")
 
 
 def test_conditions_presets_and_validation(pair):
@@ -638,3 +644,13 @@ def test_notebook_runs_headless(runs, tmp_path):
     assert any(o.get("output_type") == "display_data" and "image/png" in o.get("data", {})
                for o in outputs)
     assert not any(o.get("output_type") == "error" for o in outputs)
+
+
+def test_a_physics_setting_reads_as_substeps_timestep_integrator_and_bad_ones_are_refused():
+    from experiments.stroke_physics import parse_setting
+
+    setting = parse_setting("40:0.005:implicitfast")
+    assert (setting.n_substeps, setting.timestep, setting.integrator) == (40, 0.005, "implicitfast")
+    for bad in ("40:0.005", "40:0.005:verlet", "forty:0.005:euler", "40:0:euler"):
+        with pytest.raises(argparse.ArgumentTypeError, match="SUBSTEPS:TIMESTEP:INTEGRATOR"):
+            parse_setting(bad)
