@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from ddhrl import conditions, quality, rollout, viz
+from ddhrl import conditions, data, quality, rollout, viz
 from ddhrl.data import Drawings
 from ddhrl.envs.commander import check_targets, l2_distance
 from ddhrl.envs.stroker import integrator_name
@@ -155,6 +155,8 @@ class Deployer:
             "sim": config.sim,
             "protective_stop": config.stop_on_unsafe,
             "refine_steps": config.refine.steps if config.refine else 0,
+            "refine_landing": config.refine.landing if config.refine else None,
+            "refine_lifting": config.refine.lifting if config.refine else None,
             "strokes": int(sketches.executed.shape[1]),
             "substeps": int(sketches.tip_contact.shape[-1]),
             "timestep": float(self.deployment.stroker_env.mj_model.opt.timestep)
@@ -176,6 +178,23 @@ class Deployer:
             one.tip_trace, one.tip_contact, one.executed, one.pen, one.pen_down,
             pen_width=self.commander.config.env.pen_width,
         )
+
+
+def with_ink_timing(pair: Pair, config: rollout.RolloutConfig, condition: str = "sim",
+                    limit: int = 16) -> rollout.RolloutConfig:
+    """``config`` with its refinement inking strokes as this pair's arm does
+    (``rollout.ink_timing``): measured on the pair deployed without refinement, with sync,
+    under ``condition``, on ``limit`` builtin test targets (not the evaluation's own)."""
+    if config.refine is None:
+        raise ValueError("with_ink_timing: config has no refinement")
+    plain = Deployer(pair, dataclasses.replace(config, refine=None))
+    targets = data.load("builtin:test", size=plain.deployment.commander_env.config.size,
+                        limit=limit).images
+    setting = plain.deployment.setting(conditions.get(condition), True)
+    sketches, _ = plain.sketch(targets, setting, batch=limit)
+    landing, lifting = rollout.ink_timing(sketches, plain.deployment.stroker_env.config)
+    return dataclasses.replace(config, refine=dataclasses.replace(
+        config.refine, landing=landing, lifting=lifting))
 
 
 def per_target_metrics(targets: np.ndarray, sketches: rollout.Sketches) -> dict[str, np.ndarray]:

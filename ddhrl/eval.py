@@ -73,7 +73,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="keep simulating after an unsafe stroke (no protective stop)")
     ap.add_argument("--refine", type=int, default=0, metavar="N",
                     help="refine the Commander's plan by N gradient steps through the canvas "
-                         "before the arm draws it (ddhrl.refine; default 0: no refinement)")
+                         "before the arm draws it, inking strokes as the arm's pen lands and "
+                         "lifts, measured first on builtin targets (ddhrl.refine, "
+                         "ddhrl.deploy.with_ink_timing; default 0: no refinement)")
     return ap.parse_args(argv)
 
 
@@ -104,6 +106,11 @@ def run(args: argparse.Namespace) -> int:
         sim=args.sim, stop_on_unsafe=args.stop,
         refine=refine.RefineConfig(steps=args.refine) if args.refine else None,
     )
+    if config.refine is not None:
+        config = deploy.with_ink_timing(pair, config, args.condition)
+        print(f"eval: the arm's pen lands {config.refine.landing:.0%} of the way along a "
+              f"pen-down stroke after a pen-up one and lifts {config.refine.lifting:.0%} along "
+              f"a pen-up one; the refinement inks strokes so", file=sys.stderr)
     deployer = deploy.Deployer(pair, config)
     result = deployer.evaluate(drawings, condition=args.condition, sync=args.sync,
                                batch=args.batch)

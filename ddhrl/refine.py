@@ -14,7 +14,11 @@ plan included, so refinement never makes a sketch worse.
 In deployment (``ddhrl.rollout``) the Commander plans its whole sketch on its imaginary
 canvas, the plan is refined, and the Stroker tracks the plan's end points: each stroke's goal
 is the offset from where the pen is (the synced tip) to the planned end, clipped into the
-stroke square, so the Stroker's errors do not accumulate along the plan.
+stroke square, so the Stroker's errors do not accumulate along the plan. The arm does not ink
+a stroke as the Commander's canvas does: its pen lands part way along a pen-down stroke after a
+pen-up one and lifts part way along a pen-up one after a pen-down one. ``landing`` and
+``lifting`` make the refinement draw so (``ddhrl.deploy.with_ink_timing`` measures them on the
+arm), or the refined plan is optimised for ink the arm never lays.
 """
 
 from __future__ import annotations
@@ -43,32 +47,59 @@ class RefineConfig:
     """Pixels: the loss's blurred term."""
     sharpness: tuple[float, float] = (4.0, 40.0)
     """The relaxed pen-down's slope, first and last step."""
+    landing: float = 0.0
+    """Share of a pen-down stroke after a pen-up one that the arm's pen is still in the air:
+    such a stroke inks only its last ``1 - landing`` (``ink_timing`` measures it; 0: the
+    Commander's canvas, which inks every pen-down stroke whole)."""
+    lifting: float = 0.0
+    """Share of a pen-up stroke after a pen-down one that the pen still touches the paper: such
+    a stroke inks its first ``lifting``."""
 
     def __post_init__(self):
         if self.steps < 0:
             raise ValueError(f"RefineConfig.steps must be >= 0, got {self.steps}")
         if not self.learning_rate > 0 or not self.blur_sigma > 0:
             raise ValueError("RefineConfig.learning_rate and blur_sigma must be > 0")
+        if not (0 <= self.landing < 1 and 0 <= self.lifting < 1):
+            raise ValueError(f"RefineConfig.landing and lifting must be in [0, 1), got "
+                             f"{self.landing}, {self.lifting}")
         if not 0 < self.sharpness[0] <= self.sharpness[1]:
             raise ValueError(f"RefineConfig.sharpness must be 0 < first <= last, got "
                              f"{self.sharpness}")
 
 
 def draw_plan(env: CommanderConfig, pen: jax.Array, actions: jax.Array,
-              sharpness: jax.Array | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """``(canvas, ends (T, 2), downs (T,))`` of ``actions`` from ``pen``: the env's hard
-    pen-down, or with ``sharpness`` the relaxed one (for gradients)."""
+              sharpness: jax.Array | None = None, landing: float = 0.0,
+              lifting: float = 0.0) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(canvas, ends (T, 2), downs (T,))`` of ``actions`` from ``pen`` (pen up before the
+    first stroke): the env's hard pen-down, or with ``sharpness`` the relaxed one (for
+    gradients). ``landing`` and ``lifting`` (``RefineConfig``'s) ink a stroke as the arm does
+    at a pen-down or pen-up change; both 0 draw exactly as ``CommanderEnv.advance`` does."""
+    # A stroke's ink along its length s in [0, 1]: all of it after a pen-down stroke, from
+    # ``landing`` on after a pen-up one, and until ``lifting`` on a pen-up stroke after a
+    # pen-down one; with relaxed flags the same, as a blend. One piece: the Commander's canvas.
+    breaks = sorted({0.0, float(landing), float(lifting), 1.0})
+    pieces = [(a, b) for a, b in zip(breaks, breaks[1:], strict=False) if b > a]
 
     def stroke(carry, action):
-        drawn, at = carry
+        drawn, at, before = carry
         end, down = canvas.stroke_end(at, paper_action(action), env.half_size, env.shape)
         if sharpness is not None:
             down = jax.nn.sigmoid(sharpness * action[0])
-        drawn = canvas.draw_segment(drawn, at, end, down, env.pen_width)
-        return (drawn, end), (end, down)
+        if len(pieces) == 1:
+            drawn = canvas.draw_segment(drawn, at, end, down, env.pen_width)
+        else:
+            for a, b in pieces:
+                mid = 0.5 * (a + b)
+                ink = (down * before + down * (1.0 - before) * (mid >= landing)
+                       + (1.0 - down) * before * (mid < lifting))
+                drawn = canvas.draw_segment(drawn, at + a * (end - at), at + b * (end - at),
+                                            ink, env.pen_width)
+        return (drawn, end, down), (end, down)
 
-    start = (jnp.zeros(env.shape, jnp.float32), jnp.asarray(pen, jnp.float32))
-    (drawn, _), (ends, downs) = jax.lax.scan(stroke, start, actions)
+    pen = jnp.asarray(pen, jnp.float32)
+    start = (jnp.zeros(env.shape, jnp.float32), pen, jnp.zeros((), pen.dtype))
+    (drawn, _, _), (ends, downs) = jax.lax.scan(stroke, start, actions)
     return drawn, ends, downs
 
 
@@ -84,13 +115,14 @@ def refine_plan(env: CommanderConfig, config: RefineConfig, target: jax.Array, p
     sharpness = first * (last / first) ** (jnp.arange(config.steps) / max(config.steps - 1, 1))
 
     def loss(params, k):
-        drawn, _, _ = draw_plan(env, pen, jnp.tanh(params), k)
+        drawn, _, _ = draw_plan(env, pen, jnp.tanh(params), k, config.landing, config.lifting)
         blurred = gaussian_blur(drawn, config.blur_sigma)
         return (jnp.sum((drawn - target) ** 2) / norms[0]
                 + jnp.sum((blurred - blurred_target) ** 2) / norms[1])
 
     def hard_score(plan):
-        return relative_l2(draw_plan(env, pen, plan)[0], target)
+        return relative_l2(draw_plan(env, pen, plan, None, config.landing, config.lifting)[0],
+                           target)
 
     optimiser = optax.adam(config.learning_rate)
 

@@ -59,7 +59,14 @@ import numpy as np
 from ddhrl import canvas, conditions, refine, robot
 from ddhrl.commander import play_episode
 from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, relative_l2
-from ddhrl.envs.stroker import INTEGRATORS, SIMS, StrokerEnv, default_sim, kinematic_tip
+from ddhrl.envs.stroker import (
+    INTEGRATORS,
+    SIMS,
+    StrokerConfig,
+    StrokerEnv,
+    default_sim,
+    kinematic_tip,
+)
 from ddhrl.native import NativeStrokes
 from ddhrl.policy import Policy
 from ddhrl.sac.networks import deterministic_action
@@ -222,6 +229,34 @@ def draw_trace(
     nearest = jnp.min(jnp.where(drawn[:, None, None], distances, jnp.inf), axis=0)
     alpha = ink * jnp.clip(0.5 * width + 0.5 - nearest, 0.0, 1.0)
     return canvas.composite(canvas_, alpha)
+
+
+def ink_timing(sketches: Sketches, stroker_config: StrokerConfig,
+               min_length_px: float = 1.0) -> tuple[float, float]:
+    """``(landing, lifting)`` of the arm that drew ``sketches`` (``refine.RefineConfig``'s):
+    the median share of the way, start to end in the canvas plane, at which the tip first
+    touches the paper on pen-down strokes after a pen-up one, and last touches it on pen-up
+    strokes after a pen-down one. Executed strokes after the first, at least ``min_length_px``
+    long; 0 where ``sketches`` has no such stroke."""
+    tips = np.asarray(robot.world_to_canvas(np.asarray(sketches.tip_trace)[..., :2],
+                                            stroker_config.canvas_px,
+                                            stroker_config.metres_per_px))  # (N, T, S, 2)
+    start, tips = tips[:, :-1, -1], tips[:, 1:]
+    way = tips[:, :, -1] - start
+    length2 = np.einsum("ntk,ntk->nt", way, way)
+    progress = np.einsum("ntsk,ntk->nts", tips - start[:, :, None], way) / np.maximum(
+        length2, 1e-12)[..., None]
+    touching = np.asarray(sketches.tip_contact)[:, 1:] > 0.5
+    down = np.asarray(sketches.pen_down) > 0.5
+    before, down = down[:, :-1], down[:, 1:]
+    valid = ((np.asarray(sketches.executed)[:, 1:] > 0.5) & (length2 >= min_length_px**2)
+             & touching.any(-1))
+    first = np.take_along_axis(progress, touching.argmax(-1)[..., None], -1)[..., 0]
+    last_index = touching.shape[-1] - 1 - touching[..., ::-1].argmax(-1)
+    last = np.take_along_axis(progress, last_index[..., None], -1)[..., 0]
+    landing, lifting = first[valid & down & ~before], last[valid & ~down & before]
+    return (float(np.clip(np.median(landing), 0.0, 0.99)) if landing.size else 0.0,
+            float(np.clip(np.median(lifting), 0.0, 0.99)) if lifting.size else 0.0)
 
 
 def make_rollout(

@@ -102,3 +102,48 @@ def test_the_floor_is_no_worse_than_its_greedy_start(env):
         floor_sketch, env, num_candidates=16, config=FAST)))(env.targets, key)
     g, f = np.asarray(greedy.metrics["rel_l2"]), np.asarray(floor.metrics["rel_l2"])
     assert np.all(f <= g + 1e-6) and f.mean() < g.mean(), (g, f)
+
+
+def test_a_plan_inks_as_the_arm_lands_and_lifts_its_pen():
+    """landing / lifting: a pen-down stroke after a pen-up one inks only its end, a pen-up one
+    after a pen-down one its start; consecutive pen-down strokes ink whole."""
+    pen = jnp.array([5.0, 21.5])  # on the centre of pixel row 21
+    step = CONFIG.half_size  # each stroke moves right by the whole half square
+    plan = jnp.array([[0.8, 1.0, 0.0], [0.8, 1.0, 0.0], [-0.8, 1.0, 0.0]]
+                     + [[-0.8, 0.0, 0.0]] * (CONFIG.episode_length - 3))
+    drawn, ends, _ = refine.draw_plan(CONFIG, pen, plan, landing=0.6, lifting=0.3)
+    np.testing.assert_allclose(ends[2], [5.0 + 3 * step, 21.5])
+    row = np.asarray(drawn[21])  # pixel i's centre is at x = i + 0.5
+    x = np.arange(CONFIG.size) + 0.5
+    landed, lifted = 5.0 + 0.6 * step, 5.0 + 2 * step + 0.3 * step
+    assert row[x < landed - 1.5].max() < 0.05  # the first stroke in the air
+    assert row[(x > landed + 0.5) & (x < lifted - 0.5)].min() > 0.5  # down, then down again
+    assert row[x > lifted + 1.5].max() < 0.05  # the pen-up stroke, once lifted
+    whole = np.asarray(refine.draw_plan(CONFIG, pen, plan)[0][21])
+    assert whole[(x > 5.5) & (x < 5.0 + 2 * step - 0.5)].min() > 0.5
+    assert whole[x > 5.0 + 2 * step + 1.5].max() < 0.05
+    with pytest.raises(ValueError, match="landing and lifting"):
+        refine.RefineConfig(landing=1.0)
+
+
+def test_ink_timing_reads_where_the_tip_lands_and_lifts_off_the_paper():
+    from ddhrl import robot, rollout
+    from ddhrl.envs.stroker import StrokerConfig
+
+    cfg, substeps = StrokerConfig(), 10
+    downs = np.array([0.0, 1.0, 1.0, 0.0, 1.0])  # up; down after up; down; up after down; down
+    starts = np.array([[5.0, 21.5], [10.0, 21.5], [15.0, 21.5], [15.0, 26.5], [20.0, 26.5]])
+    ends = np.array([[10.0, 21.5], [15.0, 21.5], [15.0, 26.5], [20.0, 26.5], [20.0, 31.5]])
+    share = (np.arange(substeps) + 1) / substeps  # the tip's way along its stroke, per substep
+    px = starts[:, None] + share[None, :, None] * (ends - starts)[:, None]
+    touching = np.stack([np.zeros(substeps), share >= 0.7, np.ones(substeps), share <= 0.2,
+                         share >= 0.7])
+    xy = np.asarray(robot.canvas_to_world(jnp.asarray(px), cfg.canvas_px, cfg.metres_per_px))
+    tips = np.concatenate([xy, np.zeros((*xy.shape[:-1], 1))], -1)
+    empty = {name: None for name in rollout.Sketches._fields}
+    sketches = rollout.Sketches(**{**empty, "tip_trace": tips[None], "tip_contact": touching[None],
+                                   "pen_down": downs[None], "executed": np.ones((1, 5))})
+    assert rollout.ink_timing(sketches, cfg) == pytest.approx((0.7, 0.2))
+    # A stroke that did not execute (a protective stop) does not count.
+    stopped = sketches._replace(executed=np.array([[1.0, 1.0, 1.0, 0.0, 0.0]]))
+    assert rollout.ink_timing(stopped, cfg) == pytest.approx((0.7, 0.0))
