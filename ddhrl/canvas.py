@@ -34,6 +34,13 @@ def pixel_centres(shape: tuple[int, int]) -> jax.Array:
 
 def segment_distance(points: jax.Array, p0: jax.Array, p1: jax.Array) -> jax.Array:
     """Euclidean distance from ``points[..., 2]`` to the segment ``p0 -> p1``."""
+    return segment_projection(points, p0, p1)[1]
+
+
+def segment_projection(points: jax.Array, p0: jax.Array,
+                       p1: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(t, distance)`` of ``points[..., 2]`` and the segment ``p0 -> p1``: ``t`` in [0, 1]
+    places each point's nearest point on the segment, ``p0 + t (p1 - p0)``."""
     # Written per component: XLA on CPU runs the (..., 2) reductions ~20x slower.
     px, py = points[..., 0], points[..., 1]
     sx, sy = p1[0] - p0[0], p1[1] - p0[1]
@@ -42,7 +49,7 @@ def segment_distance(points: jax.Array, p0: jax.Array, p1: jax.Array) -> jax.Arr
     t = jnp.clip((rx * sx + ry * sy) / (sx * sx + sy * sy + 1e-12), 0.0, 1.0)
     dx, dy = rx - t * sx, ry - t * sy
     # sqrt(x + eps): finite gradient where a pixel centre lies exactly on the segment.
-    return jnp.sqrt(dx * dx + dy * dy + 1e-12)
+    return t, jnp.sqrt(dx * dx + dy * dy + 1e-12)
 
 
 def segment_alpha(

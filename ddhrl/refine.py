@@ -88,13 +88,17 @@ def draw_plan(env: CommanderConfig, pen: jax.Array, actions: jax.Array,
             down = jax.nn.sigmoid(sharpness * action[0])
         if len(pieces) == 1:
             drawn = canvas.draw_segment(drawn, at, end, down, env.pen_width)
-        else:
-            for a, b in pieces:
+        else:  # one capsule, its ink by where along the stroke each pixel lies
+            t, distance = canvas.segment_projection(canvas.pixel_centres(env.shape), at, end)
+            ink = jnp.zeros_like(t)
+            for i, (a, b) in enumerate(pieces):
                 mid = 0.5 * (a + b)
-                ink = (down * before + down * (1.0 - before) * (mid >= landing)
-                       + (1.0 - down) * before * (mid < lifting))
-                drawn = canvas.draw_segment(drawn, at + a * (end - at), at + b * (end - at),
-                                            ink, env.pen_width)
+                weight = (down * before + down * (1.0 - before) * (mid >= landing)
+                          + (1.0 - down) * before * (mid < lifting))
+                inside = (t >= a) & ((t < b) if i < len(pieces) - 1 else (t <= b))
+                ink = jnp.where(inside, weight, ink)
+            alpha = jnp.clip(0.5 * env.pen_width + 0.5 - distance, 0.0, 1.0)
+            drawn = canvas.composite(drawn, ink * alpha)
         return (drawn, end, down), (end, down)
 
     pen = jnp.asarray(pen, jnp.float32)
