@@ -654,3 +654,36 @@ def test_a_physics_setting_reads_as_substeps_timestep_integrator_and_bad_ones_ar
     for bad in ("40:0.005", "40:0.005:verlet", "forty:0.005:euler", "40:0:euler"):
         with pytest.raises(argparse.ArgumentTypeError, match="SUBSTEPS:TIMESTEP:INTEGRATOR"):
             parse_setting(bad)
+
+
+@pytest.mark.slow
+def test_a_refined_plan_inked_as_the_arm_inks_is_the_sketch_the_arm_draws():
+    """The shipped pair's arm lands its pen late on a pen-down stroke after a pen-up one; with
+    the measured timing the refined plan's own canvas is close to what the arm draws of it."""
+    pair = policy.load_pair("pretrained")
+    config = rollout.RolloutConfig(sim="kinematic", refine=refine.RefineConfig(steps=20))
+    timed = deploy.with_ink_timing(pair, config, limit=4)
+    landing, lifting = timed.refine.landing, timed.refine.lifting
+    assert 0.5 < landing < 0.99 and 0.0 < lifting < 0.5, (landing, lifting)
+    targets = data.load("builtin:test", limit=3, seed=1).images
+    env = pair.commander.config.env
+
+    def model_gap(deployed: rollout.RolloutConfig) -> float:
+        """Mean |the plan's canvas as its refinement drew it - the real canvas|, no sync."""
+        out = rollout.make_rollout(*pair, deployed).sketch(*pair, targets, sync=False)
+        modelled = [refine.draw_plan(env, out.pen[i, 0], plan_actions(out, i, env), None,
+                                     deployed.refine.landing, deployed.refine.lifting)[0]
+                    for i in range(len(targets))]
+        return float(np.mean(np.abs(np.asarray(modelled) - np.asarray(out.real))))
+
+    whole, timed_gap = model_gap(config), model_gap(timed)
+    assert timed_gap < 0.7 * whole, (timed_gap, whole)  # measured: about half
+
+
+def plan_actions(out: rollout.Sketches, i: int, env) -> jnp.ndarray:
+    """The policy actions that move the pen along ``out``'s commanded ends with its pen-down
+    flags (without sync the pen follows the plan exactly)."""
+    starts = jnp.concatenate([out.pen[i, :1], out.commanded[i, :-1]])
+    offset = (out.commanded[i] - starts) / env.half_size
+    return jnp.stack([jnp.where(out.pen_down[i] > 0.5, 0.5, -0.5), offset[:, 0],
+                      -offset[:, 1]], axis=-1)
