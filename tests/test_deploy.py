@@ -677,7 +677,7 @@ def test_a_refined_plan_inked_as_the_arm_inks_is_the_sketch_the_arm_draws():
         return float(np.mean(np.abs(np.asarray(modelled) - np.asarray(out.real))))
 
     whole, timed_gap = model_gap(config), model_gap(timed)
-    assert timed_gap < 0.7 * whole, (timed_gap, whole)  # measured: about half
+    assert timed_gap < 0.7 * whole, (timed_gap, whole)
 
 
 def plan_actions(out: rollout.Sketches, i: int, env) -> jnp.ndarray:
