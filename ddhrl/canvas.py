@@ -56,8 +56,12 @@ def segment_alpha(
     p0: jax.Array, p1: jax.Array, shape: tuple[int, int], width: float = PEN_WIDTH
 ) -> jax.Array:
     """Anti-aliased coverage ``(H, W)`` of one stroke of diameter ``width``."""
-    d = segment_distance(pixel_centres(shape), p0, p1)
-    return jnp.clip(0.5 * width + 0.5 - d, 0.0, 1.0)
+    return coverage(segment_distance(pixel_centres(shape), p0, p1), width)
+
+
+def coverage(distance: jax.Array, width: float = PEN_WIDTH) -> jax.Array:
+    """A pixel's ink from its centre's ``distance`` to a stroke of diameter ``width``."""
+    return jnp.clip(0.5 * width + 0.5 - distance, 0.0, 1.0)
 
 
 def composite(canvas: jax.Array, alpha: jax.Array) -> jax.Array:

@@ -97,8 +97,7 @@ def draw_plan(env: CommanderConfig, pen: jax.Array, actions: jax.Array,
                           + (1.0 - down) * before * (mid < lifting))
                 inside = (t >= a) & ((t < b) if i < len(pieces) - 1 else (t <= b))
                 ink = jnp.where(inside, weight, ink)
-            alpha = jnp.clip(0.5 * env.pen_width + 0.5 - distance, 0.0, 1.0)
-            drawn = canvas.composite(drawn, ink * alpha)
+            drawn = canvas.composite(drawn, ink * canvas.coverage(distance, env.pen_width))
         return (drawn, end, down), (end, down)
 
     pen = jnp.asarray(pen, jnp.float32)

@@ -50,8 +50,10 @@ def deployments(ckpt: str, limit: int, work: Path, names=tuple(conditions.CONDIT
         sim="mujoco", refine=refine.RefineConfig(steps=refine_steps) if refine_steps else None)
     # A refined plan inks strokes as the arm does in each condition (the pen lands and lifts
     # part way along a stroke): measured per condition, as ``ddhrl.eval --refine`` does.
-    deployers = {c: deploy.Deployer(pair, deploy.with_ink_timing(pair, config, c)
-                                    if refine_steps else config) for c in names}
+    # Unrefined, one Deployer serves every condition (a condition is an argument of its rollout).
+    shared = None if refine_steps else deploy.Deployer(pair, config)
+    deployers = {c: shared or deploy.Deployer(pair, deploy.with_ink_timing(pair, config, c))
+                 for c in names}
     rows = []
     for name, spec in TARGETS.items():
         targets = data.load(spec, size=pair.commander.config.env.size, limit=limit)
