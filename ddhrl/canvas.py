@@ -18,6 +18,8 @@ All functions are pure and shape-static: jit, vmap and grad apply directly.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -98,6 +100,40 @@ def render_segments(
     # Product of (1 - alpha) over strokes in log space would lose exact zeros; a plain product
     # over S <= a few hundred strokes is exact enough in float32.
     return 1.0 - jnp.prod(1.0 - alphas, axis=0)
+
+
+def stroke_window(p0: jax.Array, p1: jax.Array, extent: float, width: float,
+                  shape: tuple[int, int]) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(origin, t, distance)`` of the stroke ``p0 -> p1`` of diameter ``width`` on the
+    smallest square window of pixels that holds all its ink whenever it spans at most
+    ``extent`` pixels along each axis: ``origin`` is the window's ``(col, row)`` on the canvas,
+    ``t`` and ``distance`` (``(n, n)``) are ``segment_projection``'s for its pixels."""
+    h, w = shape
+    # Ink reaches 0.5 * width + 0.5 from the segment, so at most ``reach`` from its midpoint
+    # along an axis; the pixel centres closer than that span 2 * ceil(reach) + 1 pixels.
+    reach = 0.5 * extent + 0.5 * width + 0.5
+    n = min(2 * math.ceil(reach) + 1, h, w)
+    origin = jnp.clip(jnp.floor(0.5 * (p0 + p1)).astype(jnp.int32) - math.ceil(reach), 0,
+                      jnp.array([w - n, h - n]))
+    cells = jnp.arange(n)
+    xs, ys = jnp.meshgrid(origin[0] + cells + 0.5, origin[1] + cells + 0.5)
+    return (origin, *segment_projection(jnp.stack([xs, ys], -1).astype(jnp.float32), p0, p1))
+
+
+def overlay_windows(origins: jax.Array, alphas: jax.Array, shape: tuple[int, int]) -> jax.Array:
+    """The canvas of ``S`` strokes' ink laid on a blank page (``composite`` of each in turn,
+    in any order, within ~1e-7), the ink given on windows: ``stroke_window``'s ``origins``
+    ``(S, 2)`` and ``alphas`` ``(S, n, n)``."""
+    h, w = shape
+    n = alphas.shape[-1]
+    cells = jnp.arange(n)
+    index = ((origins[:, 1, None, None] + cells[None, :, None]) * w
+             + origins[:, 0, None, None] + cells[None, None, :])
+    # Products as sums of logs, so that overlapping windows scatter-add; full ink is kept a
+    # hair below 1 to keep the log finite (and its gradient exact where ink is not full).
+    clear = jnp.log1p(-jnp.minimum(alphas, 1.0 - 1e-7))
+    return 1.0 - jnp.exp(jnp.zeros(h * w, alphas.dtype).at[index.ravel()].add(clear.ravel())
+                         ).reshape(h, w)
 
 
 def pen_channel(pos: jax.Array, shape: tuple[int, int], sigma: float = 1.0) -> jax.Array:

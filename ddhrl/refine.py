@@ -74,36 +74,28 @@ def draw_plan(env: CommanderConfig, pen: jax.Array, actions: jax.Array,
     """``(canvas, ends (T, 2), downs (T,))`` of ``actions`` from ``pen`` (pen up before the
     first stroke): the env's hard pen-down, or with ``sharpness`` the relaxed one (for
     gradients). ``landing`` and ``lifting`` (``RefineConfig``'s) ink a stroke as the arm does
-    at a pen-down or pen-up change; both 0 draw exactly as ``CommanderEnv.advance`` does."""
-    # A stroke's ink along its length s in [0, 1]: all of it after a pen-down stroke, from
-    # ``landing`` on after a pen-up one, and until ``lifting`` on a pen-up stroke after a
-    # pen-down one; with relaxed flags the same, as a blend. One piece: the Commander's canvas.
-    breaks = sorted({0.0, float(landing), float(lifting), 1.0})
-    pieces = [(a, b) for a, b in zip(breaks, breaks[1:], strict=False) if b > a]
-
-    def stroke(carry, action):
-        drawn, at, before = carry
+    at a pen-down or pen-up change; both 0 draw as ``CommanderEnv.advance`` does."""
+    def stroke(at, action):
         end, down = canvas.stroke_end(at, paper_action(action), env.half_size, env.shape)
         if sharpness is not None:
             down = jax.nn.sigmoid(sharpness * action[0])
-        if len(pieces) == 1:
-            drawn = canvas.draw_segment(drawn, at, end, down, env.pen_width)
-        else:  # one capsule, its ink by where along the stroke each pixel lies
-            t, distance = canvas.segment_projection(canvas.pixel_centres(env.shape), at, end)
-            ink = jnp.zeros_like(t)
-            for i, (a, b) in enumerate(pieces):
-                mid = 0.5 * (a + b)
-                weight = (down * before + down * (1.0 - before) * (mid >= landing)
-                          + (1.0 - down) * before * (mid < lifting))
-                inside = (t >= a) & ((t < b) if i < len(pieces) - 1 else (t <= b))
-                ink = jnp.where(inside, weight, ink)
-            drawn = canvas.composite(drawn, ink * canvas.coverage(distance, env.pen_width))
-        return (drawn, end, down), (end, down)
+        return end, (at, end, down)
 
     pen = jnp.asarray(pen, jnp.float32)
-    start = (jnp.zeros(env.shape, jnp.float32), pen, jnp.zeros((), pen.dtype))
-    (drawn, _, _), (ends, downs) = jax.lax.scan(stroke, start, actions)
-    return drawn, ends, downs
+    _, (starts, ends, downs) = jax.lax.scan(stroke, pen, actions)
+    # Only the pen's path is sequential: the strokes' ink composites in any order, so it is
+    # drawn for all strokes at once, each on the few pixels it can reach (a scan
+    # over strokes on the whole canvas costs several times more, its gradient most).
+    origins, t, distance = jax.vmap(canvas.stroke_window, in_axes=(0, 0, None, None, None))(
+        starts, ends, env.half_size, env.pen_width, env.shape)
+    down = downs[:, None, None]
+    before = jnp.concatenate([jnp.zeros((1,)), downs[:-1]])[:, None, None]
+    # All of a stroke's ink after a pen-down stroke, from ``landing`` on after a pen-up one,
+    # until ``lifting`` on a pen-up stroke after a pen-down one; relaxed flags blend the same.
+    weight = (down * before + down * (1.0 - before) * (t >= landing)
+              + (1.0 - down) * before * (t < lifting))
+    alphas = weight * canvas.coverage(distance, env.pen_width)
+    return canvas.overlay_windows(origins, alphas, env.shape), ends, downs
 
 
 def refine_plan(env: CommanderConfig, config: RefineConfig, target: jax.Array, pen: jax.Array,

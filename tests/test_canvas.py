@@ -73,6 +73,30 @@ def test_overdraw_saturates_and_is_order_free():
     np.testing.assert_allclose(ab_then_cb, cb_then_ab, atol=1e-6)
 
 
+@pytest.mark.parametrize("extent,width", [(5.0, 1.5), (2.0, 3.0), (12.0, 1.0)])
+def test_strokes_drawn_on_windows_are_the_canvas_of_the_whole_strokes(extent, width):
+    """Short strokes, many at the canvas's edges and overlapping: inked on the windows
+    ``stroke_window`` picks, they lay the same canvas and gradients as on the whole canvas."""
+    rng = np.random.default_rng(1)
+    p0 = jnp.asarray(rng.uniform(-1.0, 43.0, (64, 2)), jnp.float32).clip(0.0, 42.0)
+    p1 = (p0 + jnp.asarray(rng.uniform(-extent, extent, (64, 2)), jnp.float32)).clip(0.0, 42.0)
+    down = jnp.asarray(rng.uniform(size=64), jnp.float32)
+
+    def windowed(p1):
+        origins, _, distance = jax.vmap(canvas.stroke_window, in_axes=(0, 0, None, None, None))(
+            p0, p1, extent, width, SHAPE)
+        return canvas.overlay_windows(
+            origins, down[:, None, None] * canvas.coverage(distance, width), SHAPE)
+
+    def whole(p1):
+        return canvas.render_segments(p0, p1, down, SHAPE, width)
+
+    np.testing.assert_allclose(windowed(p1), whole(p1), atol=1e-6)
+    weights = jnp.asarray(rng.uniform(size=SHAPE), jnp.float32)
+    grads = [jax.grad(lambda p: jnp.sum(weights * f(p)))(p1) for f in (windowed, whole)]
+    np.testing.assert_allclose(grads[0], grads[1], rtol=1e-4, atol=1e-4)
+
+
 def test_pen_up_mask_leaves_canvas_unchanged():
     rng = np.random.default_rng(0)
     p0 = jnp.asarray(rng.uniform(0, 42, (8, 2)), jnp.float32)
