@@ -1,0 +1,153 @@
+"""The Commander's policy fitted to its own refined plans (behaviour cloning, DAgger-style).
+
+Test-time refinement (``ddhrl.refine``) takes the policy's plan most of the way to the best
+sketch its action space holds, at a few hundred times the policy's cost. Distillation moves
+that gain into the policy. Each round, the current policy plans a sketch for each of a fresh
+set of training targets (one deterministic episode from ``CommanderEnv.reset_to``'s pen, as
+evaluation and deployment start), each plan is refined, the refined plan is replayed on the
+canvas to record the observation before each of its strokes, and the actor is fitted to the
+refined actions at those observations: the mean squared error of its deterministic action
+(``tanh`` of the Gaussian's mean; the scale head is left as it is). The demonstrations of every
+round are kept, so later rounds add the states that the improved policy reaches.
+
+``distill(policy, train, valid, config)`` returns the actor whose policy alone scored the best
+rel-L2 on the validation targets (the policy it started from included), so distilling never
+returns a worse policy on them; ``progress_fn(step, metrics)`` receives ``clone/loss``,
+``demos/policy_rel_l2`` and ``demos/refined_rel_l2`` (the round's plans before and after
+refinement) and ``valid/*`` (``ddhrl.quality``'s measures of the policy alone).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ddhrl import refine
+from ddhrl.commander import make_sketcher, play_episode
+from ddhrl.envs.commander import CommanderEnv
+from ddhrl.sac.networks import deterministic_action
+
+
+@dataclasses.dataclass(frozen=True)
+class DistillConfig:
+    rounds: int = 3
+    """Plan, refine, fit: each round on its own training targets."""
+    targets_per_round: int = 512
+    steps_per_round: int = 2_000
+    """Adam steps of the fit after each round's demonstrations."""
+    batch_size: int = 256
+    """Observations per Adam step, drawn from every round's demonstrations."""
+    learning_rate: float = 1e-4
+    eval_every: int = 500
+    """Adam steps between validations (and after each round's last step)."""
+    plan_batch: int = 32
+    """Targets planned and refined at a time."""
+    refine: refine.RefineConfig = refine.RefineConfig()
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("rounds", "targets_per_round", "steps_per_round", "batch_size",
+                     "eval_every", "plan_batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DistillConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"DistillConfig.learning_rate must be > 0, got {self.learning_rate}")
+
+
+def make_demonstrator(env: CommanderEnv, actor, refine_config: refine.RefineConfig):
+    """``demonstrate(actor_params, targets (N, H, W)) -> (observations (N, T, ...), actions
+    (N, T, 3), policy rel-L2 (N,), refined rel-L2 (N,))``, jitted: the policy's plan for each
+    target, refined, and the observations before each refined stroke."""
+
+    def one(params, target):
+        start = env.reset_to(target)
+        final, plan = play_episode(env, actor, params, target)
+        refined = refine.refine_plan(env.config, refine_config, target,
+                                     start.pipeline_state.pen, plan)
+
+        def replay(state, action):
+            return env.step(state, action), state.obs
+
+        last, observations = jax.lax.scan(replay, start, refined)
+        return (observations, refined, final.metrics["rel_l2"], last.metrics["rel_l2"])
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+
+def make_fit_step(actor, optimiser: optax.GradientTransformation):
+    """``step(params, opt_state, observations, actions) -> (params, opt_state, loss)``."""
+
+    def loss(params, observations, actions):
+        loc, _ = actor.apply(params, observations)
+        return jnp.mean(jnp.sum((deterministic_action(loc) - actions) ** 2, axis=-1))
+
+    @jax.jit
+    def step(params, opt_state, observations, actions):
+        value, grads = jax.value_and_grad(loss)(params, observations, actions)
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, value
+
+    return step
+
+
+def distill(policy, train_targets: np.ndarray, valid_targets: np.ndarray,
+            config: DistillConfig, progress_fn: Callable[[int, dict], None] = lambda *_: None):
+    """The best-validated actor parameters (see the module doc) for ``policy``
+    (``ddhrl.policy.Policy`` of a Commander), and their validation measures.
+    Each round takes ``targets_per_round`` of ``train_targets`` that no earlier round took,
+    drawn by ``config.seed``."""
+    needed = config.rounds * config.targets_per_round
+    if len(train_targets) < needed:
+        raise ValueError(f"distillation needs {needed} training targets, got {len(train_targets)}")
+    env_config, actor = policy.config.env, policy.networks.actor
+    env = CommanderEnv(train_targets[:1], env_config)
+    demonstrate = make_demonstrator(env, actor, config.refine)
+    sketch = make_sketcher(env, actor)
+    optimiser = optax.adam(config.learning_rate)
+    fit = make_fit_step(actor, optimiser)
+    rng = np.random.default_rng(config.seed)
+    order = rng.permutation(len(train_targets))[:needed]
+    valid = jnp.asarray(valid_targets)
+
+    def validate(params) -> dict[str, float]:
+        return {f"valid/{k}": float(np.mean(v)) for k, v in sketch(params, valid)[1].items()}
+
+    params, opt_state = policy.actor_params, optimiser.init(policy.actor_params)
+    best = validate(params)
+    best_params, step = params, 0
+    progress_fn(step, best)
+    observations, actions = [], []
+    for r in range(config.rounds):
+        targets = train_targets[order[r * config.targets_per_round:
+                                      (r + 1) * config.targets_per_round]]
+        scores = [[], []]
+        for i in range(0, len(targets), config.plan_batch):
+            chunk = jnp.asarray(targets[i:i + config.plan_batch])
+            obs, acts, before, after = jax.device_get(demonstrate(params, chunk))
+            observations.append(obs.reshape(-1, *obs.shape[2:]))
+            actions.append(acts.reshape(-1, 3))
+            scores[0].append(before)
+            scores[1].append(after)
+        pool_obs, pool_actions = np.concatenate(observations), np.concatenate(actions)
+        progress_fn(step, {"demos/policy_rel_l2": float(np.concatenate(scores[0]).mean()),
+                           "demos/refined_rel_l2": float(np.concatenate(scores[1]).mean()),
+                           "demos/observations": float(len(pool_obs))})
+        for k in range(config.steps_per_round):
+            pick = rng.integers(0, len(pool_obs), config.batch_size)
+            params, opt_state, loss = fit(params, opt_state, pool_obs[pick], pool_actions[pick])
+            step += 1
+            if (k + 1) % config.eval_every == 0 or k + 1 == config.steps_per_round:
+                if not np.isfinite(float(loss)):
+                    raise FloatingPointError(f"distillation loss is {float(loss)} at step {step}")
+                measures = validate(params)
+                if measures["valid/rel_l2"] < best["valid/rel_l2"]:
+                    best, best_params = measures, params
+                progress_fn(step, {"clone/loss": float(loss), **measures,
+                                   "valid/best_rel_l2": best["valid/rel_l2"]})
+    return best_params, best
+

@@ -1,0 +1,85 @@
+"""Distillation: demonstrations are the policy's plans refined, the fit moves the policy onto
+them, the best-validated policy is kept, and the command line writes a pair ``--ckpt`` takes."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from ddhrl import data, distill, refine
+from ddhrl.envs.commander import CommanderEnv
+from ddhrl.policy import load_pair
+from experiments import distill as distill_cli
+
+FAST = refine.RefineConfig(steps=30)
+
+
+@pytest.fixture(scope="module")
+def commander():
+    return load_pair("pretrained").commander
+
+
+@pytest.fixture(scope="module")
+def targets(commander):
+    return data.load("builtin:train", commander.config.env.size, limit=6).images
+
+
+def test_demonstrations_are_the_refined_plans_and_the_fit_follows_them(commander, targets):
+    env = CommanderEnv(targets, commander.config.env)
+    actor = commander.networks.actor
+    demonstrate = distill.make_demonstrator(env, actor, FAST)
+    obs, actions, before, after = demonstrate(commander.actor_params, jnp.asarray(targets[:2]))
+    steps = commander.config.env.episode_length
+    assert obs.shape == (2, steps, *commander.config.env.observation_shape)
+    assert actions.shape == (2, steps, 3) and float(jnp.max(jnp.abs(actions))) <= 1.0
+    assert np.all(np.asarray(after) <= np.asarray(before) + 1e-6)
+    assert float(after.mean()) < float(before.mean())
+    # The first observation is the blank canvas the episode starts from.
+    np.testing.assert_array_equal(obs[:, 0], jax.vmap(lambda t: env.reset_to(t).obs)(
+        jnp.asarray(targets[:2])))
+
+    obs, actions = obs.reshape(-1, *obs.shape[2:]), actions.reshape(-1, 3)
+    optimiser = optax.adam(1e-3)
+    fit = distill.make_fit_step(actor, optimiser)
+    params, state = commander.actor_params, optimiser.init(commander.actor_params)
+    losses = []
+    for _ in range(60):
+        params, state, loss = fit(params, state, obs, actions)
+        losses.append(float(loss))
+    assert losses[-1] < 0.5 * losses[0], losses
+
+
+def test_distillation_keeps_the_best_validated_policy(commander, targets):
+    config = distill.DistillConfig(rounds=2, targets_per_round=2, steps_per_round=4,
+                                   batch_size=16, eval_every=2, plan_batch=2, refine=FAST)
+    logged = []
+    params, best = distill.distill(commander, targets, targets[4:], config,
+                                   lambda step, m: logged.append((step, m)))
+    scores = [m["valid/rel_l2"] for _, m in logged if "valid/rel_l2" in m]
+    assert len(scores) == 1 + 2 * 2
+    assert best["valid/rel_l2"] == min(scores)
+    assert [m["demos/observations"] for _, m in logged if "demos/observations" in m] == [
+        2 * 50.0, 4 * 50.0]
+    with pytest.raises(ValueError, match="needs 40 training targets"):
+        distill.distill(commander, targets, targets, dataclasses.replace(
+            config, targets_per_round=20))
+    with pytest.raises(ValueError, match="rounds must be >= 1"):
+        distill.DistillConfig(rounds=0)
+
+
+def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["--train", "builtin:train", "--valid", "builtin:test", "--valid-limit", "4",
+            "--rounds", "1", "--targets-per-round", "2", "--train-pool", "4",
+            "--steps-per-round", "2", "--eval-every", "1", "--batch-size", "8",
+            "--refine", "5", "--out", str(out)]
+    assert distill_cli.main(args) == 0
+    pair = load_pair(out)
+    assert pair.commander.config.env == load_pair("pretrained").commander.config.env
+    assert (out / "metrics.jsonl").exists() and (out / "commander" / "about.json").exists()
+    assert distill_cli.main(args[:-1] + [str(tmp_path / "again"), "--ckpt",
+                                         str(tmp_path / "nowhere")]) == 2
+    assert "error:" in capsys.readouterr().err
