@@ -2,6 +2,7 @@
 them, the best-validated policy is kept, and the command line writes a pair ``--ckpt`` takes."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -83,3 +84,16 @@ def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(tmp_path, ca
     assert distill_cli.main(args[:-1] + [str(tmp_path / "again"), "--ckpt",
                                          str(tmp_path / "nowhere")]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_the_evaluation_reports_each_group_over_its_seeds(tmp_path):
+    from experiments import distill_eval
+
+    out = tmp_path / "eval.json"
+    assert distill_eval.main(["--group", "start=pretrained,pretrained", "--targets",
+                              "builtin:test", "--limit", "3", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 2 and rows[0]["rel_l2"] == rows[1]["rel_l2"] < 1.0
+    assert "| start | 2 |" in out.with_suffix(".md").read_text()
+    assert distill_eval.main(["--group", "pretrained", "--targets", "builtin:test",
+                              "--out", str(out)]) == 2
