@@ -79,7 +79,8 @@ class MetricsLogger:
     def rewind(self, step: int) -> None:
         """Continue from ``step``: rows after it are dropped from every file (a resume from
         a checkpoint older than the last logged row, e.g. after an unreadable one)."""
-        self._rows = _read_rows(self._jsonl, step)
+        # A fresh run (step 0) keeps nothing: not even an earlier run's step-0 evaluation.
+        self._rows = _read_rows(self._jsonl, step) if step > 0 else []
         # A resumed run's clock continues from where the kept rows left it.
         self._walltime_offset = next(
             (row[WALLTIME] for row in reversed(self._rows) if WALLTIME in row), 0.0)

@@ -189,6 +189,11 @@ def test_metrics_logger_writes_jsonl_csv_tensorboard_and_truncates_on_resume(tmp
         logger(30, {"training/loss": 0.3})
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [(r["step"], r["training/loss"]) for r in rows] == [(10, 1.0), (20, 0.5), (30, 0.3)]
+    with MetricsLogger(tmp_path, progress=False) as logger:  # a fresh run in the same place
+        logger(0, {"eval/episode_reward": -9.0})
+    with MetricsLogger(tmp_path, progress=False) as logger:
+        logger(0, {"eval/episode_reward": -8.0})
+    assert read_metrics(tmp_path) == [{"step": 0, "eval/episode_reward": -8.0}]
 
 
 def test_metrics_logger_writes_strict_json_and_reads_nan_back(tmp_path):
