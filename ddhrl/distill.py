@@ -6,8 +6,9 @@ that gain into the policy. Each round, the current policy plans a sketch for eac
 set of training targets (one deterministic episode from ``CommanderEnv.reset_to``'s pen, as
 evaluation and deployment start), each plan is refined, the refined plan is replayed on the
 canvas to record the observation before each of its strokes, and the actor is fitted to the
-refined actions at those observations: the mean squared error of its deterministic action
-(``tanh`` of the Gaussian's mean; the scale head is left as it is). The demonstrations of every
+refined actions at those observations: a logistic loss on its pen-down decision and the
+squared error of its deterministic end point (``tanh`` of the Gaussian's mean; the scale head
+is left as it is). The demonstrations of every
 round are kept, so later rounds add the states that the improved policy reaches.
 
 ``distill(policy, train, valid, config)`` returns the actor whose policy alone scored the best
@@ -84,7 +85,13 @@ def make_fit_step(actor, optimiser: optax.GradientTransformation):
 
     def loss(params, observations, actions):
         loc, _ = actor.apply(params, observations)
-        return jnp.mean(jnp.sum((deterministic_action(loc) - actions) ** 2, axis=-1))
+        # The pen is down where the action's first entry is > 0, i.e. where loc[0] > 0:
+        # logistic loss on that decision (tanh(x) = 2 sigmoid(2x) - 1, so 2 loc[0] is its
+        # logit); squared error on the stroke's end point.
+        down = jnp.sign(actions[:, 0])
+        pen = jnp.mean(jax.nn.softplus(-2.0 * down * loc[:, 0]))
+        end = jnp.mean(jnp.sum((deterministic_action(loc[:, 1:]) - actions[:, 1:]) ** 2, -1))
+        return pen + end
 
     @jax.jit
     def step(params, opt_state, observations, actions):
