@@ -80,7 +80,9 @@ def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(tmp_path, ca
     assert distill_cli.main(args) == 0
     pair = load_pair(out)
     assert pair.commander.config.env == load_pair("pretrained").commander.config.env
-    assert (out / "metrics.jsonl").exists() and (out / "commander" / "about.json").exists()
+    results = json.loads((out / "results.json").read_text())
+    assert results["valid/rel_l2"] <= results["rows"][0]["valid/rel_l2"]
+    assert "| 2 |" in (out / "results.md").read_text()
     assert distill_cli.main(args[:-1] + [str(tmp_path / "again"), "--ckpt",
                                          str(tmp_path / "nowhere")]) == 2
     assert "error:" in capsys.readouterr().err
