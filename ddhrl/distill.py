@@ -1,15 +1,15 @@
 """The Commander's policy fitted to its own refined plans (behaviour cloning, DAgger-style).
 
 Test-time refinement (``ddhrl.refine``) takes the policy's plan most of the way to the best
-sketch its action space holds, at a few hundred times the policy's cost. Distillation moves
-that gain into the policy. Each round, the current policy plans a sketch for each of a fresh
-set of training targets (one deterministic episode from ``CommanderEnv.reset_to``'s pen, as
+sketch its action space holds, at a few hundred times the policy's cost; distillation fits the
+policy to those plans. Each round, the current policy plans a sketch for each of a fresh set of
+training targets (one deterministic episode from ``CommanderEnv.reset_to``'s pen, as
 evaluation and deployment start), each plan is refined, the refined plan is replayed on the
 canvas to record the observation before each of its strokes, and the actor is fitted to the
 refined actions at those observations: a logistic loss on its pen-down decision and the
 squared error of its deterministic end point (``tanh`` of the Gaussian's mean; the scale head
-is left as it is). The demonstrations of every
-round are kept, so later rounds add the states that the improved policy reaches.
+is left as it is). The demonstrations of every round are kept, so later rounds add the states
+that the changed policy reaches.
 
 ``distill(policy, train, valid, config)`` returns the actor whose policy alone scored the best
 rel-L2 on the validation targets (the policy it started from included), so distilling never

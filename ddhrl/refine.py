@@ -2,13 +2,13 @@
 
 A plan is ``T`` policy actions ``(T, 3)`` in ``[-1, 1]`` (``CommanderEnv.step``'s): pen-down
 where ``action[0] > 0``, the end point inside the stroke square around the pen. ``draw_plan``
-replays it exactly as ``CommanderEnv.advance`` does. ``refine_plan`` optimises it with Adam
-through ``ddhrl.canvas`` inside the action space: the actions are ``tanh`` of free
-parameters (so end points never leave the square), and the pen-down flag is relaxed to
-``sigmoid(sharpness * action[0])`` with the sharpness annealed geometrically from
-``sharpness[0]`` to ``sharpness[1]``. The loss is the squared rel-L2 of the relaxed canvas
-plus that after a Gaussian blur (the blur widens the basin of a thin line); the plan
-returned is the best iterate by the env's own measure, rel-L2 of the hard canvas, the initial
+replays it as ``CommanderEnv.advance`` does (the same canvas up to float rounding).
+``refine_plan`` optimises it with Adam through ``ddhrl.canvas`` inside the action space: the
+actions are ``tanh`` of free parameters (so end points never leave the square), and the
+pen-down flag is relaxed to ``sigmoid(sharpness * action[0])`` with the sharpness annealed
+geometrically from ``sharpness[0]`` to ``sharpness[1]``. The loss is the squared rel-L2 of the
+relaxed canvas plus that after a Gaussian blur (the blur widens the basin of a thin line); the
+plan returned is the best iterate by the env's measure, rel-L2 of the hard canvas, the initial
 plan included, so refinement never makes a sketch worse.
 
 In deployment (``ddhrl.rollout``) the Commander plans its whole sketch on its imaginary
@@ -84,8 +84,8 @@ def draw_plan(env: CommanderConfig, pen: jax.Array, actions: jax.Array,
     pen = jnp.asarray(pen, jnp.float32)
     _, (starts, ends, downs) = jax.lax.scan(stroke, pen, actions)
     # Only the pen's path is sequential: the strokes' ink composites in any order, so it is
-    # drawn for all strokes at once, each on the few pixels it can reach (a scan
-    # over strokes on the whole canvas costs several times more, its gradient most).
+    # drawn for all strokes at once, each on the few pixels it can reach (a scan over strokes
+    # on the whole canvas costs several times more, its gradient most).
     origins, t, distance = jax.vmap(canvas.stroke_window, in_axes=(0, 0, None, None, None))(
         starts, ends, env.half_size, env.pen_width, env.shape)
     down = downs[:, None, None]
