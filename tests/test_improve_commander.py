@@ -1,5 +1,7 @@
-"""Distillation: demonstrations are the policy's plans refined, the fit moves the policy onto
-them, the best-validated policy is kept, and the command line writes a pair ``--ckpt`` takes."""
+"""Improving the Commander's policy on the canvas: distillation's demonstrations are the policy's
+plans refined and its fit moves the policy onto them; fine-tuning's loss is the episode's
+sketch loss, with a finite gradient in the actor; both keep the best-validated policy; the
+command line writes a pair ``--ckpt`` takes."""
 
 import dataclasses
 import json
@@ -10,10 +12,11 @@ import numpy as np
 import optax
 import pytest
 
-from ddhrl import data, distill, refine
+from ddhrl import data, distill, finetune, refine
+from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.policy import load_pair
-from experiments import distill as distill_cli
+from experiments import improve_commander
 
 FAST = refine.RefineConfig(steps=30)
 
@@ -71,31 +74,43 @@ def test_distillation_keeps_the_best_validated_policy(commander, targets):
         distill.DistillConfig(rounds=0)
 
 
-def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(tmp_path, capsys):
+def test_fine_tuning_descends_the_sketch_loss_and_keeps_the_best_validated_policy(
+        commander, targets):
+    env = CommanderEnv(targets, commander.config.env)
+    config = finetune.FinetuneConfig(steps=4, batch_size=3, learning_rate=1e-4, eval_every=2)
+    loss = jax.jit(jax.vmap(finetune.make_episode_loss(env, commander.networks.actor, config),
+                            in_axes=(None, 0)))
+    before = loss(commander.actor_params, jnp.asarray(targets))
+    # The loss is the sketch's: its first term is the squared rel-L2 of the policy's canvas.
+    _, scores = make_sketcher(env, commander.networks.actor)(commander.actor_params,
+                                                             jnp.asarray(targets))
+    assert np.all(np.asarray(before) > np.asarray(scores["rel_l2"]) ** 2)
+    grads = jax.grad(lambda p: jnp.mean(loss(p, jnp.asarray(targets))))(commander.actor_params)
+    norms = [float(jnp.abs(g).max()) for g in jax.tree.leaves(grads)]
+    assert all(np.isfinite(norms)) and max(norms) > 0.0
+    logged = []
+    _, best = finetune.finetune(commander, targets, targets[4:], config,
+                                lambda step, m: logged.append((step, m)))
+    scores = [m["valid/rel_l2"] for _, m in logged]
+    assert [s for s, _ in logged] == [0, 2, 4] and best["valid/rel_l2"] == min(scores)
+    with pytest.raises(ValueError, match="steps must be >= 1"):
+        finetune.FinetuneConfig(steps=0)
+
+
+@pytest.mark.parametrize("method", ["clone", "canvas"])
+def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(method, tmp_path, capsys):
     out = tmp_path / "run"
-    args = ["--train", "builtin:train", "--valid", "builtin:test", "--valid-limit", "4",
-            "--rounds", "1", "--targets-per-round", "2", "--train-pool", "4",
-            "--steps-per-round", "2", "--eval-every", "1", "--batch-size", "8",
-            "--refine", "5", "--out", str(out)]
-    assert distill_cli.main(args) == 0
+    args = ["--method", method, "--train", "builtin:train", "--valid", "builtin:test",
+            "--valid-limit", "4", "--rounds", "1", "--targets-per-round", "2", "--train-pool",
+            "4", "--steps", "2", "--eval-every", "1", "--batch-size", "2", "--refine", "5",
+            "--out", str(out)]
+    assert improve_commander.main(args) == 0
     pair = load_pair(out)
     assert pair.commander.config.env == load_pair("pretrained").commander.config.env
     results = json.loads((out / "results.json").read_text())
+    assert results["method"] == method
     assert results["valid/rel_l2"] <= results["rows"][0]["valid/rel_l2"]
     assert "| 2 |" in (out / "results.md").read_text()
-    assert distill_cli.main(args[:-1] + [str(tmp_path / "again"), "--ckpt",
-                                         str(tmp_path / "nowhere")]) == 2
+    assert improve_commander.main(args[:-1] + [str(tmp_path / "again"), "--ckpt",
+                                               str(tmp_path / "nowhere")]) == 2
     assert "error:" in capsys.readouterr().err
-
-
-def test_the_evaluation_reports_each_group_over_its_seeds(tmp_path):
-    from experiments import distill_eval
-
-    out = tmp_path / "eval.json"
-    assert distill_eval.main(["--group", "start=pretrained,pretrained", "--targets",
-                              "builtin:test", "--limit", "3", "--out", str(out)]) == 0
-    rows = json.loads(out.read_text())["rows"]
-    assert len(rows) == 2 and rows[0]["rel_l2"] == rows[1]["rel_l2"] < 1.0
-    assert "| start | 2 |" in out.with_suffix(".md").read_text()
-    assert distill_eval.main(["--group", "pretrained", "--targets", "builtin:test",
-                              "--out", str(out)]) == 2
