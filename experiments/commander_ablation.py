@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from ddhrl import data, policy, quality
+from ddhrl.checkpoint import CheckpointError
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
@@ -74,7 +75,11 @@ def main(argv=None) -> int:
             print(f"commander_ablation: --row wants NAME=RUN[,RUN...], got {spec!r}",
                   file=sys.stderr)
             return 2
-        rows = [evaluate_run(run, args.limit) for run in runs.split(",")]
+        try:
+            rows = [evaluate_run(run, args.limit) for run in runs.split(",")]
+        except (CheckpointError, ValueError, OSError) as error:  # DataError is a ValueError
+            print(f"commander_ablation: {error}", file=sys.stderr)
+            return 2
         for row in rows:
             print(json.dumps(row))
         recipes[name] = {"rows": rows, "summary": seed_spread(rows, COLUMNS)}

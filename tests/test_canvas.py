@@ -93,7 +93,7 @@ def test_strokes_drawn_on_windows_are_the_canvas_of_the_whole_strokes(extent, wi
 
     np.testing.assert_allclose(windowed(p1), whole(p1), atol=1e-6)
     weights = jnp.asarray(rng.uniform(size=SHAPE), jnp.float32)
-    grads = [jax.grad(lambda p: jnp.sum(weights * f(p)))(p1) for f in (windowed, whole)]
+    grads = [jax.grad(lambda p, f=f: jnp.sum(weights * f(p)))(p1) for f in (windowed, whole)]
     np.testing.assert_allclose(grads[0], grads[1], rtol=1e-4, atol=1e-4)
 
 
