@@ -166,6 +166,31 @@ def make_sketcher(env: CommanderEnv, actor):
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
 
+class BestOnValidation:
+    """The actor parameters whose policy alone has scored the lowest mean rel-L2 on held-out
+    ``targets`` so far, from ``params`` on; ``measures`` are their ``ddhrl.quality`` means
+    under ``valid/``."""
+
+    def __init__(self, env: CommanderEnv, actor, targets, params):
+        self._sketch, self._targets = make_sketcher(env, actor), jnp.asarray(targets)
+        self.params, self.measures = params, self._measure(params)
+
+    def _measure(self, params) -> dict[str, float]:
+        scores = self._sketch(params, self._targets)[1]
+        return {f"valid/{k}": float(np.mean(v)) for k, v in scores.items()}
+
+    def offer(self, params, loss_name: str, loss, step: int) -> dict[str, float]:
+        """Validate ``params``, reached with training ``loss`` (named ``loss_name``; a
+        non-finite one raises), and keep them if they are the best: the row to log."""
+        loss = float(loss)
+        if not np.isfinite(loss):
+            raise FloatingPointError(f"{loss_name} is {loss} at step {step}")
+        measures = self._measure(params)
+        if measures["valid/rel_l2"] < self.measures["valid/rel_l2"]:
+            self.params, self.measures = params, measures
+        return {loss_name: loss, **measures, "valid/best_rel_l2": self.measures["valid/rel_l2"]}
+
+
 def make_on_eval(config: CommanderTrainConfig, eval_env: CommanderEnv, run_dir):
     """Eval hook: mean L2 and ``ddhrl.quality`` measures on all held-out targets, and a sketch
     grid PNG."""

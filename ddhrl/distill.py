@@ -29,7 +29,7 @@ import numpy as np
 import optax
 
 from ddhrl import refine
-from ddhrl.commander import make_sketcher, play_episode
+from ddhrl.commander import BestOnValidation, play_episode
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.sac.networks import deterministic_action
 
@@ -114,20 +114,13 @@ def distill(policy, train_targets: np.ndarray, valid_targets: np.ndarray,
     env_config, actor = policy.config.env, policy.networks.actor
     env = CommanderEnv(train_targets[:1], env_config)
     demonstrate = make_demonstrator(env, actor, config.refine)
-    sketch = make_sketcher(env, actor)
     optimiser = optax.adam(config.learning_rate)
     fit = make_fit_step(actor, optimiser)
     rng = np.random.default_rng(config.seed)
     order = rng.permutation(len(train_targets))[:needed]
-    valid = jnp.asarray(valid_targets)
-
-    def validate(params) -> dict[str, float]:
-        return {f"valid/{k}": float(np.mean(v)) for k, v in sketch(params, valid)[1].items()}
-
-    params, opt_state = policy.actor_params, optimiser.init(policy.actor_params)
-    best = validate(params)
-    best_params, step = params, 0
-    progress_fn(step, best)
+    params, opt_state, step = policy.actor_params, optimiser.init(policy.actor_params), 0
+    best = BestOnValidation(env, actor, valid_targets, params)
+    progress_fn(step, best.measures)
     observations, actions = [], []
     for r in range(config.rounds):
         targets = train_targets[order[r * config.targets_per_round:
@@ -149,12 +142,6 @@ def distill(policy, train_targets: np.ndarray, valid_targets: np.ndarray,
             params, opt_state, loss = fit(params, opt_state, pool_obs[pick], pool_actions[pick])
             step += 1
             if (k + 1) % config.eval_every == 0 or k + 1 == config.steps_per_round:
-                if not np.isfinite(float(loss)):
-                    raise FloatingPointError(f"distillation loss is {float(loss)} at step {step}")
-                measures = validate(params)
-                if measures["valid/rel_l2"] < best["valid/rel_l2"]:
-                    best, best_params = measures, params
-                progress_fn(step, {"clone/loss": float(loss), **measures,
-                                   "valid/best_rel_l2": best["valid/rel_l2"]})
-    return best_params, best
+                progress_fn(step, best.offer(params, "clone/loss", loss, step))
+    return best.params, best.measures
 

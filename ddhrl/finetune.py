@@ -29,7 +29,7 @@ import numpy as np
 import optax
 
 from ddhrl import canvas
-from ddhrl.commander import make_sketcher
+from ddhrl.commander import BestOnValidation
 from ddhrl.envs.commander import CommanderEnv, paper_action
 from ddhrl.quality import gaussian_blur
 from ddhrl.sac.networks import deterministic_action
@@ -100,26 +100,13 @@ def finetune(policy, train_targets: np.ndarray, valid_targets: np.ndarray,
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, value
 
-    sketch = make_sketcher(env, actor)
-    valid = jnp.asarray(valid_targets)
-
-    def validate(params) -> dict[str, float]:
-        return {f"valid/{k}": float(np.mean(v)) for k, v in sketch(params, valid)[1].items()}
-
     rng = np.random.default_rng(config.seed)
     params, opt_state = policy.actor_params, optimiser.init(policy.actor_params)
-    best = validate(params)
-    best_params = params
-    progress_fn(0, best)
+    best = BestOnValidation(env, actor, valid_targets, params)
+    progress_fn(0, best.measures)
     for k in range(1, config.steps + 1):
         batch = jnp.asarray(train_targets[rng.integers(0, len(train_targets), config.batch_size)])
         params, opt_state, loss = step(params, opt_state, batch)
         if k % config.eval_every == 0 or k == config.steps:
-            if not np.isfinite(float(loss)):
-                raise FloatingPointError(f"fine-tuning loss is {float(loss)} at step {k}")
-            measures = validate(params)
-            if measures["valid/rel_l2"] < best["valid/rel_l2"]:
-                best, best_params = measures, params
-            progress_fn(k, {"finetune/loss": float(loss), **measures,
-                            "valid/best_rel_l2": best["valid/rel_l2"]})
-    return best_params, best
+            progress_fn(k, best.offer(params, "finetune/loss", loss, k))
+    return best.params, best.measures
