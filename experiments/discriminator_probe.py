@@ -100,14 +100,12 @@ def probe(loss: str, train: np.ndarray, train_targets: np.ndarray, valid: np.nda
     rel = np.asarray(jax.jit(jax.vmap(jax.vmap(relative_l2, in_axes=(0, None))))(
         valid, valid_targets))
 
+    # One jitted update a call, not a scan of them: XLA's CPU convolutions inside a loop body
+    # run several times slower than the same update called from Python.
     @jax.jit
-    def steps(state, key, flat, owner, train_targets):
-        def body(state, key):
-            pick = jax.random.randint(key, (batch,), 0, flat.shape[0])
-            state, _ = discriminator.update(config, state, flat[pick],
-                                            train_targets[owner[pick]])
-            return state, None
-        return jax.lax.scan(body, state, jax.random.split(key, every))[0]
+    def step(state, key, flat, owner, train_targets):
+        pick = jax.random.randint(key, (batch,), 0, flat.shape[0])
+        return discriminator.update(config, state, flat[pick], train_targets[owner[pick]])[0]
 
     @jax.jit
     def scored(state, valid, valid_targets):
@@ -126,7 +124,8 @@ def probe(loss: str, train: np.ndarray, train_targets: np.ndarray, valid: np.nda
         print(loss, rows[-1], flush=True)
         if done < updates:
             key, sub = jax.random.split(key)
-            state = steps(state, sub, flat, owner, train_targets)
+            for k in jax.random.split(sub, every):
+                state = step(state, k, flat, owner, train_targets)
     return rows
 
 
