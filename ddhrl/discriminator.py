@@ -13,7 +13,12 @@ Choices (each a ``DiscriminatorConfig`` field):
   collection; a conv kernel is normalised as its ``(kh*kw*cin, cout)`` matrix, as in SN-GAN).
   Input: the canvas and target planes, mapped to [-1, 1].
 * **Loss**: ``"hinge"`` (SN-GAN's) by default; ``"wgan"`` is the critic loss of Learning to
-  Paint, whose gradient penalty spectral normalisation replaces.
+  Paint with spectral normalisation in place of its gradient penalty; ``"wgan-gp"`` adds the
+  penalty back (``gp_weight * (|grad d| - 1)^2`` at pairs on the straight line between each
+  fake pair and its real one, Gulrajani et al. 2017). A unit gradient along that line makes
+  ``d(I, I) - d(V, I)`` approach the distance from ``V`` to ``I``, so ``d`` grades closeness
+  rather than only telling ``V != I``. The points on the line are evenly spaced over the
+  batch (no random key, so the update's signature stays that of the other losses).
 * **Reward network**: ``reward_params="polyak"`` (default) scores with a Polyak average of the
   weights (``tau = 0.001``, Learning to Paint's ``target_netD``), so the Commander's reward
   drifts slowly while ``d`` trains; ``"online"`` scores with the current weights, to show the
@@ -54,7 +59,7 @@ INIT_POWER_ITERATIONS = 100
 class DiscriminatorConfig:
     channels: tuple[int, ...] = (32, 64, 128, 128)
     """Output channels of the stride-2 4x4 conv layers."""
-    loss: Literal["hinge", "wgan"] = "hinge"
+    loss: Literal["hinge", "wgan", "wgan-gp"] = "hinge"
     learning_rate: float = 3e-4
     b1: float = 0.5
     b2: float = 0.999
@@ -64,12 +69,15 @@ class DiscriminatorConfig:
     """Polyak rate of the reward network: ``avg <- (1 - tau) avg + tau online`` per update."""
     power_iterations: int = 1
     """Power-iteration steps per training call of each spectral-norm layer."""
+    gp_weight: float = 10.0
+    """Weight of the gradient penalty (``loss="wgan-gp"`` only; Learning to Paint's 10)."""
 
     def __post_init__(self):
-        if self.loss not in ("hinge", "wgan"):
-            raise ValueError(
-                f"DiscriminatorConfig.loss must be 'hinge' or 'wgan', got {self.loss!r}"
-            )
+        if self.loss not in ("hinge", "wgan", "wgan-gp"):
+            raise ValueError("DiscriminatorConfig.loss must be 'hinge', 'wgan' or 'wgan-gp', "
+                             f"got {self.loss!r}")
+        if not self.gp_weight >= 0.0:
+            raise ValueError(f"DiscriminatorConfig.gp_weight must be >= 0, got {self.gp_weight}")
         if self.reward_params not in ("polyak", "online"):
             raise ValueError(
                 "DiscriminatorConfig.reward_params must be 'polyak' or 'online', "
@@ -168,6 +176,22 @@ def _loss(config: DiscriminatorConfig, real: jax.Array, fake: jax.Array) -> jax.
     return jnp.mean(fake) - jnp.mean(real)
 
 
+def _gradient_penalty(net: Discriminator, variables, canvases: jax.Array,
+                      targets: jax.Array) -> jax.Array:
+    """Mean ``(|grad d| - 1)^2`` over both input planes at pairs between ``(V, I)`` and
+    ``(I, I)``, the ``k``-th of ``B`` a fraction ``(k + 1/2) / B`` of the way to the real."""
+    batch = targets.shape[0]
+    frac = ((jnp.arange(batch) + 0.5) / batch)[:, None, None]
+    between = frac * targets + (1.0 - frac) * canvases
+
+    def total(canvas, target):
+        return jnp.sum(net.apply(variables, canvas, target, update_stats=False))
+
+    grad_canvas, grad_target = jax.grad(total, argnums=(0, 1))(between, targets)
+    norms = jnp.sqrt(jnp.sum(grad_canvas**2 + grad_target**2, axis=(1, 2)) + 1e-12)
+    return jnp.mean((norms - 1.0) ** 2)
+
+
 def update(
     config: DiscriminatorConfig,
     state: DiscriminatorState,
@@ -195,7 +219,11 @@ def update(
             mutable=[SPECTRAL],
         )
         real, fake = scores[:batch], scores[batch:]
-        return _loss(config, real, fake), (new_vars[SPECTRAL], real, fake)
+        loss = _loss(config, real, fake)
+        if config.loss == "wgan-gp":
+            loss = loss + config.gp_weight * _gradient_penalty(
+                net, {"params": params, SPECTRAL: new_vars[SPECTRAL]}, canvases, targets)
+        return loss, (new_vars[SPECTRAL], real, fake)
 
     (loss, (spectral, real, fake)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
         state.params

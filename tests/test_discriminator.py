@@ -213,5 +213,33 @@ def test_wgan_loss_trains():
 def test_bad_config_is_rejected():
     with pytest.raises(ValueError, match="loss"):
         D.DiscriminatorConfig(loss="bce")
+    with pytest.raises(ValueError, match="gp_weight"):
+        D.DiscriminatorConfig(loss="wgan-gp", gp_weight=-1.0)
     with pytest.raises(ValueError, match="reward_params"):
         D.DiscriminatorConfig(reward_params="target")
+
+
+def test_the_gradient_penalty_pulls_the_slope_between_fake_and_real_to_one():
+    targets, fakes = drawings(jax.random.key(1), 8), drawings(jax.random.key(2), 8)
+    penalties = {}
+    for loss in ("wgan", "wgan-gp"):
+        config = dataclasses.replace(TINY, loss=loss)
+        state = D.init(config, jax.random.key(0), (SIZE, SIZE))
+        update = jax.jit(lambda s, config=config: D.update(config, s, fakes, targets))
+        for _ in range(60):
+            state, _ = update(state)
+        variables = {"params": state.params, D.SPECTRAL: state.spectral}
+        penalties[loss] = float(D._gradient_penalty(D._network(config), variables, fakes,
+                                                    targets))
+    assert penalties["wgan-gp"] < 0.5 * penalties["wgan"]
+
+
+def test_a_zero_penalty_weight_is_the_wgan_update():
+    targets, fakes = drawings(jax.random.key(1), 4), drawings(jax.random.key(2), 4)
+    states = []
+    for config in (dataclasses.replace(TINY, loss="wgan"),
+                   dataclasses.replace(TINY, loss="wgan-gp", gp_weight=0.0)):
+        state = D.init(config, jax.random.key(0), (SIZE, SIZE))
+        states.append(D.update(config, state, fakes, targets)[0].params)
+    for a, b in zip(jax.tree.leaves(states[0]), jax.tree.leaves(states[1]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from experiments.discriminator_probe import MIN_CHANGE, grading
+from experiments.discriminator_probe import MIN_CHANGE, grading, table
 
 
 def _episodes(seed=0):
@@ -26,3 +26,15 @@ def test_a_reversed_or_saturated_score_is_caught():
     assert reversed_["episode_spearman"] < -0.999 and reversed_["step_agreement"] == 0.0
     saturated = grading(np.full_like(rel, -3.0), rel)
     assert saturated["fake_past_margin"] == 1.0
+
+
+def test_the_table_has_a_line_per_loss_and_measurement():
+    rel = _episodes()
+    row = {"updates": 0, **grading(1.0 - rel, rel), "real_past_margin": 0.0,
+           "real_score": 0.5, "fake_score": 0.1}
+    meta = {"command": "c", "device": "cpu:cpu", "commit": "abc", "ckpt": "pretrained",
+            "noise": [0.0], "train_targets": 1, "valid_targets": 1}
+    lines = table({"meta": meta, "losses": {"hinge": [row, {**row, "updates": 10}],
+                                            "wgan": [row]}}).splitlines()
+    assert [line.split(" | ")[:2] for line in lines[-3:]] == [
+        ["| hinge", "0"], ["| hinge", "10"], ["| wgan", "0"]]
