@@ -61,6 +61,10 @@ RECIPES: dict[str, Recipe] = {
                                         "discriminator.loss": "wgan"},
                    "eq1 with the Wasserstein critic loss (Learning to Paint's): hinge stops "
                    "grading fakes once they are past its margin"),
+    "eq1gp": Recipe("commander", "ego", {"reward": "discriminator",
+                                         "discriminator.loss": "wgan-gp"},
+                    "eq1 with Learning to Paint's gradient penalty: a unit slope from each "
+                    "fake to its real makes d grade closeness (discriminator_probe_wgan_gp.md)"),
     # The controlled ablation (issue 29): from ego, one factor back to the paper's each.
     "cnn": Recipe("commander", "ego", {"sac.encoder": "cnn"},
                   "ego with the paper's CNN on canvas, pen and target: the encoder alone"),
