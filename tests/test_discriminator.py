@@ -1,6 +1,7 @@
 """SN-GAN discriminator: spectral norm ~1, it learns real vs fake, Eq. 1 telescopes, Polyak flag."""
 
 import dataclasses
+import functools
 
 import flax.linen as nn
 import jax
@@ -236,10 +237,9 @@ def test_the_gradient_penalty_pulls_the_slope_between_fake_and_real_to_one():
 
 def test_a_zero_penalty_weight_is_the_wgan_update():
     targets, fakes = drawings(jax.random.key(1), 4), drawings(jax.random.key(2), 4)
-    states = []
-    for config in (dataclasses.replace(TINY, loss="wgan"),
-                   dataclasses.replace(TINY, loss="wgan-gp", gp_weight=0.0)):
-        state = D.init(config, jax.random.key(0), (SIZE, SIZE))
-        states.append(D.update(config, state, fakes, targets)[0].params)
+    state = D.init(TINY, jax.random.key(0), (SIZE, SIZE))  # the loss does not enter init
+    states = [jax.jit(functools.partial(D.update, config))(state, fakes, targets)[0].params
+              for config in (dataclasses.replace(TINY, loss="wgan"),
+                             dataclasses.replace(TINY, loss="wgan-gp", gp_weight=0.0))]
     for a, b in zip(jax.tree.leaves(states[0]), jax.tree.leaves(states[1]), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
