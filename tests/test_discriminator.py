@@ -222,10 +222,9 @@ def test_bad_config_is_rejected():
 
 def test_the_gradient_penalty_pulls_the_slope_between_fake_and_real_to_one():
     targets, fakes = drawings(jax.random.key(1), 8), drawings(jax.random.key(2), 8)
-    penalties = {}
+    start, penalties = D.init(TINY, jax.random.key(0), (SIZE, SIZE)), {}
     for loss in ("wgan", "wgan-gp"):
-        config = dataclasses.replace(TINY, loss=loss)
-        state = D.init(config, jax.random.key(0), (SIZE, SIZE))
+        config, state = dataclasses.replace(TINY, loss=loss), start
         update = jax.jit(lambda s, config=config: D.update(config, s, fakes, targets))
         for _ in range(60):
             state, _ = update(state)
