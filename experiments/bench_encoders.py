@@ -67,7 +67,7 @@ def bench(recipe: str, seed: int = 0) -> dict:
         "recipe": recipe, "encoder": config.sac.encoder, "ego_surround": config.env.ego_surround,
         "parameters": int(n_params), "batch_size": config.sac.batch_size,
         "num_envs": config.sac.num_envs, "fused_passes": config.sac.fused_passes,
-        "gradient_step_ms": gradient_step_ms(passes[True], env, key),
+        "gradient_step_fused_ms": gradient_step_ms(passes[True], env, key),
         "gradient_step_separate_ms": gradient_step_ms(passes[False], env, key),
         "actor_step_ms": 1e3 * time_call(act, actor_params, step_obs),
     }
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("experiments/results/bench_encoders.json"))
     args = ap.parse_args(argv)
     rows = [bench(r) for r in args.recipe or ("ego", "egoraw", "cnn")]
-    print_table(rows, ["recipe", "encoder", "parameters", "gradient_step_ms",
+    print_table(rows, ["recipe", "encoder", "parameters", "gradient_step_fused_ms",
                        "gradient_step_separate_ms", "actor_step_ms"])
     command = " ".join(["python -m experiments.bench_encoders",
                         *(argv if argv is not None else sys.argv[1:])])
