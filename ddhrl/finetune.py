@@ -11,7 +11,8 @@ The pen-down flag is straight-through: the canvas is drawn with the hard flag (`
 0``, the canvas the policy is evaluated on) and its gradient is that of
 ``sigmoid(sharpness * action[0])``. The observations are held fixed in the gradient (each
 stroke is credited with its own ink, not with how it changes the later observations), which
-keeps the 50-step gradient from exploding through the encoder.
+keeps the 50-step gradient from exploding through the encoder; ``observation_gradient`` lets
+it flow through them (``experiments.finetune_variants`` compares both).
 
 ``finetune(policy, train, valid, config)`` returns the actor whose policy scored the best
 rel-L2 on the validation targets (the policy it started from included), and its measures;
@@ -45,6 +46,10 @@ class FinetuneConfig:
     """Slope of the pen-down flag's surrogate gradient."""
     blur_sigma: float = 1.0
     """Pixels: the loss's blurred term."""
+    blur_weight: float = 1.0
+    """The blurred term's weight beside the sharp one (0: the sharp rel-L2 alone)."""
+    observation_gradient: bool = False
+    """Differentiate through each stroke's effect on the later observations too."""
     eval_every: int = 100
     seed: int = 0
 
@@ -54,6 +59,8 @@ class FinetuneConfig:
                 raise ValueError(f"FinetuneConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not (self.learning_rate > 0 and self.sharpness > 0 and self.blur_sigma > 0):
             raise ValueError("FinetuneConfig.learning_rate, sharpness and blur_sigma must be > 0")
+        if not self.blur_weight >= 0:
+            raise ValueError(f"FinetuneConfig.blur_weight must be >= 0, got {self.blur_weight}")
 
 
 def make_episode_loss(env: CommanderEnv, actor, config: FinetuneConfig):
@@ -63,7 +70,10 @@ def make_episode_loss(env: CommanderEnv, actor, config: FinetuneConfig):
 
     def loss(params, target):
         def stroke(sketch, _):
-            loc, _ = actor.apply(params, jax.lax.stop_gradient(env.observe(sketch))[None])
+            obs = env.observe(sketch)
+            if not config.observation_gradient:
+                obs = jax.lax.stop_gradient(obs)
+            loc, _ = actor.apply(params, obs[None])
             action = deterministic_action(loc[0])
             end, hard = canvas.stroke_end(sketch.pen, paper_action(action), cfg.half_size,
                                           cfg.shape)
@@ -76,7 +86,8 @@ def make_episode_loss(env: CommanderEnv, actor, config: FinetuneConfig):
                                 length=cfg.episode_length)
         blurred = gaussian_blur(target, config.blur_sigma)
         return (jnp.sum((final.canvas - target) ** 2) / jnp.sum(target ** 2)
-                + jnp.sum((gaussian_blur(final.canvas, config.blur_sigma) - blurred) ** 2)
+                + config.blur_weight
+                * jnp.sum((gaussian_blur(final.canvas, config.blur_sigma) - blurred) ** 2)
                 / jnp.sum(blurred ** 2))
 
     return loss

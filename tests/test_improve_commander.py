@@ -16,7 +16,7 @@ from ddhrl import data, distill, finetune, refine
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.policy import load_pair
-from experiments import improve_commander
+from experiments import finetune_variants, improve_commander
 
 FAST = refine.RefineConfig(steps=30)
 
@@ -95,6 +95,48 @@ def test_fine_tuning_descends_the_sketch_loss_and_keeps_the_best_validated_polic
     assert [s for s, _ in logged] == [0, 2, 4] and best["valid/rel_l2"] == min(scores)
     with pytest.raises(ValueError, match="steps must be >= 1"):
         finetune.FinetuneConfig(steps=0)
+
+
+def test_fine_tuning_variants_change_the_loss_and_the_gradient_as_named(commander, targets):
+    env = CommanderEnv(targets, commander.config.env)
+    batch, params = jnp.asarray(targets[:3]), commander.actor_params
+
+    def loss_and_grad(**changes):
+        config = finetune.FinetuneConfig(**changes)
+        episode = jax.vmap(finetune.make_episode_loss(env, commander.networks.actor, config),
+                           in_axes=(None, 0))
+        return jax.value_and_grad(lambda p: jnp.mean(episode(p, batch)))(params)
+
+    (base, base_grad), (sharp, _) = loss_and_grad(), loss_and_grad(blur_weight=0.0)
+    _, scores = make_sketcher(env, commander.networks.actor)(params, batch)
+    # Without its blurred term the loss is the squared rel-L2 of the (same, hard) canvas.
+    np.testing.assert_allclose(sharp, np.mean(np.asarray(scores["rel_l2"]) ** 2), rtol=1e-4)
+    assert base > sharp
+    through, through_grad = loss_and_grad(observation_gradient=True)
+    np.testing.assert_allclose(through, base, rtol=1e-6)  # same episode, another gradient
+    differences = jax.tree.leaves(jax.tree.map(lambda a, b: jnp.abs(a - b).max(),
+                                               base_grad, through_grad))
+    assert max(float(d) for d in differences) > 0.0
+    with pytest.raises(ValueError, match="blur_weight must be >= 0"):
+        finetune.FinetuneConfig(blur_weight=-1.0)
+
+
+def test_widening_the_actor_keeps_its_policy_and_trains_the_new_units(commander, targets):
+    shipped = commander
+    wide = finetune_variants.starting_policy("wide", shipped, seed=0)
+    assert wide.config.sac.hidden == (finetune_variants.WIDE,) * len(shipped.config.sac.hidden)
+    obs = CommanderEnv(targets, shipped.config.env).reset(jax.random.PRNGKey(0)).obs[None]
+    np.testing.assert_allclose(wide.networks.actor.apply(wide.actor_params, obs)[0],
+                               shipped.networks.actor.apply(shipped.actor_params, obs)[0],
+                               atol=1e-5)
+    grads = jax.grad(lambda p: jnp.sum(wide.networks.actor.apply(p, obs)[0]))(wide.actor_params)
+    mlp = grads["params"]["MLP_0"]
+    narrow = shipped.config.sac.hidden[0]
+    # The zero weights out of the new units get a gradient, so fine-tuning can use them.
+    assert float(jnp.abs(mlp["dense_2"]["kernel"][narrow:]).max()) > 0.0
+    with pytest.raises(ValueError, match="narrower"):
+        finetune_variants.widen_mlp(shipped.actor_params["params"]["MLP_0"], 64,
+                                    jax.random.PRNGKey(0))
 
 
 @pytest.mark.parametrize("method", ["clone", "canvas"])
