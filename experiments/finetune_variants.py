@@ -38,11 +38,11 @@ from ddhrl import data, finetune
 from ddhrl.checkpoint import CheckpointError
 from ddhrl.commander import BestOnValidation
 from ddhrl.envs.commander import ACTION_SIZE, CommanderEnv, ego_features
-from ddhrl.policy import Policy, load_commander, resolve_checkpoint
+from ddhrl.policy import COMMANDER, Policy, load_commander, resolve_checkpoint
 from ddhrl.sac.networks import init_params, make_networks
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
+from experiments.improve_commander import QUICKDRAW
 
-QUICKDRAW = "quickdraw/quickdraw_345cat_stroke3.npz"
 WIDE = 512
 VARIANTS = ("base", "sharp", "through_obs", "wide", "scratch")
 COLUMNS = ["valid/rel_l2", "valid/rel_l2_blur", "valid/chamfer_px", "seconds"]
@@ -73,8 +73,9 @@ def starting_policy(variant: str, shipped: Policy, seed: int) -> Policy:
     """The policy ``variant`` fine-tunes: the shipped one, widened, or re-initialised."""
     if variant not in ("wide", "scratch"):
         return shipped
-    hidden = (WIDE,) * len(shipped.config.sac.hidden) if variant == "wide" else None
-    sac = dataclasses.replace(shipped.config.sac, hidden=hidden or shipped.config.sac.hidden)
+    sac = shipped.config.sac
+    if variant == "wide":
+        sac = dataclasses.replace(sac, hidden=(WIDE,) * len(sac.hidden))
     env = shipped.config.env
     networks = make_networks(env.observation_shape, ACTION_SIZE, sac, ego_features(env))
     key = jax.random.PRNGKey(seed)
@@ -124,7 +125,7 @@ def main(argv=None) -> int:
         if unknown:
             raise ValueError(f"unknown variants {sorted(unknown)}; choose from {VARIANTS}")
         seeds = [int(s) for s in args.seeds.split(",")]
-        shipped = load_commander(resolve_checkpoint(args.ckpt) / "commander")
+        shipped = load_commander(resolve_checkpoint(args.ckpt) / COMMANDER)
         size = shipped.config.env.size
         train = data.load(f"{data.root() / QUICKDRAW}:train", size, limit=args.train_pool).images
         valid = data.load(f"{data.root() / QUICKDRAW}:valid", size,
