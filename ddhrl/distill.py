@@ -11,6 +11,13 @@ squared error of its deterministic end point (``tanh`` of the Gaussian's mean; t
 is left as it is). The demonstrations of every round are kept, so later rounds add the states
 that the changed policy reaches.
 
+With ``teacher="stroke"`` the demonstrations are instead the policy's own closed-loop episode
+with each pen-down stroke's end point corrected on the spot (``refine.refine_stroke``: a few
+gradient steps on that stroke's ink alone), the corrected strokes executed: each demonstrated
+action depends only on the observation it is taken from, which a refined plan's does not (its
+strokes are placed for the strokes that follow them), so the policy can fit it. Each round the
+corrected policy is the current one's, so the teacher improves with its student.
+
 ``distill(policy, train, valid, config)`` returns the actor whose policy alone scored the best
 rel-L2 on the validation targets (the policy it started from included), so distilling never
 returns a worse policy on them; ``progress_fn(step, metrics)`` receives ``clone/loss``,
@@ -33,6 +40,12 @@ from ddhrl.commander import BestOnValidation, play_episode
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.sac.networks import deterministic_action
 
+TEACHERS = ("plan", "stroke")
+TEACHER_REFINE = {"plan": refine.RefineConfig(),
+                  "stroke": refine.RefineConfig(steps=20, learning_rate=0.1)}
+"""Each teacher's default refinement: a whole plan takes hundreds of small steps, one stroke's
+end point a few large ones."""
+
 
 @dataclasses.dataclass(frozen=True)
 class DistillConfig:
@@ -49,6 +62,10 @@ class DistillConfig:
     plan_batch: int = 32
     """Targets planned and refined at a time."""
     refine: refine.RefineConfig = refine.RefineConfig()
+    """How a demonstration is refined: the whole plan, or each stroke with ``teacher="stroke"``."""
+    teacher: str = "plan"
+    """"plan": the policy's plan refined whole; "stroke": its episode corrected stroke by
+    stroke (the module doc)."""
     seed: int = 0
 
     def __post_init__(self):
@@ -58,6 +75,9 @@ class DistillConfig:
                 raise ValueError(f"DistillConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.learning_rate > 0:
             raise ValueError(f"DistillConfig.learning_rate must be > 0, got {self.learning_rate}")
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"DistillConfig.teacher must be one of {TEACHERS}, got "
+                             f"{self.teacher!r}")
 
 
 def make_demonstrator(env: CommanderEnv, actor, refine_config: refine.RefineConfig):
@@ -76,6 +96,27 @@ def make_demonstrator(env: CommanderEnv, actor, refine_config: refine.RefineConf
 
         last, observations = jax.lax.scan(replay, start, refined)
         return (observations, refined, final.metrics["rel_l2"], last.metrics["rel_l2"])
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+
+def make_stroke_demonstrator(env: CommanderEnv, actor, refine_config: refine.RefineConfig):
+    """``make_demonstrator``'s function for ``teacher="stroke"``: the policy's episode with each
+    stroke corrected by ``refine.refine_stroke`` before it is executed, the observation before
+    each corrected stroke, and the rel-L2 of the policy's own episode and of the corrected one."""
+
+    def one(params, target):
+        def corrected(state, _):
+            loc, _ = actor.apply(params, state.obs[None])
+            sketch = state.pipeline_state
+            action = refine.refine_stroke(env.config, refine_config, sketch.canvas, sketch.pen,
+                                          sketch.target, deterministic_action(loc)[0])
+            return env.step(state, action), (state.obs, action)
+
+        last, (observations, actions) = jax.lax.scan(corrected, env.reset_to(target),
+                                                     length=env.config.episode_length)
+        final, _ = play_episode(env, actor, params, target)
+        return observations, actions, final.metrics["rel_l2"], last.metrics["rel_l2"]
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
@@ -113,7 +154,8 @@ def distill(policy, train_targets: np.ndarray, valid_targets: np.ndarray,
         raise ValueError(f"distillation needs {needed} training targets, got {len(train_targets)}")
     env_config, actor = policy.config.env, policy.networks.actor
     env = CommanderEnv(train_targets[:1], env_config)
-    demonstrate = make_demonstrator(env, actor, config.refine)
+    demonstrate = {"plan": make_demonstrator, "stroke": make_stroke_demonstrator}[
+        config.teacher](env, actor, config.refine)
     optimiser = optax.adam(config.learning_rate)
     fit = make_fit_step(actor, optimiser)
     rng = np.random.default_rng(config.seed)

@@ -19,6 +19,11 @@ a stroke as the Commander's canvas does: its pen lands part way along a pen-down
 pen-up one and lifts part way along a pen-up one after a pen-down one. ``landing`` and
 ``lifting`` make the refinement draw so (``ddhrl.deploy.with_ink_timing`` measures them on the
 arm), or the refined plan is optimised for ink the arm never lays.
+
+``refine_stroke`` is the one-stroke, closed-loop counterpart: it moves the end point of a single
+pen-down action (its pen-down flag held) to lower the loss of the canvas right after that
+stroke. Unlike a refined plan, the corrected action depends only on the state the stroke starts
+from, so a policy can be fitted to it (``ddhrl.distill``'s ``teacher="stroke"``).
 """
 
 from __future__ import annotations
@@ -135,6 +140,52 @@ def refine_plan(env: CommanderConfig, config: RefineConfig, target: jax.Array, p
     carry = (params, optimiser.init(params), actions, hard_score(actions))
     (_, _, best, _), _ = jax.lax.scan(step, carry, sharpness)
     return best
+
+
+def refine_stroke(env: CommanderConfig, config: RefineConfig, canvas_: jax.Array,
+                  pen: jax.Array, target: jax.Array, action: jax.Array) -> jax.Array:
+    """``action`` with its end point moved by ``config.steps`` Adam steps on the loss of the
+    canvas after that stroke alone (the module doc's loss; ``sharpness``, ``landing`` and
+    ``lifting`` unused): the best iterate by the stroke's hard squared error, the action itself
+    included, so the stroke never leaves the target further. A pen-up action, which inks
+    nothing, is returned as it is."""
+    action = jnp.asarray(action, jnp.float32)
+    if config.steps == 0:
+        return action
+    down = (action[0] > 0).astype(jnp.float32)
+    blurred_target = gaussian_blur(target, config.blur_sigma)
+    norms = (jnp.sum(target**2), jnp.sum(blurred_target**2))
+
+    def draw(end_action):
+        end, _ = canvas.stroke_end(pen, paper_action(jnp.concatenate([action[:1], end_action])),
+                                   env.half_size, env.shape)
+        return canvas.draw_segment(canvas_, pen, end, down, env.pen_width)
+
+    def loss(params):
+        drawn = draw(jnp.tanh(params))
+        return (jnp.sum((drawn - target) ** 2) / norms[0]
+                + jnp.sum((gaussian_blur(drawn, config.blur_sigma) - blurred_target) ** 2)
+                / norms[1])
+
+    def error(end_action):
+        return jnp.sum((draw(end_action) - target) ** 2)
+
+    optimiser = optax.adam(config.learning_rate)
+
+    def step(carry, _):
+        params, opt_state, best, best_error = carry
+        updates, opt_state = optimiser.update(jax.grad(loss)(params), opt_state, params)
+        params = optax.apply_updates(params, updates)
+        moved = jnp.clip(jnp.tanh(params), -1.0, 1.0)
+        moved_error = error(moved)
+        better = moved_error < best_error
+        return (params, opt_state, jnp.where(better, moved, best),
+                jnp.where(better, moved_error, best_error)), None
+
+    params = jnp.arctanh(jnp.clip(action[1:], -EDGE, EDGE))
+    carry = (params, optimiser.init(params), action[1:], error(action[1:]))
+    (_, _, best, _), _ = jax.lax.scan(step, carry, length=config.steps)
+    return jnp.where(down > 0, jnp.concatenate([action[:1], best]), action)
 
 
 def tracking_goal(env: CommanderConfig, pen: jax.Array, end: jax.Array,

@@ -4,8 +4,10 @@
     python -m experiments.commander_ablation --row canvas=runs/canvas_s0,... --row start=pretrained
 
 ``--method clone`` fits the policy to its own refined plans (``ddhrl.distill``); ``--method
-canvas`` descends the sketch loss through the canvas in the policy's parameters
-(``ddhrl.finetune``). Either keeps the policy that scores best on the validation targets.
+stroke`` fits it to its own episodes with each stroke corrected on the spot (``ddhrl.distill``'s
+``teacher="stroke"``); ``--method canvas`` descends the sketch loss through the canvas in the
+policy's parameters (``ddhrl.finetune``). Each keeps the policy that scores best on the
+validation targets.
 Writes ``OUT/commander`` (that actor, its run's config and ``about.json``: the method, its
 config, its validation measures, command, machine and commit), ``OUT/stroker`` (the
 checkpoint's, so ``OUT`` is a pair ``--ckpt`` takes), the metrics (``metrics.jsonl``,
@@ -22,7 +24,7 @@ import json
 import sys
 from pathlib import Path
 
-from ddhrl import data, distill, finetune, refine
+from ddhrl import data, distill, finetune
 from ddhrl.checkpoint import CheckpointError, write_actor
 from ddhrl.metrics import MetricsLogger, read_metrics
 from ddhrl.policy import COMMANDER, STROKER, export_policy, load_pair, resolve_checkpoint
@@ -42,10 +44,14 @@ def method_config(args):
     given = {k: v for k, v in {"batch_size": args.batch_size, "learning_rate":
                                args.learning_rate, "eval_every": args.eval_every,
                                "seed": args.seed}.items() if v is not None}
-    if args.method == "clone":
+    if args.method in ("clone", "stroke"):
+        teacher = "plan" if args.method == "clone" else "stroke"
+        refine_config = distill.TEACHER_REFINE[teacher]
+        if args.refine is not None:
+            refine_config = dataclasses.replace(refine_config, steps=args.refine)
         config = distill.DistillConfig(
             rounds=args.rounds, targets_per_round=args.targets_per_round,
-            steps_per_round=args.steps, refine=refine.RefineConfig(steps=args.refine), **given)
+            steps_per_round=args.steps, refine=refine_config, teacher=teacher, **given)
         return (distill.distill, config, config.rounds * config.steps_per_round,
                 config.rounds * config.targets_per_round)
     config = finetune.FinetuneConfig(steps=args.steps, **given)
@@ -62,7 +68,7 @@ def write_results(run: Path, dest: Path) -> Path:
     lines = [f"Generated from `{dest.name}` beside this file (`{about['command']}`, "
              f"{about['device']}, commit {about['commit']}): the policy alone on "
              f"{about['valid_targets']} validation targets"
-             + (", and each round's demonstrations" if about["method"] == "clone" else "")
+             + (", and each round's demonstrations" if about["method"] != "canvas" else "")
              + f". Kept: the best valid rel-L2, {about['valid/rel_l2']:.4f}.", "",
              "| step | " + " | ".join(name for _, name in keys) + " |",
              "|---:|" + "---:|" * len(keys)]
@@ -78,7 +84,7 @@ def write_results(run: Path, dest: Path) -> Path:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--method", choices=("clone", "canvas"), default="canvas")
+    ap.add_argument("--method", choices=("clone", "stroke", "canvas"), default="canvas")
     ap.add_argument("--ckpt", default="pretrained", help="the pair whose Commander starts")
     ap.add_argument("--train", default=None,
                     help=f"training targets (default: DATA/{QUICKDRAW}:train)")
@@ -95,13 +101,14 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=distill.DistillConfig.rounds, help="clone")
     ap.add_argument("--targets-per-round", type=int,
                     default=distill.DistillConfig.targets_per_round, help="clone")
-    ap.add_argument("--refine", type=int, default=refine.RefineConfig.steps,
-                    help="clone: gradient steps that refine each demonstration")
+    ap.add_argument("--refine", type=int, default=None,
+                    help="clone, stroke: gradient steps that refine each demonstration (each "
+                    "stroke of it for stroke); default: distill.TEACHER_REFINE's")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     if args.steps is None:
-        args.steps = (distill.DistillConfig.steps_per_round if args.method == "clone"
+        args.steps = (distill.DistillConfig.steps_per_round if args.method != "canvas"
                       else finetune.FinetuneConfig.steps)
     try:
         train_fn, config, total, needed = method_config(args)

@@ -16,6 +16,7 @@ from ddhrl import data, distill, finetune, refine
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.policy import load_pair
+from ddhrl.sac.networks import deterministic_action
 from experiments import finetune_variants, improve_commander
 
 FAST = refine.RefineConfig(steps=30)
@@ -54,6 +55,32 @@ def test_demonstrations_are_the_refined_plans_and_the_fit_follows_them(commander
         params, state, loss = fit(params, state, obs, actions)
         losses.append(float(loss))
     assert losses[-1] < 0.5 * losses[0], losses
+
+
+def test_stroke_demonstrations_are_the_policy_corrected_at_its_own_states(commander, targets):
+    env = CommanderEnv(targets, commander.config.env)
+    actor, params = commander.networks.actor, commander.actor_params
+    demonstrate = distill.make_stroke_demonstrator(env, actor, distill.TEACHER_REFINE["stroke"])
+    batch = jnp.asarray(targets[:3])
+    obs, actions, before, after = demonstrate(params, batch)
+    steps = commander.config.env.episode_length
+    assert obs.shape == (3, steps, *commander.config.env.observation_shape)
+    assert float(jnp.max(jnp.abs(actions))) <= 1.0
+    # Each demonstrated stroke is the policy's at that observation with only its end point
+    # moved: the same pen-down decision, and pen-up strokes as the policy takes them.
+    flat = obs.reshape(-1, *obs.shape[2:])
+    policy = jax.vmap(lambda o: deterministic_action(actor.apply(params, o[None])[0])[0])(flat)
+    actions = actions.reshape(-1, 3)
+    np.testing.assert_allclose(actions[:, 0], policy[:, 0], atol=1e-5)  # batched vs one
+    up = np.asarray(policy[:, 0] <= 0)
+    np.testing.assert_allclose(actions[up], policy[up], atol=1e-5)
+    assert float(jnp.abs(actions[~up] - policy[~up]).max()) > 0.01
+    # The corrected episodes are the policy's measured twice: alone, and corrected.
+    _, scores = make_sketcher(env, actor)(params, batch)
+    np.testing.assert_allclose(before, scores["rel_l2"], rtol=1e-5)
+    assert float(after.mean()) < float(before.mean())
+    with pytest.raises(ValueError, match="teacher must be one of"):
+        distill.DistillConfig(teacher="oracle")
 
 
 def test_distillation_keeps_the_best_validated_policy(commander, targets):
@@ -139,7 +166,7 @@ def test_widening_the_actor_keeps_its_policy_and_trains_the_new_units(commander,
                                     jax.random.PRNGKey(0))
 
 
-@pytest.mark.parametrize("method", ["clone", "canvas"])
+@pytest.mark.parametrize("method", ["clone", "stroke", "canvas"])
 def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(method, tmp_path, capsys):
     out = tmp_path / "run"
     args = ["--method", method, "--train", "builtin:train", "--valid", "builtin:test",

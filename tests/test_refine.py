@@ -68,6 +68,48 @@ def test_refinement_pulls_a_stroke_onto_a_target_line():
     assert float(after) < 0.3 * float(before), (before, after)
 
 
+def stroke_error(canvas_, pen, target, action):
+    end, down = canvas.stroke_end(pen, paper_action(action), CONFIG.half_size, CONFIG.shape)
+    drawn = canvas.draw_segment(canvas_, pen, end, down, CONFIG.pen_width)
+    return jnp.sum((drawn - target) ** 2)
+
+
+def test_stroke_refinement_pulls_a_stroke_onto_a_target_line():
+    shape, pen = CONFIG.shape, jnp.array([10.0, 21.0])
+    target = canvas.render_segments(jnp.array([[10.0, 21.0]]), jnp.array([[15.0, 21.0]]),
+                                    jnp.ones(1), shape)
+    aimed_low = jnp.array([0.8, 1.0, 0.5 - 1.5 / (2 * CONFIG.half_size)])
+    blank = jnp.zeros(shape)
+    moved = refine.refine_stroke(CONFIG, refine.RefineConfig(steps=20, learning_rate=0.1), blank,
+                                 pen, target, aimed_low)
+    assert float(moved[0]) == float(aimed_low[0])  # the pen-down flag is held
+    before = stroke_error(blank, pen, target, aimed_low)
+    assert float(stroke_error(blank, pen, target, moved)) < 0.3 * float(before)
+
+
+def test_stroke_refinement_never_worsens_a_stroke_and_leaves_pen_up_strokes(env):
+    keys = jax.random.split(jax.random.key(3), 3)
+    n = 24
+    targets = env.targets[jnp.arange(n) % len(env.targets)]
+    canvases = jax.random.uniform(keys[0], (n, *CONFIG.shape)) * (
+        jax.random.uniform(keys[1], (n, *CONFIG.shape)) < 0.1)
+    pens = jax.random.uniform(keys[2], (n, 2), minval=2.0, maxval=CONFIG.size - 2.0)
+    actions = random_plans(jax.random.key(4), 1)[0].repeat(2, axis=0)
+    refined = jax.jit(jax.vmap(functools.partial(refine.refine_stroke, CONFIG, FAST)))(
+        canvases, pens, targets, actions)
+    assert float(jnp.max(jnp.abs(refined))) <= 1.0
+    down = np.asarray(actions[:, 0] > 0)
+    np.testing.assert_array_equal(refined[~down], actions[~down])
+    np.testing.assert_array_equal(refined[:, 0], actions[:, 0])
+    before = jax.vmap(stroke_error)(canvases, pens, targets, actions)
+    after = jax.vmap(stroke_error)(canvases, pens, targets, refined)
+    assert np.all(np.asarray(after) <= np.asarray(before))
+    assert np.sum(np.asarray(after) < np.asarray(before) - 1e-3) >= down.sum() // 2
+    np.testing.assert_array_equal(refine.refine_stroke(
+        CONFIG, refine.RefineConfig(steps=0), canvases[0], pens[0], targets[0], actions[0]),
+        actions[0])
+
+
 def test_no_steps_returns_the_plan():
     plan = random_plans(jax.random.key(2), 1)[0]
     target = jnp.ones(CONFIG.shape)
