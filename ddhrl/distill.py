@@ -66,6 +66,9 @@ class DistillConfig:
     teacher: str = "plan"
     """"plan": the policy's plan refined whole; "stroke": its episode corrected stroke by
     stroke (the module doc)."""
+    fit: str = "actor"
+    """The parameters fitted: the whole "actor", or only its "head" (``Actor.head``, e.g. an
+    ``EndPointHead`` added by ``policy.with_end_point_head``), the rest held."""
     seed: int = 0
 
     def __post_init__(self):
@@ -75,6 +78,8 @@ class DistillConfig:
                 raise ValueError(f"DistillConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.learning_rate > 0:
             raise ValueError(f"DistillConfig.learning_rate must be > 0, got {self.learning_rate}")
+        if self.fit not in ("actor", "head"):
+            raise ValueError(f"DistillConfig.fit must be 'actor' or 'head', got {self.fit!r}")
         if self.teacher not in TEACHERS:
             raise ValueError(f"DistillConfig.teacher must be one of {TEACHERS}, got "
                              f"{self.teacher!r}")
@@ -143,6 +148,19 @@ def make_fit_step(actor, optimiser: optax.GradientTransformation):
     return step
 
 
+def fit_optimiser(actor_params, config: DistillConfig) -> optax.GradientTransformation:
+    """Adam on the parameters ``config.fit`` names, no change to the others."""
+    adam = optax.adam(config.learning_rate)
+    if config.fit == "actor":
+        return adam
+    if "head" not in actor_params["params"]:
+        raise ValueError("DistillConfig.fit='head' needs an actor with a head "
+                         "(policy.with_end_point_head)")
+    labels = {"params": {name: jax.tree.map(lambda _, fit=name == "head": fit, tree)
+                         for name, tree in actor_params["params"].items()}}
+    return optax.multi_transform({True: adam, False: optax.set_to_zero()}, labels)
+
+
 def distill(policy, train_targets: np.ndarray, valid_targets: np.ndarray,
             config: DistillConfig, progress_fn: Callable[[int, dict], None] = lambda *_: None):
     """The best-validated actor parameters (see the module doc) for ``policy``
@@ -156,7 +174,7 @@ def distill(policy, train_targets: np.ndarray, valid_targets: np.ndarray,
     env = CommanderEnv(train_targets[:1], env_config)
     demonstrate = {"plan": make_demonstrator, "stroke": make_stroke_demonstrator}[
         config.teacher](env, actor, config.refine)
-    optimiser = optax.adam(config.learning_rate)
+    optimiser = fit_optimiser(policy.actor_params, config)
     fit = make_fit_step(actor, optimiser)
     rng = np.random.default_rng(config.seed)
     order = rng.permutation(len(train_targets))[:needed]

@@ -45,7 +45,7 @@ from ddhrl.checkpoint import (
 from ddhrl.commander import CommanderTrainConfig
 from ddhrl.envs import commander as commander_env
 from ddhrl.envs.stroker import ACTION_SIZE, XML_PATH, StrokerConfig, load_mj_model
-from ddhrl.sac.networks import SACNetworks, make_networks
+from ddhrl.sac.networks import SACNetworks, init_params, make_networks
 from ddhrl.stroker import StrokerTrainConfig
 
 COMMANDER, STROKER = "commander", "stroker"
@@ -87,11 +87,11 @@ def read_config(run_dir: str | Path, cls: type, kind: str) -> Any:
 
 
 def _restore_actor(run_dir: Path, saved_config: Any, obs_shape: tuple[int, ...],
-                   action_size: int, features=None):
+                   action_size: int, features=None, action_head=None):
     """``(networks, actor_params)`` of the latest checkpoint of the SAC run, or of its exported
     actor (``ACTOR_FILE``). Only the actor's networks are built and only its parameters read:
     no env, critic, discriminator or training state."""
-    networks = make_networks(obs_shape, action_size, saved_config.sac, features)
+    networks = make_networks(obs_shape, action_size, saved_config.sac, features, action_head)
     if (run_dir / ACTOR_FILE).is_file():
         params = _read_msgpack(run_dir / ACTOR_FILE)
         return networks, _fit_actor(params, networks, run_dir / ACTOR_FILE)
@@ -148,8 +148,24 @@ def load_commander(run_dir: str | Path) -> Policy:
     config = read_config(run_dir, CommanderTrainConfig, COMMANDER)
     networks, params = _restore_actor(run_dir, config, config.env.observation_shape,
                                       commander_env.ACTION_SIZE,
-                                      commander_env.ego_features(config.env))
+                                      commander_env.ego_features(config.env),
+                                      commander_env.action_head(config.env))
     return Policy(config, networks, params)
+
+
+def with_end_point_head(commander: Policy, key: jax.Array) -> Policy:
+    """``commander`` (without a head) with ``commander_env.EndPointHead`` added after its MLP:
+    the MLP's parameters kept, the head's initialised from ``key`` (its score layer at zero,
+    so the policy starts as nearly the same one)."""
+    if commander.config.env.end_point_head:
+        raise ValueError("this Commander already has an end-point head")
+    env = dataclasses.replace(commander.config.env, end_point_head=True)
+    config = dataclasses.replace(commander.config, env=env)
+    networks = make_networks(env.observation_shape, commander_env.ACTION_SIZE, config.sac,
+                             commander_env.ego_features(env), commander_env.action_head(env))
+    fresh = init_params(networks, key)[0]
+    return Policy(config, networks,
+                  {"params": {**fresh["params"], **commander.actor_params["params"]}})
 
 
 def resolve_scene(env_config: StrokerConfig) -> StrokerConfig:

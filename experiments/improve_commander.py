@@ -7,7 +7,8 @@
 stroke`` fits it to its own episodes with each stroke corrected on the spot (``ddhrl.distill``'s
 ``teacher="stroke"``); ``--method canvas`` descends the sketch loss through the canvas in the
 policy's parameters (``ddhrl.finetune``). Each keeps the policy that scores best on the
-validation targets.
+validation targets. ``--head`` adds a convolutional end-point head to the Commander's actor
+first (``policy.with_end_point_head``) and fits it alone.
 Writes ``OUT/commander`` (that actor, its run's config and ``about.json``: the method, its
 config, its validation measures, command, machine and commit), ``OUT/stroker`` (the
 checkpoint's, so ``OUT`` is a pair ``--ckpt`` takes), the metrics (``metrics.jsonl``,
@@ -24,10 +25,19 @@ import json
 import sys
 from pathlib import Path
 
+import jax
+
 from ddhrl import data, distill, finetune
 from ddhrl.checkpoint import CheckpointError, write_actor
 from ddhrl.metrics import MetricsLogger, read_metrics
-from ddhrl.policy import COMMANDER, STROKER, export_policy, load_pair, resolve_checkpoint
+from ddhrl.policy import (
+    COMMANDER,
+    STROKER,
+    export_policy,
+    load_pair,
+    resolve_checkpoint,
+    with_end_point_head,
+)
 from experiments.common import machine_info, write_json
 
 QUICKDRAW = "quickdraw/quickdraw_345cat_stroke3.npz"
@@ -51,9 +61,12 @@ def method_config(args):
             refine_config = dataclasses.replace(refine_config, steps=args.refine)
         config = distill.DistillConfig(
             rounds=args.rounds, targets_per_round=args.targets_per_round,
-            steps_per_round=args.steps, refine=refine_config, teacher=teacher, **given)
+            steps_per_round=args.steps, refine=refine_config, teacher=teacher,
+            fit="head" if args.head else "actor", **given)
         return (distill.distill, config, config.rounds * config.steps_per_round,
                 config.rounds * config.targets_per_round)
+    if args.head:
+        raise ValueError("--head fits a head by distillation: --method clone or stroke")
     config = finetune.FinetuneConfig(steps=args.steps, **given)
     return finetune.finetune, config, config.steps, config.batch_size
 
@@ -104,6 +117,9 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", type=int, default=None,
                     help="clone, stroke: gradient steps that refine each demonstration (each "
                     "stroke of it for stroke); default: distill.TEACHER_REFINE's")
+    ap.add_argument("--head", action="store_true",
+                    help="clone, stroke: add an end-point head (policy.with_end_point_head) to "
+                    "the Commander and fit it alone")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
@@ -114,6 +130,8 @@ def main(argv=None) -> int:
         train_fn, config, total, needed = method_config(args)
         ckpt = resolve_checkpoint(args.ckpt)
         commander, stroker = load_pair(ckpt)
+        if args.head:
+            commander = with_end_point_head(commander, jax.random.PRNGKey(args.seed))
         size = commander.config.env.size
         train = data.load(args.train or f"{data.root() / QUICKDRAW}:train", size,
                           limit=max(args.train_pool, needed)).images

@@ -50,6 +50,7 @@ import dataclasses
 import functools
 import math
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -89,6 +90,10 @@ class CommanderConfig:
     """Planes of the "ego" encoder's pooled surround (``egocentric_features``):
     "ink_difference" (missing and excess ink, made by hand from canvas and target) or "raw"
     (the canvas and target themselves: what the paper's encoder sees, re-centred on the pen)."""
+    end_point_head: bool = False
+    """Place pen-down strokes' end points with ``EndPointHead`` (a convolutional head on the
+    pen-centred fovea) after the actor's MLP; a network choice the env holds, like the "ego"
+    features, so that a checkpoint's config rebuilds its actor."""
 
     def __post_init__(self):
         check_geometry(self.geometry, "CommanderConfig")
@@ -170,6 +175,22 @@ def canvas_and_target(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     return obs[..., CANVAS], obs[..., TARGET]
 
 
+def pen_fovea(obs: jax.Array, radius: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(planes, row, col)``: the ``2 radius + 1`` square of one observation ``(H, W, C)``
+    centred on the pen's pixel ``(row, col)`` (the argmax of the pen channel), planes
+    ``[canvas, target, pen, inside]``, zero outside the canvas."""
+    h, w = obs.shape[:2]
+    pen = obs[..., PEN]
+    flat = jnp.argmax(pen)
+    row, col = flat // w, flat % w
+    offsets = jnp.arange(-radius, radius + 1)
+    planes = jnp.stack([obs[..., CANVAS], obs[..., TARGET], pen, jnp.ones_like(pen)], axis=-1)
+    rows, cols = row + offsets, col + offsets
+    fovea = planes[jnp.clip(rows, 0, h - 1)][:, jnp.clip(cols, 0, w - 1)]
+    inside = ((rows >= 0) & (rows < h))[:, None] & ((cols >= 0) & (cols < w))[None, :]
+    return fovea * inside[..., None], row, col
+
+
 def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
                         surround_planes: str = "ink_difference") -> jax.Array:
     """Flat pen-centred features of one observation ``(H, W, C)`` (the "ego" SAC encoder).
@@ -189,15 +210,7 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
     """
     h, w = obs.shape[:2]
     canvas_, pen, target = obs[..., CANVAS], obs[..., PEN], obs[..., TARGET]
-    flat = jnp.argmax(pen)
-    row, col = flat // w, flat % w
-    r = fovea_radius
-    offsets = jnp.arange(-r, r + 1)
-    planes = jnp.stack([canvas_, target, pen, jnp.ones_like(pen)], axis=-1)
-    rows, cols = row + offsets, col + offsets
-    fovea = planes[jnp.clip(rows, 0, h - 1)][:, jnp.clip(cols, 0, w - 1)]
-    inside = ((rows >= 0) & (rows < h))[:, None] & ((cols >= 0) & (cols < w))[None, :]
-    fovea = fovea * inside[..., None]
+    fovea, row, col = pen_fovea(obs, fovea_radius)
     # An odd number of cells covering 2n - 1 pixels, the middle one centred on the pen.
     cells_h, cells_w = (2 * ((n + pool - 1) // (2 * pool)) + 1 for n in (2 * h - 1, 2 * w - 1))
     if surround_planes == "raw":
@@ -226,6 +239,57 @@ def ego_features(config: CommanderConfig):
 
 _EGO_FEATURES = {name: functools.partial(egocentric_features, surround_planes=name)
                  for name in EGO_SURROUNDS}
+
+
+class EndPointHead(nn.Module):
+    """Moves the end points of an actor's pen-down strokes onto what the fovea shows.
+
+    An MLP on flat features places an end point to about a pixel; pixel L2 on 1.5 px lines
+    needs a fraction of one. This head is convolutional on the pen-centred fovea
+    (``pen_fovea``'s planes plus a Gaussian bump at the MLP's proposed end point), so that
+    "slide the end point onto the nearby target line" is the same computation wherever it
+    happens, and reads its output off as a soft-argmax: the mean pixel position under
+    ``softmax(score + log bump)``. The score layer starts at zero, so the head starts as
+    (nearly) the identity. The pen's sub-pixel position is the centroid of the pen plane's
+    bump. Maps pre-tanh ``loc (..., 3)`` for observations ``(..., H, W, C)`` to ``loc``;
+    pen-up strokes (``loc[0] <= 0``) and the pen-down flag pass through."""
+
+    half_size: float
+    radius: int = 7
+    channels: tuple[int, ...] = (32, 32, 32)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, loc: jax.Array) -> jax.Array:
+        flat_obs = obs.astype(jnp.float32).reshape((-1, *obs.shape[-3:]))
+        flat_loc = loc.reshape((-1, loc.shape[-1]))
+        planes = jax.vmap(pen_fovea, in_axes=(0, None))(flat_obs, self.radius)[0]
+        grid = jnp.arange(-self.radius, self.radius + 1, dtype=jnp.float32)
+        gx, gy = grid[None, None, :], grid[None, :, None]
+        pen = planes[..., 2]
+        pen_at = jnp.stack([jnp.sum(pen * gx, (1, 2)), jnp.sum(pen * gy, (1, 2))], -1) / (
+            jnp.sum(pen, (1, 2))[:, None])
+        proposal = jnp.tanh(flat_loc[:, 1:])  # image y grows down, the action's dy up
+        aim = pen_at + jnp.stack([proposal[:, 0], -proposal[:, 1]], -1) * self.half_size
+        log_bump = -0.5 * ((gx - aim[:, 0, None, None]) ** 2 + (gy - aim[:, 1, None, None]) ** 2)
+        x = jnp.concatenate([planes, jnp.exp(log_bump)[..., None]], -1)
+        for i, width in enumerate(self.channels):
+            x = nn.relu(nn.Conv(width, (3, 3), padding="SAME", name=f"conv_{i}")(x))
+        score = nn.Conv(1, (1, 1), kernel_init=nn.initializers.zeros, name="score")(x)[..., 0]
+        weights = jax.nn.softmax((score + log_bump).reshape(len(x), -1), -1).reshape(score.shape)
+        point = jnp.stack([jnp.sum(weights * gx, (1, 2)), jnp.sum(weights * gy, (1, 2))], -1)
+        offset = (point - pen_at) / self.half_size
+        end = jnp.clip(jnp.stack([offset[:, 0], -offset[:, 1]], -1), -HEAD_EDGE, HEAD_EDGE)
+        xy = jnp.where(flat_loc[:, :1] > 0, jnp.arctanh(end), flat_loc[:, 1:])
+        return jnp.concatenate([flat_loc[:, :1], xy], -1).reshape(loc.shape)
+
+
+HEAD_EDGE = 1.0 - 1e-4
+"""``EndPointHead`` keeps end points this far inside the square, so their ``arctanh`` is finite."""
+
+
+def action_head(config: CommanderConfig) -> EndPointHead | None:
+    """The actor's head after its MLP under ``config`` (``end_point_head``), or None."""
+    return EndPointHead(config.half_size) if config.end_point_head else None
 
 
 def check_targets(targets, size: int) -> np.ndarray:
@@ -259,6 +323,11 @@ class CommanderEnv(Env):
     def features(self):
         """The env's own observation features, for SAC's "ego" encoder."""
         return ego_features(self._config)
+
+    @property
+    def action_head(self):
+        """The actor's head for SAC's networks (``CommanderConfig.end_point_head``), or None."""
+        return action_head(self._config)
 
     @property
     def targets(self) -> jax.Array:

@@ -98,12 +98,17 @@ class Actor(nn.Module):
     hidden: Sequence[int]
     action_size: int
     min_std: float
+    head: nn.Module | None = None
+    """``head(obs, loc) -> loc``: the env's head after the MLP (e.g. the Commander's
+    ``EndPointHead``), or None."""
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         features = self.encoder(obs)
         out = MLP((*self.hidden, 2 * self.action_size))(features)
         loc, raw_scale = jnp.split(out, 2, axis=-1)
+        if self.head is not None:
+            loc = self.head(obs, loc)
         return loc, nn.softplus(raw_scale) + self.min_std
 
 
@@ -161,15 +166,18 @@ class SACNetworks(NamedTuple):
 def make_networks(
     obs_shape: tuple[int, ...], action_size: int, config: SACConfig,
     features: Callable[[jax.Array], jax.Array] | None = None,
+    action_head: nn.Module | None = None,
 ) -> SACNetworks:
     """Actor and twin critic for observations of ``obs_shape``; ``features`` is the env's
-    feature function, used by the "ego" encoder."""
+    feature function, used by the "ego" encoder, ``action_head`` the env's head after the
+    actor's MLP (``Actor.head``)."""
     return SACNetworks(
         actor=Actor(
             encoder=encoder_from_config(obs_shape, config, features),
             hidden=config.hidden,
             action_size=action_size,
             min_std=config.min_std,
+            head=action_head,
         ),
         critic=TwinCritic(
             encoder=encoder_from_config(obs_shape, config, features),
