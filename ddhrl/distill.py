@@ -16,7 +16,10 @@ with each pen-down stroke's end point corrected on the spot (``refine.refine_str
 gradient steps on that stroke's ink alone), the corrected strokes executed: each demonstrated
 action depends only on the observation it is taken from, which a refined plan's does not (its
 strokes are placed for the strokes that follow them), so the policy can fit it. Each round the
-corrected policy is the current one's, so the teacher improves with its student.
+corrected policy is the current one's, so the teacher improves with its student. An MLP on
+the "ego" features does not reach its teacher's precision (a fraction of a pixel, which pixel L2
+on thin lines asks for); ``fit="head"`` fits only a convolutional ``EndPointHead`` added after it
+(``policy.with_end_point_head``), which can.
 
 ``distill(policy, train, valid, config)`` returns the actor whose policy alone scored the best
 rel-L2 on the validation targets (the policy it started from included), so distilling never

@@ -15,9 +15,9 @@ import pytest
 from ddhrl import data, distill, finetune, refine
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
-from ddhrl.policy import load_pair
+from ddhrl.policy import load_pair, with_end_point_head
 from ddhrl.sac.networks import deterministic_action
-from experiments import finetune_variants, improve_commander
+from experiments import endpoint_precision, finetune_variants, improve_commander
 
 FAST = refine.RefineConfig(steps=30)
 
@@ -81,6 +81,68 @@ def test_stroke_demonstrations_are_the_policy_corrected_at_its_own_states(comman
     assert float(after.mean()) < float(before.mean())
     with pytest.raises(ValueError, match="teacher must be one of"):
         distill.DistillConfig(teacher="oracle")
+
+
+def test_an_added_end_point_head_starts_as_the_policy_and_is_translation_equivariant(
+        commander, targets):
+    headed = with_end_point_head(commander, jax.random.PRNGKey(0))
+    assert headed.config.env.end_point_head and "head" in headed.actor_params["params"]
+    env = CommanderEnv(targets, commander.config.env)
+    obs = jax.vmap(lambda k: env.reset(k).obs)(jax.random.split(jax.random.PRNGKey(1), 16))
+
+    def act(policy, observations):
+        return deterministic_action(policy.networks.actor.apply(policy.actor_params,
+                                                                observations)[0])
+
+    before, after = act(commander, obs), act(headed, obs)
+    np.testing.assert_allclose(after[:, 0], before[:, 0], atol=1e-6)
+    # End points move by at most a few hundredths of a pixel (the soft-argmax of the bump
+    # alone, truncated at the fovea's edge).
+    half = commander.config.env.half_size
+    assert float(jnp.abs(after - before).max()) * half < 0.05
+    # With a non-zero score layer the head moves end points, and the same way wherever the
+    # same picture is: a canvas, pen and target shifted by whole pixels give the same action.
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, x: x + 0.5 * jax.random.normal(jax.random.PRNGKey(2), x.shape)
+        if "score" in jax.tree_util.keystr(path) else x, headed.actor_params)
+    head = headed.networks.actor.head
+    sketch = env.reset_to(jnp.asarray(targets[0])).pipeline_state
+    sketch = env.advance(env.advance(sketch, jnp.array([1.0, 0.6, 0.3]))[0],
+                         jnp.array([1.0, 0.9, -0.4]))[0]
+    shifted = sketch.replace(canvas=jnp.roll(sketch.canvas, (3, -2), (0, 1)),
+                             target=jnp.roll(sketch.target, (3, -2), (0, 1)),
+                             pen=sketch.pen + jnp.array([-2.0, 3.0]))
+    pair = jnp.stack([env.observe(sketch), env.observe(shifted)])
+    loc = jnp.array([[0.5, 0.3, -0.2]] * 2)
+    a, b = head.apply({"params": params["params"]["head"]}, pair, loc)
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    start = head.apply({"params": headed.actor_params["params"]["head"]}, pair, loc)[0]
+    assert float(jnp.abs(a - start)[1:].max()) > 1e-3 and float(a[0]) == 0.5
+    with pytest.raises(ValueError, match="already has an end-point head"):
+        with_end_point_head(headed, jax.random.PRNGKey(0))
+
+
+def test_fitting_the_head_alone_holds_the_rest_of_the_actor(commander, targets):
+    headed = with_end_point_head(commander, jax.random.PRNGKey(0))
+    config = distill.DistillConfig(fit="head", learning_rate=1e-2)
+    optimiser = distill.fit_optimiser(headed.actor_params, config)
+    env = CommanderEnv(targets, commander.config.env)
+    demonstrate = distill.make_stroke_demonstrator(env, headed.networks.actor,
+                                                   distill.TEACHER_REFINE["stroke"])
+    obs, actions, _, _ = demonstrate(headed.actor_params, jnp.asarray(targets[:2]))
+    fit = distill.make_fit_step(headed.networks.actor, optimiser)
+    params, state = headed.actor_params, optimiser.init(headed.actor_params)
+    for _ in range(3):
+        params, state, _ = fit(params, state, obs.reshape(-1, *obs.shape[2:]),
+                               actions.reshape(-1, 3))
+    changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), params["params"],
+                           headed.actor_params["params"])
+    assert any(jax.tree.leaves(changed["head"]))
+    assert not any(jax.tree.leaves({k: v for k, v in changed.items() if k != "head"}))
+    with pytest.raises(ValueError, match="needs an actor with a head"):
+        distill.fit_optimiser(commander.actor_params, config)
+    with pytest.raises(ValueError, match="fit must be"):
+        distill.DistillConfig(fit="critic")
 
 
 def test_distillation_keeps_the_best_validated_policy(commander, targets):
@@ -166,20 +228,37 @@ def test_widening_the_actor_keeps_its_policy_and_trains_the_new_units(commander,
                                     jax.random.PRNGKey(0))
 
 
-@pytest.mark.parametrize("method", ["clone", "stroke", "canvas"])
+@pytest.mark.parametrize("method", ["clone", "stroke", "stroke --head", "canvas"])
 def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(method, tmp_path, capsys):
     out = tmp_path / "run"
-    args = ["--method", method, "--train", "builtin:train", "--valid", "builtin:test",
+    args = ["--method", *method.split(), "--train", "builtin:train", "--valid", "builtin:test",
             "--valid-limit", "4", "--rounds", "1", "--targets-per-round", "2", "--train-pool",
             "4", "--steps", "2", "--eval-every", "1", "--batch-size", "2", "--refine", "5",
             "--out", str(out)]
     assert improve_commander.main(args) == 0
     pair = load_pair(out)
-    assert pair.commander.config.env == load_pair("pretrained").commander.config.env
+    shipped = load_pair("pretrained").commander.config.env
+    assert pair.commander.config.env == dataclasses.replace(
+        shipped, end_point_head="--head" in method)
     results = json.loads((out / "results.json").read_text())
-    assert results["method"] == method
+    assert results["method"] == method.split()[0]
     assert results["valid/rel_l2"] <= results["rows"][0]["valid/rel_l2"]
     assert "| 2 |" in (out / "results.md").read_text()
     assert improve_commander.main(args[:-1] + [str(tmp_path / "again"), "--ckpt",
                                                str(tmp_path / "nowhere")]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_endpoint_precision_measures_distances_and_jitter(tmp_path, capsys):
+    out = tmp_path / "precision.json"
+    assert endpoint_precision.main(["--targets", "builtin:test", "--limit", "2",
+                                    "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["distance/rms_px"] >= row["distance/median_px"] >= 0.0
+    assert row["distance/p90_px"] > 0.0  # the shipped policy's end points are not exact
+    jitter = [row[f"jitter/policy/{s:g}px"] for s in endpoint_precision.SIGMAS]
+    assert all(0.0 < j < 2.0 for j in jitter) and jitter[-1] > jitter[0]
+    assert "| pretrained |" in out.with_suffix(".md").read_text()
+    assert endpoint_precision.main(["--ckpt", str(tmp_path / "nowhere"), "--targets",
+                                    "builtin:test", "--limit", "2", "--out", str(out)]) == 2
     assert "error:" in capsys.readouterr().err
