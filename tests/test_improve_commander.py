@@ -12,7 +12,7 @@ import numpy as np
 import optax
 import pytest
 
-from ddhrl import data, distill, finetune, refine
+from ddhrl import data, distill, finetune, policy, refine
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.policy import load_pair, with_end_point_head
@@ -262,3 +262,16 @@ def test_endpoint_precision_measures_distances_and_jitter(tmp_path, capsys):
     assert endpoint_precision.main(["--ckpt", str(tmp_path / "nowhere"), "--targets",
                                     "builtin:test", "--limit", "2", "--out", str(out)]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_the_end_point_head_candidate_loads_with_its_head_and_beats_the_shipped_commander(
+        commander):
+    candidate = load_pair(policy.PRETRAINED.parent / "end_point_head")
+    assert candidate.commander.config.env.end_point_head
+    assert "head" in candidate.commander.actor_params["params"]
+    targets = data.load("builtin:test", commander.config.env.size, limit=16).images
+    env = CommanderEnv(targets, commander.config.env)
+    scores = [float(np.mean(make_sketcher(env, p.networks.actor)(p.actor_params,
+                                                                 env.targets)[1]["rel_l2"]))
+              for p in (commander, candidate.commander)]
+    assert scores[1] < 0.9 * scores[0], scores
