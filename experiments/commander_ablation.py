@@ -38,11 +38,14 @@ COLUMNS = [f"{s}/{k}" for s in SETS for k in quality.KEYS]
 
 
 def training_record(run_dir: Path) -> dict:
-    """The last logged step and wall-clock of a run's training (``{}`` for an export)."""
-    log = run_dir / "metrics.jsonl"
-    if not log.is_file():
+    """The last logged step and wall-clock of a run's training, from ``metrics.jsonl`` in the
+    Commander's directory (a trainer's) or the pair's (``experiments.improve_commander``'s);
+    ``{}`` for an export."""
+    logs = [d / "metrics.jsonl" for d in (run_dir, run_dir.parent)
+            if (d / "metrics.jsonl").is_file()]
+    if not logs:
         return {}
-    last = json.loads(log.read_text().splitlines()[-1])
+    last = json.loads(logs[0].read_text().splitlines()[-1])
     return {k: last[k] for k in ("step", "training/walltime") if k in last}
 
 

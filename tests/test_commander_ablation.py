@@ -30,3 +30,15 @@ def test_a_missing_run_or_a_malformed_row_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("commander_ablation:") for line in err)
     assert not out.exists()
+
+
+def test_the_training_record_reads_a_trainer_s_log_or_an_improved_pair_s(tmp_path):
+    trainer, pair = tmp_path / "trainer" / "commander", tmp_path / "pair" / "commander"
+    for log_dir, step in ((trainer, 7), (pair.parent, 9)):
+        log_dir.mkdir(parents=True, exist_ok=True)
+        (log_dir / "metrics.jsonl").write_text(
+            json.dumps({"step": 1}) + "\n" + json.dumps({"step": step, "other": 0}) + "\n")
+    pair.mkdir()
+    assert commander_ablation.training_record(trainer) == {"step": 7}
+    assert commander_ablation.training_record(pair) == {"step": 9}
+    assert commander_ablation.training_record(tmp_path / "export" / "commander") == {}
