@@ -32,7 +32,7 @@ import optax
 from ddhrl import canvas
 from ddhrl.commander import BestOnValidation
 from ddhrl.envs.commander import CommanderEnv, paper_action
-from ddhrl.quality import gaussian_blur
+from ddhrl.refine import sketch_loss
 from ddhrl.sac.networks import deterministic_action
 
 
@@ -84,11 +84,7 @@ def make_episode_loss(env: CommanderEnv, actor, config: FinetuneConfig):
 
         final, _ = jax.lax.scan(stroke, env.reset_to(target).pipeline_state,
                                 length=cfg.episode_length)
-        blurred = gaussian_blur(target, config.blur_sigma)
-        return (jnp.sum((final.canvas - target) ** 2) / jnp.sum(target ** 2)
-                + config.blur_weight
-                * jnp.sum((gaussian_blur(final.canvas, config.blur_sigma) - blurred) ** 2)
-                / jnp.sum(blurred ** 2))
+        return sketch_loss(target, config.blur_sigma, config.blur_weight)(final.canvas)
 
     return loss
 

@@ -86,12 +86,17 @@ def read_config(run_dir: str | Path, cls: type, kind: str) -> Any:
         raise CheckpointError(f"{path} is not a {kind} run config: {error}") from error
 
 
-def _restore_actor(run_dir: Path, saved_config: Any, obs_shape: tuple[int, ...],
-                   action_size: int, features=None, action_head=None):
+def commander_networks(config: CommanderTrainConfig) -> SACNetworks:
+    """The networks a Commander run of ``config`` trains: its env's features and head."""
+    env = config.env
+    return make_networks(env.observation_shape, commander_env.ACTION_SIZE, config.sac,
+                         commander_env.ego_features(env), commander_env.action_head(env))
+
+
+def _restore_actor(run_dir: Path, saved_config: Any, networks: SACNetworks):
     """``(networks, actor_params)`` of the latest checkpoint of the SAC run, or of its exported
-    actor (``ACTOR_FILE``). Only the actor's networks are built and only its parameters read:
-    no env, critic, discriminator or training state."""
-    networks = make_networks(obs_shape, action_size, saved_config.sac, features, action_head)
+    actor (``ACTOR_FILE``). Only the actor's parameters are read: no env, critic,
+    discriminator or training state."""
     if (run_dir / ACTOR_FILE).is_file():
         params = _read_msgpack(run_dir / ACTOR_FILE)
         return networks, _fit_actor(params, networks, run_dir / ACTOR_FILE)
@@ -146,10 +151,7 @@ def load_commander(run_dir: str | Path) -> Policy:
     """The Commander saved in ``run_dir`` (e.g. ``runs/paper/commander``)."""
     run_dir = Path(run_dir)
     config = read_config(run_dir, CommanderTrainConfig, COMMANDER)
-    networks, params = _restore_actor(run_dir, config, config.env.observation_shape,
-                                      commander_env.ACTION_SIZE,
-                                      commander_env.ego_features(config.env),
-                                      commander_env.action_head(config.env))
+    networks, params = _restore_actor(run_dir, config, commander_networks(config))
     return Policy(config, networks, params)
 
 
@@ -159,10 +161,9 @@ def with_end_point_head(commander: Policy, key: jax.Array) -> Policy:
     so the policy starts as nearly the same one)."""
     if commander.config.env.end_point_head:
         raise ValueError("this Commander already has an end-point head")
-    env = dataclasses.replace(commander.config.env, end_point_head=True)
-    config = dataclasses.replace(commander.config, env=env)
-    networks = make_networks(env.observation_shape, commander_env.ACTION_SIZE, config.sac,
-                             commander_env.ego_features(env), commander_env.action_head(env))
+    config = dataclasses.replace(
+        commander.config, env=dataclasses.replace(commander.config.env, end_point_head=True))
+    networks = commander_networks(config)
     fresh = init_params(networks, key)[0]
     return Policy(config, networks,
                   {"params": {**fresh["params"], **commander.actor_params["params"]}})
@@ -213,8 +214,8 @@ def load_stroker(run_dir: str | Path) -> Policy:
     saved = read_config(run_dir, StrokerTrainConfig, STROKER)
     config = dataclasses.replace(saved, env=resolve_scene(saved.env))
     check_robot(config.env)
-    networks, params = _restore_actor(run_dir, saved, (config.env.observation_size,),
-                                      ACTION_SIZE)
+    networks, params = _restore_actor(
+        run_dir, saved, make_networks((config.env.observation_size,), ACTION_SIZE, saved.sac))
     return Policy(config, networks, params)
 
 

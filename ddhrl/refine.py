@@ -73,6 +73,21 @@ class RefineConfig:
                              f"{self.sharpness}")
 
 
+def sketch_loss(target: jax.Array, blur_sigma: float, blur_weight: float = 1.0):
+    """``loss(drawn) -> scalar``: the squared rel-L2 of a canvas ``drawn`` to ``target`` plus
+    ``blur_weight`` times that after a Gaussian blur of ``blur_sigma`` pixels (the module doc's
+    loss; ``ddhrl.finetune``'s too); the target's blur and norms are computed once."""
+    blurred_target = gaussian_blur(target, blur_sigma)
+    norm, blurred_norm = jnp.sum(target**2), jnp.sum(blurred_target**2)
+
+    def loss(drawn):
+        blurred = gaussian_blur(drawn, blur_sigma)
+        return (jnp.sum((drawn - target) ** 2) / norm
+                + blur_weight * (jnp.sum((blurred - blurred_target) ** 2) / blurred_norm))
+
+    return loss
+
+
 def draw_plan(env: CommanderConfig, pen: jax.Array, actions: jax.Array,
               sharpness: jax.Array | None = None, landing: float = 0.0,
               lifting: float = 0.0) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -109,16 +124,13 @@ def refine_plan(env: CommanderConfig, config: RefineConfig, target: jax.Array, p
     actions = jnp.asarray(actions, jnp.float32)
     if config.steps == 0:
         return actions
-    blurred_target = gaussian_blur(target, config.blur_sigma)
-    norms = (jnp.sum(target**2), jnp.sum(blurred_target**2))
+    sketch = sketch_loss(target, config.blur_sigma)
     first, last = config.sharpness
     sharpness = first * (last / first) ** (jnp.arange(config.steps) / max(config.steps - 1, 1))
 
     def loss(params, k):
-        drawn, _, _ = draw_plan(env, pen, jnp.tanh(params), k, config.landing, config.lifting)
-        blurred = gaussian_blur(drawn, config.blur_sigma)
-        return (jnp.sum((drawn - target) ** 2) / norms[0]
-                + jnp.sum((blurred - blurred_target) ** 2) / norms[1])
+        return sketch(draw_plan(env, pen, jnp.tanh(params), k, config.landing,
+                                config.lifting)[0])
 
     def hard_score(plan):
         return relative_l2(draw_plan(env, pen, plan, None, config.landing, config.lifting)[0],
@@ -153,8 +165,7 @@ def refine_stroke(env: CommanderConfig, config: RefineConfig, canvas_: jax.Array
     if config.steps == 0:
         return action
     down = (action[0] > 0).astype(jnp.float32)
-    blurred_target = gaussian_blur(target, config.blur_sigma)
-    norms = (jnp.sum(target**2), jnp.sum(blurred_target**2))
+    sketch = sketch_loss(target, config.blur_sigma)
 
     def draw(end_action):
         end, _ = canvas.stroke_end(pen, paper_action(jnp.concatenate([action[:1], end_action])),
@@ -162,10 +173,7 @@ def refine_stroke(env: CommanderConfig, config: RefineConfig, canvas_: jax.Array
         return canvas.draw_segment(canvas_, pen, end, down, env.pen_width)
 
     def loss(params):
-        drawn = draw(jnp.tanh(params))
-        return (jnp.sum((drawn - target) ** 2) / norms[0]
-                + jnp.sum((gaussian_blur(drawn, config.blur_sigma) - blurred_target) ** 2)
-                / norms[1])
+        return sketch(draw(jnp.tanh(params)))
 
     def error(end_action):
         return jnp.sum((draw(end_action) - target) ** 2)

@@ -37,9 +37,9 @@ import jax.numpy as jnp
 from ddhrl import data, finetune
 from ddhrl.checkpoint import CheckpointError
 from ddhrl.commander import BestOnValidation
-from ddhrl.envs.commander import ACTION_SIZE, CommanderEnv, ego_features
-from ddhrl.policy import COMMANDER, Policy, load_commander, resolve_checkpoint
-from ddhrl.sac.networks import init_params, make_networks
+from ddhrl.envs.commander import CommanderEnv
+from ddhrl.policy import COMMANDER, Policy, commander_networks, load_commander, resolve_checkpoint
+from ddhrl.sac.networks import init_params
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
 from experiments.improve_commander import QUICKDRAW
 
@@ -76,15 +76,15 @@ def starting_policy(variant: str, shipped: Policy, seed: int) -> Policy:
     sac = shipped.config.sac
     if variant == "wide":
         sac = dataclasses.replace(sac, hidden=(WIDE,) * len(sac.hidden))
-    env = shipped.config.env
-    networks = make_networks(env.observation_shape, ACTION_SIZE, sac, ego_features(env))
+    config = dataclasses.replace(shipped.config, sac=sac)
+    networks = commander_networks(config)
     key = jax.random.PRNGKey(seed)
     if variant == "wide":
         mlp = widen_mlp(shipped.actor_params["params"]["MLP_0"], WIDE, key)
         params = {"params": {**shipped.actor_params["params"], "MLP_0": mlp}}
     else:
         params = init_params(networks, key)[0]
-    return Policy(dataclasses.replace(shipped.config, sac=sac), networks, params)
+    return Policy(config, networks, params)
 
 
 def variant_config(variant: str, steps: int, scratch_steps: int, seed: int):

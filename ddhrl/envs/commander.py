@@ -265,9 +265,12 @@ class EndPointHead(nn.Module):
         planes = jax.vmap(pen_fovea, in_axes=(0, None))(flat_obs, self.radius)[0]
         grid = jnp.arange(-self.radius, self.radius + 1, dtype=jnp.float32)
         gx, gy = grid[None, None, :], grid[None, :, None]
-        pen = planes[..., 2]
-        pen_at = jnp.stack([jnp.sum(pen * gx, (1, 2)), jnp.sum(pen * gy, (1, 2))], -1) / (
-            jnp.sum(pen, (1, 2))[:, None])
+
+        def centroid(weights):  # (N, 2r+1, 2r+1) -> (N, 2) fovea x, y
+            return jnp.stack([jnp.sum(weights * gx, (1, 2)), jnp.sum(weights * gy, (1, 2))],
+                             -1) / jnp.sum(weights, (1, 2))[:, None]
+
+        pen_at = centroid(planes[..., 2])
         proposal = jnp.tanh(flat_loc[:, 1:])  # image y grows down, the action's dy up
         aim = pen_at + jnp.stack([proposal[:, 0], -proposal[:, 1]], -1) * self.half_size
         log_bump = -0.5 * ((gx - aim[:, 0, None, None]) ** 2 + (gy - aim[:, 1, None, None]) ** 2)
@@ -276,8 +279,7 @@ class EndPointHead(nn.Module):
             x = nn.relu(nn.Conv(width, (3, 3), padding="SAME", name=f"conv_{i}")(x))
         score = nn.Conv(1, (1, 1), kernel_init=nn.initializers.zeros, name="score")(x)[..., 0]
         weights = jax.nn.softmax((score + log_bump).reshape(len(x), -1), -1).reshape(score.shape)
-        point = jnp.stack([jnp.sum(weights * gx, (1, 2)), jnp.sum(weights * gy, (1, 2))], -1)
-        offset = (point - pen_at) / self.half_size
+        offset = (centroid(weights) - pen_at) / self.half_size
         end = jnp.clip(jnp.stack([offset[:, 0], -offset[:, 1]], -1), -HEAD_EDGE, HEAD_EDGE)
         xy = jnp.where(flat_loc[:, :1] > 0, jnp.arctanh(end), flat_loc[:, 1:])
         return jnp.concatenate([flat_loc[:, :1], xy], -1).reshape(loc.shape)
