@@ -163,6 +163,8 @@ class Deployer:
             if config.sim != "kinematic" else None,
             "integrator": integrator_name(self.deployment.stroker_env.mj_model)
             if config.sim != "kinematic" else None,
+            "solver_loop": self.deployment.stroker_env.config.physics.solver_loop
+            if config.sim == "mjx" else None,
             "sketches_per_s": len(images) / seconds,
             "device": device_name(),
         }

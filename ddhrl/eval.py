@@ -2,8 +2,8 @@
 
     python -m ddhrl.eval --ckpt DIR --targets SPEC [--out DIR] [--no-sync]
         [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
-        [--timestep S] [--integrator NAME] [--batch N] [--sim mjx|mujoco|kinematic] [--no-stop]
-        [--refine N]
+        [--timestep S] [--integrator NAME] [--solver-loop while|fixed] [--batch N]
+        [--sim mjx|mujoco|kinematic] [--no-stop] [--refine N]
 
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
 shipped in ``checkpoints/pretrained``); ``SPEC`` is any
@@ -38,7 +38,7 @@ import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from ddhrl import conditions, data, deploy, policy, refine, rollout, training  # noqa: E402
-from ddhrl.envs.stroker import INTEGRATORS, SIMS  # noqa: E402
+from ddhrl.envs.stroker import INTEGRATORS, SIMS, SOLVER_LOOPS  # noqa: E402
 from ddhrl.video import VideoError  # noqa: E402
 
 EVAL_ROOT = Path("runs") / "eval"
@@ -65,6 +65,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--timestep", type=float, help="physics timestep in s (default: the scene's)")
     ap.add_argument("--integrator", choices=INTEGRATORS,
                     help="physics integrator (default: the scene's, explicit Euler)")
+    ap.add_argument("--solver-loop", dest="solver_loop", choices=SOLVER_LOOPS,
+                    help="MJX's Newton iterations as its while loop or as fixed straight-line "
+                         "code (the same physics; default: the Stroker's, while)")
     ap.add_argument("--batch", type=int, default=256, help="targets per jitted call")
     ap.add_argument("--sim", choices=SIMS, help="simulator (default: mjx on a GPU, else mujoco)")
     ap.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
@@ -102,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)
     config = rollout.RolloutConfig(
         strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
-        integrator=args.integrator,
+        integrator=args.integrator, solver_loop=args.solver_loop,
         sim=args.sim, stop_on_unsafe=args.stop,
         refine=refine.RefineConfig(steps=args.refine) if args.refine else None,
     )

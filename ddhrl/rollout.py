@@ -62,6 +62,7 @@ from ddhrl.envs.commander import CommanderEnv, check_targets, paper_action, rela
 from ddhrl.envs.stroker import (
     INTEGRATORS,
     SIMS,
+    SOLVER_LOOPS,
     StrokerConfig,
     StrokerEnv,
     default_sim,
@@ -93,6 +94,10 @@ class RolloutConfig:
     """Physics integrator (``ddhrl.envs.stroker.INTEGRATORS``); None: the scene's (explicit
     Euler). The scene's servo gains keep explicit Euler stable at 2 ms only; "implicitfast"
     integrates the servos' damping implicitly, so longer timesteps stay stable."""
+    solver_loop: str | None = None
+    """How MJX runs its Newton iterations (``ddhrl.envs.stroker.SOLVER_LOOPS``): "while"
+    (``mjx.step``'s loop) or "fixed" (straight-line code, ``ddhrl.mjx_fixed``: the same physics
+    without the loop's host waits on a GPU); None: the Stroker's. Native MuJoCo ignores it."""
     sim: str | None = None
     """Who simulates the arm (``ddhrl.envs.stroker.SIMS``): "mjx" (the whole rollout one
     jitted function), "mujoco" (native MuJoCo on the host's cores, a host loop over strokes:
@@ -120,6 +125,9 @@ class RolloutConfig:
         if self.integrator is not None and self.integrator not in INTEGRATORS:
             raise ValueError(f"RolloutConfig.integrator must be one of {INTEGRATORS}, got "
                              f"{self.integrator!r}")
+        if self.solver_loop is not None and self.solver_loop not in SOLVER_LOOPS:
+            raise ValueError(f"RolloutConfig.solver_loop must be one of {SOLVER_LOOPS}, got "
+                             f"{self.solver_loop!r}")
         if self.sim is not None and self.sim not in SIMS:
             raise ValueError(f"RolloutConfig.sim must be one of {SIMS}, got {self.sim!r}")
         if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
@@ -274,6 +282,7 @@ def make_rollout(
         physics=dataclasses.replace(
             s_cfg.physics, timestep=config.timestep or s_cfg.physics.timestep,
             integrator=config.integrator or s_cfg.physics.integrator,
+            solver_loop=config.solver_loop or s_cfg.physics.solver_loop,
         ),
     )
     config = dataclasses.replace(config, sim=sim)

@@ -45,6 +45,7 @@ QUICK = {"envs": "4,16", "substeps": "5", "repeats": 2}
 DEFAULT_VARIANTS = (
     "iterations=100,ls_iterations=50",  # MuJoCo's defaults: what a naive model runs
     "iterations=1",
+    "solver_loop=fixed",
     "ls_iterations=1",
     "solver=cg",
     "integrator=implicitfast",
@@ -53,7 +54,7 @@ DEFAULT_VARIANTS = (
     "contact=false",
     "impl=warp",
 )
-QUICK_VARIANTS = ("iterations=1",)
+QUICK_VARIANTS = ("iterations=1", "solver_loop=fixed")
 
 
 def parse_ints(text: str) -> tuple[int, ...]:

@@ -12,7 +12,7 @@
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
 # Environment: figures take ONLY (figure numbers), LIMIT (targets each) and FIG_S (its time
-# limit, s); throughput takes SUBSTEPS (e.g. "100 40:0.005:implicitfast"), REFINE (e.g. "300")
+# limit, s); throughput takes SUBSTEPS (e.g. "100 40:0.005:implicitfast:fixed"), REFINE (e.g. "300")
 # and TP_S (each evaluation's limit).
 # CKPT: pretrained (the shipped pair) or a recipe's run under runs/ (e.g. ego, s5m, or ego_pair:
 # the ego Commander with the s5m Stroker).
@@ -31,15 +31,17 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
 
 # The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics settings
-# (each N, N physics steps a stroke at the scene's 2 ms, or N:TIMESTEP:INTEGRATOR, e.g.
-# 40:0.005:implicitfast; default: the Stroker's 100) into DIR/unipen_digits_1024[_<setting>];
+# (each N, N physics steps a stroke at the scene's 2 ms, or N:TIMESTEP:INTEGRATOR[:LOOP], e.g.
+# 40:0.005:implicitfast or 40:0.005:implicitfast:fixed, LOOP the --solver-loop; default: the
+# Stroker's 100) into DIR/unipen_digits_1024[_<setting>];
 # then with the plan refined by each of $REFINE gradient steps (default none) at the Stroker's
 # physics, into DIR/unipen_digits_1024_refine<steps>.
 throughput() {
-  local ckpt=$1 dir=$2 setting s dt integrator suffix physics
+  local ckpt=$1 dir=$2 setting s dt integrator loop suffix physics
   for setting in ${SUBSTEPS:-100}; do
-    IFS=: read -r s dt integrator <<<"$setting"
-    physics=(--substeps "$s" ${dt:+--timestep "$dt"} ${integrator:+--integrator "$integrator"})
+    IFS=: read -r s dt integrator loop <<<"$setting"
+    physics=(--substeps "$s" ${dt:+--timestep "$dt"} ${integrator:+--integrator "$integrator"}
+      ${loop:+--solver-loop "$loop"})
     suffix=$([ "$setting" = 100 ] || echo "_${setting//:/_}")
     timeout "${TP_S:-200}" python3 -m ddhrl.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
       --limit 1024 --batch 1024 "${physics[@]}" --out "$dir/unipen_digits_1024$suffix" 2>&1 |

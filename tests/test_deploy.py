@@ -687,3 +687,17 @@ def plan_actions(out: rollout.Sketches, i: int, env) -> jnp.ndarray:
     offset = (out.commanded[i] - starts) / env.half_size
     return jnp.stack([jnp.where(out.pen_down[i] > 0.5, 0.5, -0.5), offset[:, 0],
                       -offset[:, 1]], axis=-1)
+
+
+def test_the_solver_loop_reaches_the_stroker_and_a_bad_one_is_refused():
+    from ddhrl.envs.stroker import PhysicsOptions
+
+    pair = policy.load_pair("pretrained")
+    fixed = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx", solver_loop="fixed"))
+    assert fixed.stroker_env.config.physics.solver_loop == "fixed"
+    default = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx"))
+    assert default.stroker_env.config.physics.solver_loop == "while"
+    with pytest.raises(ValueError, match="solver_loop"):
+        rollout.RolloutConfig(solver_loop="for")
+    with pytest.raises(ValueError, match="solver_loop"):
+        PhysicsOptions(solver_loop="for")

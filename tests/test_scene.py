@@ -167,3 +167,34 @@ def test_the_solver_settings_simulate_what_more_iterations_would(model):
     reference = stroke_tips(converged, starts, actions, fractions)
     assert np.mean(tips[:, 2] < robot.SURFACE_Z + 5e-4) > 0.2  # the contact is exercised
     np.testing.assert_allclose(tips, reference, atol=1e-4)
+
+
+@pytest.mark.slow  # MJX physics on a CPU: minutes at the fast tests' compile level
+def test_the_fixed_solver_loop_simulates_what_mjx_s_while_loop_does(model):
+    """``ddhrl.mjx_fixed.step`` (the scene's Newton iterations as straight-line code) against
+    ``mjx.step`` at the pinned MJX: the same tips while the pen presses on the paper, also past
+    its travel; one iteration alone is measurably off, so the test can tell them apart."""
+    from ddhrl import mjx_fixed
+
+    mx = mjx.put_model(model)
+    q = jnp.asarray(robot.INITIAL_POSES[4], jnp.float32)
+    grad = jax.grad(lambda q: robot.nominal_tip(robot.flange_pose(q))[2])(q)
+    # Relaxed tip 1.5 cm above the paper: pressed 5 mm and 25 mm (past the 15 mm travel).
+    starts = jnp.stack([q - press * grad / jnp.sum(grad**2) for press in (0.02, 0.04)])
+    deltas = jnp.asarray(np.random.default_rng(0).uniform(-0.02, 0.02, (2, 6)), jnp.float32)
+    site, data0 = model.site("pen_tip").id, mjx.make_data(mx)
+
+    def tips(step, m):
+        def arm(q0, dq):
+            def substep(d, fraction):
+                d = step(m, d.replace(ctrl=q0 + fraction * dq))
+                return d, d.site_xpos[site]
+            data = data0.replace(qpos=jnp.concatenate([q0, jnp.zeros(1)]), ctrl=q0)
+            return jax.lax.scan(substep, data, jnp.linspace(0.0, 1.0, 40))[1]
+        return np.asarray(jax.jit(jax.vmap(arm))(starts, deltas))
+
+    looped, fixed = tips(mjx.step, mx), tips(mjx_fixed.step, mx)
+    one = tips(mjx.step, mx.replace(opt=mx.opt.replace(iterations=1)))
+    assert np.min(looped[:, :, 2]) < robot.SURFACE_Z  # the contact is exercised
+    np.testing.assert_allclose(fixed, looped, atol=1e-6)
+    assert np.max(np.abs(one - looped)) > 1e-4

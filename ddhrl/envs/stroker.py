@@ -83,7 +83,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from ddhrl import canvas, ik, robot
+from ddhrl import canvas, ik, mjx_fixed, robot
 from ddhrl.geometry import GEOMETRY, Geometry
 from ddhrl.geometry import check as check_geometry
 from ddhrl.protocol import Env, State
@@ -133,6 +133,9 @@ class RewardScales:
     and much outside."""
 
 
+SOLVER_LOOPS = ("while", "fixed")
+
+
 @dataclass(frozen=True)
 class PhysicsOptions:
     """Overrides of the scene XML's solver settings; ``None`` keeps the XML's value.
@@ -155,10 +158,18 @@ class PhysicsOptions:
     """False drops the arm's 6 joint-limit constraint rows (the env still flags limits)."""
     tip_condim: int | None = None
     """Contact dimensionality of the pen tip: 3 (with friction, the XML's) or 1 (frictionless)."""
+    solver_loop: str = "while"
+    """How MJX runs the Newton iterations (``SOLVER_LOOPS``): "while", ``mjx.step``'s loop that
+    stops once converged, or "fixed", all ``iterations`` as straight-line code
+    (``ddhrl.mjx_fixed``): the same physics, without the loop's wait on the host at each turn
+    on a GPU. Native MuJoCo always loops (on the CPU the loop costs nothing)."""
 
     def __post_init__(self):
         if self.impl not in ("jax", "warp"):
             raise ValueError(f"impl must be 'jax' or 'warp', got {self.impl!r}")
+        if self.solver_loop not in SOLVER_LOOPS:
+            raise ValueError(f"solver_loop must be one of {SOLVER_LOOPS}, got "
+                             f"{self.solver_loop!r}")
         if self.solver is not None and self.solver not in _SOLVERS:
             raise ValueError(f"solver must be one of {sorted(_SOLVERS)}, got {self.solver!r}")
         if self.integrator is not None and self.integrator not in _INTEGRATORS:
@@ -533,9 +544,10 @@ class StrokerEnv(Env):
 
     def _physics_stroke(self, data, q1: jax.Array):
         ctrl0 = data.ctrl
+        step = mjx_fixed.step if self.config.physics.solver_loop == "fixed" else mjx.step
 
         def substep(d, fraction):
-            d = mjx.step(self.mjx_model, d.replace(ctrl=ctrl0 + fraction * (q1 - ctrl0)))
+            d = step(self.mjx_model, d.replace(ctrl=ctrl0 + fraction * (q1 - ctrl0)))
             # mjx.step leaves the positions it computed before integrating: one substep behind.
             return d, (d.site_xpos[self._tip_site], d.qpos[self._pen_qpos], d.qpos[:6])
 
