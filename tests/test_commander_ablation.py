@@ -42,3 +42,22 @@ def test_the_training_record_reads_a_trainer_s_log_or_an_improved_pair_s(tmp_pat
     assert commander_ablation.training_record(trainer) == {"step": 7}
     assert commander_ablation.training_record(pair) == {"step": 9}
     assert commander_ablation.training_record(tmp_path / "export" / "commander") == {}
+
+
+def test_the_curve_table_meets_rows_at_the_base_row_s_steps(tmp_path):
+    run = tmp_path / "commander"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in (
+        {"step": 10, "eval/rel_l2": 0.9}, {"step": 15, "loss": 1.0},
+        {"step": 20, "eval/rel_l2": 0.8}, {"step": 20, "eval/rel_l2": 0.7})) + "\n")
+    curve = commander_ablation.training_curve(run)
+    assert curve == {10: 0.9, 20: 0.7}  # a resumed run's repeated step keeps the last
+    assert commander_ablation.training_curve(tmp_path / "none") == {}
+    text = commander_ablation.curve_table({"base": [curve, {10: 0.5, 20: 0.6, 30: 0.4}],
+                                           "short": [{10: 0.95, 30: 0.3}]})
+    header, _, base, short = text.strip().splitlines()
+    assert header.count("M |") == 2  # 10 and 20: 30 is not logged by every base run
+    assert base.startswith("| base | 2 | 0.700 (0.500-0.900) | 0.650 (0.600-0.700) |")
+    assert short == "| short | 1 | 0.950 (0.950-0.950) | - |"
+    assert commander_ablation.curve_table({"a": [{1: 0.5}, {2: 0.5}]}) == ""
+    assert commander_ablation.curve_table({}) == ""
