@@ -51,6 +51,10 @@ from ddhrl.stroker import StrokerTrainConfig
 COMMANDER, STROKER = "commander", "stroker"
 PRETRAINED = Path(__file__).resolve().parents[1] / "checkpoints" / "pretrained"
 """The models shipped with the repository; ``--ckpt pretrained`` names them."""
+EGO = PRETRAINED.parent / "ego"
+"""The pair shipped before: the same Stroker with the GPU-trained ego Commander, its actor an MLP
+without the end-point head; the shipped Commander's starting point
+(``experiments.improve_commander``)."""
 ROBOT_TIP_TOLERANCE = 1e-3
 """How far (m) the scene's pen tip may sit from ``ddhrl.robot``'s at an initial pose."""
 

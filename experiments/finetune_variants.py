@@ -4,7 +4,8 @@
         [--only NAME,...] [--out experiments/results/improve_commander/finetune_variants.json]
 
 ``ddhrl.finetune`` takes the shipped policy's rel-L2 on Quick, Draw! valid a few percent down
-and then stalls. Each variant changes one thing of it, from the shipped pair's Commander:
+and then stalls. Each variant changes one thing of it, from the ego pair's Commander
+(``checkpoints/ego``, the MLP policy shipped before the end-point head):
 
 * ``base``: ``FinetuneConfig()`` as shipped;
 * ``sharp``: the loss's blurred term off (``blur_weight=0``): the sharp rel-L2 alone, the
@@ -38,7 +39,14 @@ from ddhrl import data, finetune
 from ddhrl.checkpoint import CheckpointError
 from ddhrl.commander import BestOnValidation
 from ddhrl.envs.commander import CommanderEnv
-from ddhrl.policy import COMMANDER, Policy, commander_networks, load_commander, resolve_checkpoint
+from ddhrl.policy import (
+    COMMANDER,
+    EGO,
+    Policy,
+    commander_networks,
+    load_commander,
+    resolve_checkpoint,
+)
 from ddhrl.sac.networks import init_params
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
 from experiments.improve_commander import QUICKDRAW
@@ -109,7 +117,7 @@ def run_variant(variant, shipped, train, valid, config) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.finetune_variants",
                                  description=__doc__.splitlines()[0])
-    ap.add_argument("--ckpt", default="pretrained")
+    ap.add_argument("--ckpt", default=str(EGO))
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--steps", type=int, default=finetune.FinetuneConfig.steps)
     ap.add_argument("--scratch-steps", type=int, default=2000)

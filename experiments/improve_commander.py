@@ -1,7 +1,9 @@
-"""Improve a shipped Commander's policy on the canvas alone, and export the pair.
+"""Improve a Commander's policy on the canvas alone, and export the pair (default: the ego pair,
+``checkpoints/ego``, from which the shipped Commander's end-point head was fitted).
 
     python -m experiments.improve_commander --method canvas --seed 0 --out runs/canvas_s0
-    python -m experiments.commander_ablation --row canvas=runs/canvas_s0,... --row start=pretrained
+    python -m experiments.commander_ablation --row canvas=runs/canvas_s0,... \
+        --row start=checkpoints/ego
 
 ``--method clone`` fits the policy to its own refined plans (``ddhrl.distill``); ``--method
 stroke`` fits it to its own episodes with each stroke corrected on the spot (``ddhrl.distill``'s
@@ -32,6 +34,7 @@ from ddhrl.checkpoint import CheckpointError, write_actor
 from ddhrl.metrics import MetricsLogger, read_metrics
 from ddhrl.policy import (
     COMMANDER,
+    EGO,
     STROKER,
     export_policy,
     load_pair,
@@ -98,7 +101,8 @@ def write_results(run: Path, dest: Path) -> Path:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--method", choices=("clone", "stroke", "canvas"), default="canvas")
-    ap.add_argument("--ckpt", default="pretrained", help="the pair whose Commander starts")
+    ap.add_argument("--ckpt", default=str(EGO), help="the pair whose Commander starts "
+                    "(default: checkpoints/ego, the shipped Commander before its head)")
     ap.add_argument("--train", default=None,
                     help=f"training targets (default: DATA/{QUICKDRAW}:train)")
     ap.add_argument("--valid", default=None,

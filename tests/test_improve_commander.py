@@ -24,7 +24,7 @@ FAST = refine.RefineConfig(steps=30)
 
 @pytest.fixture(scope="module")
 def commander():
-    return load_pair("pretrained").commander
+    return load_pair(policy.EGO).commander
 
 
 @pytest.fixture(scope="module")
@@ -237,7 +237,7 @@ def test_the_command_writes_a_pair_and_refuses_a_missing_checkpoint(method, tmp_
             "--out", str(out)]
     assert improve_commander.main(args) == 0
     pair = load_pair(out)
-    shipped = load_pair("pretrained").commander.config.env
+    shipped = load_pair(policy.EGO).commander.config.env
     assert pair.commander.config.env == dataclasses.replace(
         shipped, end_point_head="--head" in method)
     results = json.loads((out / "results.json").read_text())
@@ -264,9 +264,9 @@ def test_endpoint_precision_measures_distances_and_jitter(tmp_path, capsys):
     assert "error:" in capsys.readouterr().err
 
 
-def test_the_end_point_head_candidate_loads_with_its_head_and_beats_the_shipped_commander(
+def test_the_shipped_commander_has_its_end_point_head_and_beats_the_one_it_came_from(
         commander):
-    candidate = load_pair(policy.PRETRAINED.parent / "end_point_head")
+    candidate = load_pair("pretrained")
     assert candidate.commander.config.env.end_point_head
     assert "head" in candidate.commander.actor_params["params"]
     targets = data.load("builtin:test", commander.config.env.size, limit=16).images
