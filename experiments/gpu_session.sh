@@ -18,7 +18,9 @@
 # the ego Commander with the s5m Stroker).
 # The data root is shared/data/ (DDHRL_DATA; ../shared/data does not travel): copy
 # ../shared/data/quickdraw/quickdraw_345cat_stroke3.npz and ../shared/data/eval/*.npz into
-# shared/data/quickdraw/ and shared/data/eval/ first. Everything worth keeping goes under $OUT
+# shared/data/quickdraw/ and shared/data/eval/ first. Packages beyond the machine's JAX, Flax,
+# Optax and Orbax, as carried wheels: mujoco, mujoco-mjx, brax and jaxopt (brax imports it),
+# trimesh, tensorboardX, imageio. Everything worth keeping goes under $OUT
 # (at most 8 files come back: runs are packed into 15 MB tarball parts).
 set -uo pipefail
 phase=${1:?usage: gpu_session.sh train SECONDS RECIPE... | eval | figures | throughput | bench}
