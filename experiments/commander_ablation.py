@@ -29,6 +29,7 @@ from ddhrl import data, policy, quality
 from ddhrl.checkpoint import CheckpointError
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
+from ddhrl.metrics import JSONL_FILE, read_metrics
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
 
 SETS = {
@@ -39,26 +40,26 @@ SETS = {
 COLUMNS = [f"{s}/{k}" for s in SETS for k in quality.KEYS]
 
 
+def training_log(run_dir: Path) -> list[dict]:
+    """The rows of ``metrics.jsonl`` in the Commander's directory (a trainer's) or the pair's
+    (``experiments.improve_commander``'s); ``[]`` for an export."""
+    for log_dir in (run_dir, run_dir.parent):
+        if (log_dir / JSONL_FILE).is_file():
+            return read_metrics(log_dir)
+    return []
+
+
 def training_record(run_dir: Path) -> dict:
-    """The last logged step and wall-clock of a run's training, from ``metrics.jsonl`` in the
-    Commander's directory (a trainer's) or the pair's (``experiments.improve_commander``'s);
-    ``{}`` for an export."""
-    logs = [d / "metrics.jsonl" for d in (run_dir, run_dir.parent)
-            if (d / "metrics.jsonl").is_file()]
-    if not logs:
-        return {}
-    last = json.loads(logs[0].read_text().splitlines()[-1])
-    return {k: last[k] for k in ("step", "training/walltime") if k in last}
+    """The last logged step and wall-clock of a run's training (``{}`` for an export)."""
+    log = training_log(run_dir)
+    return {k: log[-1][k] for k in ("step", "training/walltime") if k in log[-1]} if log else {}
 
 
 def training_curve(run_dir: Path) -> dict[int, float]:
-    """Step -> the logged ``eval/rel_l2`` of a trainer's run (``{}`` without a log); a resumed
+    """Step -> the logged ``eval/rel_l2`` of a trainer's run (``{}`` without one); a resumed
     run's repeated steps keep the last value."""
-    log = run_dir / "metrics.jsonl"
-    if not log.is_file():
-        return {}
-    records = (json.loads(line) for line in log.read_text().splitlines() if line.strip())
-    return {int(r["step"]): float(r["eval/rel_l2"]) for r in records if "eval/rel_l2" in r}
+    return {int(r["step"]): float(r["eval/rel_l2"]) for r in training_log(run_dir)
+            if "eval/rel_l2" in r}
 
 
 def curve_table(curves: dict[str, list[dict[int, float]]]) -> str:
@@ -119,14 +120,15 @@ def main(argv=None) -> int:
             return 2
         for row in rows:
             print(json.dumps({k: v for k, v in row.items() if k != "curve"}))
-        columns = (["steps_M"] if all("steps_M" in r for r in rows) else []) + COLUMNS
-        recipes[name] = {"rows": rows, "summary": seed_spread(rows, columns)}
+        recipes[name] = {"rows": rows}
+    columns = (["steps_M"] if all("steps_M" in r for g in recipes.values() for r in g["rows"])
+               else []) + COLUMNS
+    for group in recipes.values():
+        group["summary"] = seed_spread(group["rows"], columns)
     meta = {**machine_info(), "what": args.what, "limit": args.limit, "sets": SETS,
             "command": " ".join(["python -m experiments.commander_ablation",
                                  *(argv if argv is not None else sys.argv[1:])])}
     write_json(args.out, {"meta": meta, "recipes": recipes})
-    columns = (["steps_M"] if all("steps_M" in g["summary"] for g in recipes.values())
-               else []) + COLUMNS
     table = seed_spread_table(recipes, columns, "recipe", ".3f")
     curves = curve_table({name: [r["curve"] for r in g["rows"]] for name, g in recipes.items()
                           if all(r["curve"] for r in g["rows"])})

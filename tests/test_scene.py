@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from ddhrl import robot
+from ddhrl import mjx_fixed, robot
 from ddhrl.envs.stroker import XML_PATH, StrokerConfig, _ramp_fractions
 
 
@@ -174,8 +174,6 @@ def test_the_fixed_solver_loop_simulates_what_mjx_s_while_loop_does(model):
     """``ddhrl.mjx_fixed.step`` (the scene's Newton iterations as straight-line code) against
     ``mjx.step`` at the pinned MJX: the same tips while the pen presses on the paper, also past
     its travel; one iteration alone is measurably off, so the test can tell them apart."""
-    from ddhrl import mjx_fixed
-
     mx = mjx.put_model(model)
     q = jnp.asarray(robot.INITIAL_POSES[4], jnp.float32)
     grad = jax.grad(lambda q: robot.nominal_tip(robot.flange_pose(q))[2])(q)
