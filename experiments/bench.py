@@ -17,6 +17,7 @@ BENCHES = {
     "sac": ("experiments.bench_sac", ["--out", f"{RESULTS}/bench_sac.json"], True),
     "mjx": ("experiments.bench_mjx", ["--out", f"{RESULTS}/bench_mjx.json"], True),
     "native": ("experiments.bench_native", ["--out", f"{RESULTS}/bench_native.json"], True),
+    "rollout": ("experiments.bench_rollout", ["--out", f"{RESULTS}/bench_rollout.json"], True),
 }
 
 

@@ -1,0 +1,130 @@
+"""The deployment's throughput: one batch of targets through the composed rollout, timed R times.
+
+    python -m experiments.bench_rollout --ckpt pretrained --targets data:eval/unipen_digits.npz \
+        --limit 1024 --setting 40:0.005:implicitfast:fixed --setting kinematic --repeats 5 \
+        --out experiments/results/bench_rollout.json
+    python -m experiments.bench_rollout --quick --out /tmp/bench_rollout.json   # CPU smoke run
+
+Each ``--setting`` is ``kinematic`` (forward kinematics: the rollout without its physics) or
+``N[:TIMESTEP[:INTEGRATOR[:LOOP]]]``, ``ddhrl.eval``'s ``--substeps``, ``--timestep``,
+``--integrator`` and ``--solver-loop`` (e.g. ``40:0.005:implicitfast:fixed``; ``100``: the
+Stroker's physics), simulated by MJX where JAX has a GPU (native MuJoCo elsewhere, as
+``ddhrl.eval``). For each, the rollout is compiled once for the whole batch, then run
+``--repeats`` times after one untimed run (``ddhrl.deploy.Deployer.sketch``: the host copy of
+the sketches included):
+sketches/s of every repeat, their median, and the first repeat's rel-L2 and stops, so that a
+faster setting is read next to what it costs. ``ddhrl.eval`` times one run, which on a GPU
+varies by ~15% from call to call. ``XLA_FLAGS`` is recorded (set it in the environment: it is
+read once, when JAX starts). The JSON is rewritten after every setting, so a run cut short
+keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ddhrl import data, deploy, policy, rollout
+from experiments.common import machine_info, print_table, write_json
+
+QUICK = {"limit": 4, "repeats": 2, "strokes": 3, "settings": ("2", "kinematic")}
+
+
+def parse_setting(text: str) -> rollout.RolloutConfig:
+    """``kinematic`` or ``N[:TIMESTEP[:INTEGRATOR[:LOOP]]]`` as the rollout's physics."""
+    if text == "kinematic":
+        return rollout.RolloutConfig(sim="kinematic")
+    fields = text.split(":")
+    if len(fields) > 4 or not fields[0].isdigit():
+        raise ValueError(f"--setting must be 'kinematic' or N[:TIMESTEP[:INTEGRATOR[:LOOP]]], "
+                         f"got {text!r}")
+    substeps, timestep, integrator, loop = [*fields, None, None, None][:4]
+    try:
+        timestep = float(timestep) if timestep else None
+    except ValueError:
+        raise ValueError(f"--setting {text!r}: the timestep {timestep!r} is not a number") from None
+    return rollout.RolloutConfig(n_substeps=int(substeps), timestep=timestep,
+                                 integrator=integrator or None, solver_loop=loop or None)
+
+
+def measure(pair: policy.Pair, targets: np.ndarray, config: rollout.RolloutConfig,
+            repeats: int) -> dict:
+    """One setting: the seconds of every repeat of the whole batch after an untimed one (the
+    first run after compiling also allocates, and on the host loads what native MuJoCo needs),
+    and what it drew."""
+    deployer = deploy.Deployer(pair, config)
+    setting = deployer.deployment.setting()
+    sim = deployer.config.sim
+    deployer.sketch(targets, setting, batch=len(targets))
+    seconds, sketches = [], None
+    for _ in range(repeats):
+        sketches, s = deployer.sketch(targets, setting, batch=len(targets))
+        seconds.append(s)
+    rates = [len(targets) / s for s in seconds]
+    executed = np.asarray(sketches.executed)
+    return {
+        "sim": sim,
+        "sketches_per_s": rates,
+        "median_sketches_per_s": statistics.median(rates),
+        "rel_l2_imaginary": float(np.mean(sketches.rel_l2_imaginary)),
+        "rel_l2_real": float(np.mean(sketches.rel_l2_real)),
+        "stopped": float(np.mean(executed[:, -1] < 0.5)),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench_rollout",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("--ckpt", type=Path, default=Path("pretrained"))
+    ap.add_argument("--targets", default="builtin:test")
+    ap.add_argument("--limit", type=int, default=1024, help="targets: the batch")
+    ap.add_argument("--setting", action="append", dest="settings", metavar="SETTING")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--strokes", type=int, help="Commander steps (default: its episode length)")
+    ap.add_argument("--quick", action="store_true", help="a CPU smoke run: " + str(QUICK))
+    ap.add_argument("--out", type=Path, default=Path("experiments/results/bench_rollout.json"))
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.limit, args.repeats, args.strokes = QUICK["limit"], QUICK["repeats"], QUICK["strokes"]
+        args.settings = args.settings or list(QUICK["settings"])
+    settings = args.settings or ["100"]
+    if args.repeats < 1 or args.limit < 1:
+        print("bench_rollout: --repeats and --limit must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        configs = [parse_setting(s) for s in settings]
+        pair = policy.load_pair(policy.resolve_checkpoint(args.ckpt))
+        size = pair.commander.config.env.size
+        targets = data.load(args.targets, size=size, limit=args.limit).images
+    except (ValueError, OSError, data.DataError, policy.CheckpointError) as error:
+        print(f"bench_rollout: {error}", file=sys.stderr)
+        return 2
+    given = sys.argv[1:] if argv is None else argv
+    payload = {"command": "python -m experiments.bench_rollout " + " ".join(given),
+               "machine": machine_info(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+               "ckpt": str(args.ckpt), "targets": args.targets, "n_targets": len(targets),
+               "repeats": args.repeats, "results": []}
+    for text, config in zip(settings, configs, strict=True):
+        if args.strokes:
+            config = dataclasses.replace(config, strokes=args.strokes)
+        row = {"setting": text, **measure(pair, targets, config, args.repeats)}
+        payload["results"].append(row)
+        write_json(args.out, payload)
+        print(f"bench_rollout: {text}: median {row['median_sketches_per_s']:.0f} sketches/s",
+              flush=True)
+    print_table([{**r, "sketches_per_s": f"{min(r['sketches_per_s']):.0f}-"
+                  f"{max(r['sketches_per_s']):.0f}"} for r in payload["results"]],
+                ["setting", "median_sketches_per_s", "sketches_per_s", "rel_l2_imaginary",
+                 "rel_l2_real", "stopped"])
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
