@@ -61,3 +61,30 @@ def test_the_curve_table_meets_rows_at_the_base_row_s_steps(tmp_path):
     assert short == "| short | 1 | 0.950 (0.950-0.950) | - |"
     assert commander_ablation.curve_table({"a": [{1: 0.5}, {2: 0.5}]}) == ""
     assert commander_ablation.curve_table({}) == ""
+
+
+def test_kept_recipes_are_the_earlier_rows_not_named_again_with_their_evaluation(tmp_path):
+    earlier = tmp_path / "earlier.json"
+    meta = {"commit": "abc", "device": "cpu:cpu", "what": "old runs", "limit": 256}
+    row = {"run": "runs/a_s0", "qd_test/rel_l2": 0.6}
+    moved = {**row, "evaluation": {"commit": "older", "device": "gpu:X", "what": ""}}
+    earlier.write_text(json.dumps({"meta": meta, "recipes": {
+        "a": {"rows": [row], "summary": {}}, "b": {"rows": [moved]}, "c": {"rows": [row]}}}))
+    kept = commander_ablation.kept_recipes(earlier, {"c"}, 256)
+    assert list(kept) == ["a", "b"]
+    assert kept["a"]["rows"] == [{**row, "evaluation": {"commit": "abc", "device": "cpu:cpu",
+                                                        "what": "old runs"}}]
+    assert kept["b"]["rows"] == [moved]  # kept twice: still its first evaluation
+    assert commander_ablation.kept_recipes(None, set(), 256) == {}
+    with pytest.raises(ValueError, match="256 targets"):
+        commander_ablation.kept_recipes(earlier, set(), 8)
+
+
+def test_an_unreadable_kept_table_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    out = tmp_path / "ablation.json"
+    assert commander_ablation.main(["--row", "x=pretrained", "--keep", str(bad),
+                                    "--out", str(out)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("commander_ablation: --keep") and not out.exists()
