@@ -1,7 +1,7 @@
 """How cheaply can the arm's physics be stepped and the sketch stay the same? A pair's sketches at
 several physics settings, and whether the export would accept their motion.
 
-    python -m experiments.stroke_physics [--ckpt pretrained] --setting SUBSTEPS:TIMESTEP:INTEGRATOR
+    python -m experiments.stroke_physics [--ckpt pretrained] --setting N:TIMESTEP:INTEGRATOR[:LOOP]
         [--setting ...] [--targets data:eval/unipen_digits.npz] [--limit 256] [--export-limit 16]
         [--sim mujoco] [--out experiments/results/stroke_physics.json]
 
@@ -17,11 +17,13 @@ the UR5e limits as ``experiments.trajectory_limits`` does. Writes the JSON and a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 from ddhrl import data, deploy, policy, rollout
 from ddhrl.envs.stroker import INTEGRATORS, SIMS
+from experiments import bench_rollout
 from experiments.common import machine_info, print_table, write_json
 from experiments.trajectory_limits import check_pair
 
@@ -32,25 +34,27 @@ COLUMNS = ["setting", "stroke_ms", "rel_l2_imaginary", "rel_l2_real", "pos_error
 
 
 def parse_setting(text: str) -> rollout.RolloutConfig:
-    """``SUBSTEPS:TIMESTEP:INTEGRATOR`` (e.g. ``40:0.005:implicitfast``) as physics settings."""
+    """``SUBSTEPS:TIMESTEP:INTEGRATOR[:LOOP]`` (e.g. ``40:0.005:implicitfast``) as physics
+    settings: ``experiments.bench_rollout``'s grammar, the timestep and integrator required."""
     try:
-        substeps, timestep, integrator = text.split(":")
-        return rollout.RolloutConfig(n_substeps=int(substeps), timestep=float(timestep),
-                                     integrator=integrator)
+        physics = bench_rollout.parse_setting(text)
+        if physics.sim == "kinematic" or physics.timestep is None or physics.integrator is None:
+            raise ValueError("the timestep and the integrator are needed")
+        return physics
     except ValueError as e:
         raise argparse.ArgumentTypeError(
-            f"--setting {text!r}: want SUBSTEPS:TIMESTEP:INTEGRATOR with INTEGRATOR one of "
-            f"{INTEGRATORS} ({e})") from e
+            f"--setting {text!r}: want SUBSTEPS:TIMESTEP:INTEGRATOR[:LOOP] with INTEGRATOR one "
+            f"of {INTEGRATORS} ({e})") from e
 
 
 def measure(pair: policy.Pair, physics: rollout.RolloutConfig, drawings: data.Drawings,
             sim: str, export_limit: int) -> dict:
-    config = rollout.RolloutConfig(n_substeps=physics.n_substeps, timestep=physics.timestep,
-                                   integrator=physics.integrator, sim=sim)
+    config = dataclasses.replace(physics, sim=sim)
     metrics = deploy.Deployer(pair, config).evaluate(drawings, batch=len(drawings.images)).metrics
     export = check_pair("", pair.commander, pair.stroker, export_limit, physics)
     return {
-        "setting": f"{physics.n_substeps} x {physics.timestep * 1e3:g} ms {physics.integrator}",
+        "setting": f"{physics.n_substeps} x {physics.timestep * 1e3:g} ms {physics.integrator}"
+                   + (f" ({physics.solver_loop} loop)" if physics.solver_loop else ""),
         "stroke_ms": round(physics.n_substeps * physics.timestep * 1e3, 3),
         **{k: metrics[k] for k in KEPT},
         "export_sketches": export["sketches"], "export_refused": export["refused"],
@@ -86,7 +90,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.stroke_physics")
     ap.add_argument("--ckpt", default="pretrained", help="a pair (run dir or pretrained)")
     ap.add_argument("--setting", type=parse_setting, action="append", required=True,
-                    help="SUBSTEPS:TIMESTEP:INTEGRATOR (repeatable)")
+                    help="SUBSTEPS:TIMESTEP:INTEGRATOR[:LOOP] (repeatable)")
     ap.add_argument("--targets", default="data:eval/unipen_digits.npz")
     ap.add_argument("--limit", type=int, default=256)
     ap.add_argument("--export-limit", type=int, default=16)
