@@ -9,11 +9,14 @@
 #   experiments/gpu_session.sh figures CKPT...  # experiments/figures.py
 #   experiments/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each physics setting
 #                                               # of $SUBSTEPS (and refined by $REFINE steps)
+#   experiments/gpu_session.sh rollout CKPT...  # the same batch timed over $REPEATS repeats at
+#                                               # each setting of $SUBSTEPS and without physics
 #   experiments/gpu_session.sh bench         # SAC vs Brax, MJX vs native MuJoCo
 #
 # Environment: figures take ONLY (figure numbers), LIMIT (targets each) and FIG_S (its time
 # limit, s); throughput takes SUBSTEPS (e.g. "100 40:0.005:implicitfast:fixed"), REFINE (e.g. "300")
-# and TP_S (each evaluation's limit).
+# and TP_S (each evaluation's limit); rollout takes SUBSTEPS, REPEATS and TP_S (each
+# checkpoint's limit).
 # CKPT: pretrained (the shipped pair) or a recipe's run under runs/ (e.g. ego, s5m, or ego_pair:
 # the ego Commander with the s5m Stroker).
 # The data root is shared/data/ (DDHRL_DATA; ../shared/data does not travel): copy
@@ -23,7 +26,7 @@
 # trimesh, tensorboardX, imageio. Everything worth keeping goes under $OUT
 # (at most 8 files come back: runs are packed into 15 MB tarball parts).
 set -uo pipefail
-phase=${1:?usage: gpu_session.sh train SECONDS RECIPE... | eval | figures | throughput | bench}
+phase=${1:?usage: gpu_session.sh train SECONDS RECIPE... | eval | figures | throughput | rollout | bench}
 out=${OUT:?gpu_session.sh: OUT must name the output folder}
 export DDHRL_DATA=$PWD/shared/data
 qd=data:quickdraw/quickdraw_345cat_stroke3.npz
@@ -70,6 +73,18 @@ train)
   # At most 8 files come back: the logs and every run's parts as one tarball in 15 MB parts.
   (cd "$out" && tar -c --remove-files -- * | split -b 15M - /tmp/train.tar.) &&
     mv /tmp/train.tar.?? "$out"/ && ls -l "$out"
+  ;;
+rollout)  # experiments.bench_rollout: one process, one compile a setting, REPEATS timed runs
+  shift
+  settings=()
+  for setting in ${SUBSTEPS:-100} kinematic; do settings+=(--setting "$setting"); done
+  mkdir -p "$out/rollout"
+  for ckpt in "$@"; do
+    [ "$ckpt" = pretrained ] || ckpt=runs/$ckpt
+    timeout "${TP_S:-400}" python3 -m experiments.bench_rollout --ckpt "$ckpt" \
+      --targets data:eval/unipen_digits.npz --limit 1024 --repeats "${REPEATS:-5}" \
+      "${settings[@]}" --out "$out/rollout/${ckpt##*/}.json" 2>&1 | tail -n 8
+  done
   ;;
 eval | figures | throughput)
   shift
