@@ -656,6 +656,21 @@ def test_a_physics_setting_reads_as_substeps_timestep_integrator_and_bad_ones_ar
             parse_setting(bad)
 
 
+def test_stroke_physics_writes_a_row_per_setting_with_its_export_checks(tmp_path):
+    from experiments import stroke_physics
+
+    out = tmp_path / "physics.json"
+    assert stroke_physics.main(["--setting", "10:0.005:implicitfast:fixed", "--targets",
+                                "builtin:test", "--limit", "2", "--export-limit", "1",
+                                "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["setting"] == "10 x 5 ms implicitfast (fixed loop)" and row["stroke_ms"] == 50
+    assert (row["substeps"], row["timestep"], row["integrator"]) == (10, 0.005, "implicitfast")
+    assert row["export_sketches"] == 1 and 0 <= row["export_refused"] <= 1
+    assert 0.0 < row["rel_l2_real"] < 2.0 and row["worst_joint_acceleration"] > 0.0
+    assert "| 10 x 5 ms implicitfast (fixed loop) | 50 |" in out.with_suffix(".md").read_text()
+
+
 @pytest.mark.slow
 def test_a_refined_plan_inked_as_the_arm_inks_is_the_sketch_the_arm_draws():
     """The shipped pair's arm lands its pen late on a pen-down stroke after a pen-up one; with
