@@ -12,9 +12,10 @@ Stroker's physics), simulated by MJX where JAX has a GPU (native MuJoCo elsewher
 ``ddhrl.eval``). For each, the rollout is compiled once for the whole batch, then run
 ``--repeats`` times after one untimed run (``ddhrl.deploy.Deployer.sketch``: the host copy of
 the sketches included):
-sketches/s of every repeat, their median, and the first repeat's rel-L2 and stops, so that a
-faster setting is read next to what it costs. ``ddhrl.eval`` times one run, which on a GPU
-varies by ~15% from call to call. ``XLA_FLAGS`` is recorded (set it in the environment: it is
+sketches/s of every repeat, their median, and the sketches' rel-L2 and stops
+(``ddhrl.deploy``'s measures), so that a faster setting is read next to what it costs.
+``ddhrl.eval`` times a single run, which on a GPU varies from call to call. ``XLA_FLAGS`` is
+recorded (set it in the environment: it is
 read once, when JAX starts). The JSON is rewritten after every setting, so a run cut short
 keeps what it measured.
 """
@@ -30,9 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ddhrl import data, deploy, policy, rollout
+from ddhrl import data, deploy, policy, rollout, training
 from experiments.common import machine_info, print_table, write_json
 
+DRAWN = ("rel_l2_imaginary", "rel_l2_real", "stopped")
+"""The ``ddhrl.deploy`` measures kept beside each setting's speed."""
 QUICK = {"limit": 4, "repeats": 2, "strokes": 3, "settings": ("2", "kinematic")}
 
 
@@ -67,14 +70,13 @@ def measure(pair: policy.Pair, targets: np.ndarray, config: rollout.RolloutConfi
         sketches, s = deployer.sketch(targets, setting, batch=len(targets))
         seconds.append(s)
     rates = [len(targets) / s for s in seconds]
-    executed = np.asarray(sketches.executed)
+    drawn = deploy.summarise(deploy.per_target_metrics(targets, sketches),
+                             np.asarray(sketches.executed))
     return {
         "sim": sim,
         "sketches_per_s": rates,
         "median_sketches_per_s": statistics.median(rates),
-        "rel_l2_imaginary": float(np.mean(sketches.rel_l2_imaginary)),
-        "rel_l2_real": float(np.mean(sketches.rel_l2_real)),
-        "stopped": float(np.mean(executed[:, -1] < 0.5)),
+        **{k: drawn[k] for k in DRAWN},
     }
 
 
@@ -93,19 +95,18 @@ def main(argv=None) -> int:
     if args.quick:
         args.limit, args.repeats, args.strokes = QUICK["limit"], QUICK["repeats"], QUICK["strokes"]
         args.settings = args.settings or list(QUICK["settings"])
+    given = sys.argv[1:] if argv is None else argv
+    return training.cli("bench_rollout", lambda: run(args, given))
+
+
+def run(args: argparse.Namespace, given: list[str]) -> int:
     settings = args.settings or ["100"]
     if args.repeats < 1 or args.limit < 1:
-        print("bench_rollout: --repeats and --limit must be >= 1", file=sys.stderr)
-        return 2
-    try:
-        configs = [parse_setting(s) for s in settings]
-        pair = policy.load_pair(policy.resolve_checkpoint(args.ckpt))
-        size = pair.commander.config.env.size
-        targets = data.load(args.targets, size=size, limit=args.limit).images
-    except (ValueError, OSError, data.DataError, policy.CheckpointError) as error:
-        print(f"bench_rollout: {error}", file=sys.stderr)
-        return 2
-    given = sys.argv[1:] if argv is None else argv
+        raise ValueError("--repeats and --limit must be >= 1")
+    configs = [parse_setting(s) for s in settings]
+    pair = policy.load_pair(args.ckpt)
+    targets = data.load(args.targets, size=pair.commander.config.env.size,
+                        limit=args.limit).images
     payload = {"command": "python -m experiments.bench_rollout " + " ".join(given),
                "machine": machine_info(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
                "ckpt": str(args.ckpt), "targets": args.targets, "n_targets": len(targets),
@@ -120,8 +121,7 @@ def main(argv=None) -> int:
               flush=True)
     print_table([{**r, "sketches_per_s": f"{min(r['sketches_per_s']):.0f}-"
                   f"{max(r['sketches_per_s']):.0f}"} for r in payload["results"]],
-                ["setting", "median_sketches_per_s", "sketches_per_s", "rel_l2_imaginary",
-                 "rel_l2_real", "stopped"])
+                ["setting", "median_sketches_per_s", "sketches_per_s", *DRAWN])
     print(f"wrote {args.out}")
     return 0
 

@@ -130,7 +130,8 @@ def main(argv=None) -> int:
     except (OSError, ValueError, KeyError) as error:  # a JSONDecodeError is a ValueError
         print(f"commander_ablation: --keep {args.keep}: {error}", file=sys.stderr)
         return 2
-    evaluation = {k: machine_info()[k] for k in ("commit", "device")} | {"what": args.what}
+    machine = machine_info()
+    evaluation = {k: machine[k] for k in ("commit", "device")} | {"what": args.what}
     for spec in args.row:
         name, _, runs = spec.partition("=")
         if not name or not runs:
@@ -150,7 +151,7 @@ def main(argv=None) -> int:
                else []) + COLUMNS
     for group in recipes.values():
         group["summary"] = seed_spread(group["rows"], columns)
-    meta = {**machine_info(), "what": args.what, "limit": args.limit, "sets": SETS,
+    meta = {**machine, "what": args.what, "limit": args.limit, "sets": SETS,
             "command": " ".join(["python -m experiments.commander_ablation",
                                  *(argv if argv is not None else sys.argv[1:])])}
     write_json(args.out, {"meta": meta, "recipes": recipes})
