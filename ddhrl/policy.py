@@ -9,7 +9,8 @@ and reads the actor's parameters alone from the latest step through
 line.
 
 ``export_pair`` (``python -m ddhrl.policy export RUN DEST``) writes the deployable part of a
-pair: per policy its ``config.json`` and the actor's parameters as ``actor.msgpack`` (Flax
+pair (``export_run``, the same command on ``RUN/commander`` or ``RUN/stroker``, of one
+policy): per policy its ``config.json`` and the actor's parameters as ``actor.msgpack`` (Flax
 serialisation), a few MB instead of the full training state; the loaders read either form,
 and check exported parameters against the networks their config describes.
 
@@ -151,6 +152,18 @@ def export_pair(ckpt: str | Path, dest: str | Path) -> Path:
     return dest
 
 
+def export_run(run_dir: str | Path, dest: str | Path) -> Path:
+    """Export one trainer's run directory (``<out>/commander`` or ``<out>/stroker``, told apart
+    by its name as the trainers write them) into ``dest``: what a Commander-only experiment, such
+    as an ablation row, keeps of a run."""
+    run_dir = Path(run_dir)
+    loaders = {COMMANDER: load_commander, STROKER: load_stroker}
+    if run_dir.name not in loaders:
+        raise CheckpointError(f"{run_dir} is neither a pair (commander/ and stroker/) nor a "
+                              f"trainer's run directory (named {COMMANDER} or {STROKER})")
+    return export_policy(loaders[run_dir.name](run_dir), dest)
+
+
 def load_commander(run_dir: str | Path) -> Policy:
     """The Commander saved in ``run_dir`` (e.g. ``runs/paper/commander``)."""
     run_dir = Path(run_dir)
@@ -247,12 +260,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ddhrl.policy",
                                  description="Export a trained pair's actors for deployment.")
     sub = ap.add_subparsers(dest="command", required=True)
-    export = sub.add_parser("export", help="write DEST/{commander,stroker}/ from run RUN")
-    export.add_argument("run", help="run dir with commander/ and stroker/")
+    export = sub.add_parser("export", help="write DEST/{commander,stroker}/ from pair RUN, or "
+                                           "DEST/ from one trainer's run directory")
+    export.add_argument("run", help="run dir with commander/ and stroker/, or one of them")
     export.add_argument("dest", type=Path)
     args = ap.parse_args(argv)
+    single = (Path(args.run) / CONFIG_FILE).is_file()
     try:
-        dest = export_pair(args.run, args.dest)
+        dest = (export_run if single else export_pair)(args.run, args.dest)
     except CheckpointError as error:
         print(f"policy: {error}", file=sys.stderr)
         return 2

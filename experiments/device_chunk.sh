@@ -14,6 +14,11 @@
 # is packed into $OUT/<basename of RUN>/TRAINER.tar.gz.aa, .ab, ... (RUN/ without $OUT) for the
 # next call. The trainer's exit status is this script's; a TERM (e.g. from an outer `timeout`)
 # stops the trainer at its next chunk end, checkpointed, and the run is still packed.
+# PACK=actor packs instead what evaluating the run needs, about a MB: the latest step's actor
+# (`python -m ddhrl.policy export`), config, metrics, TensorBoard events, the best-validated
+# actor and the last sketch grid; the run cannot resume from it. A call's files come back only
+# up to 64 MB in all, a few full Commander runs; the runs that finish in one call fit by the
+# dozen this way.
 set -uo pipefail
 recipe=${1:?usage: device_chunk.sh RECIPE SECONDS [SEED]}
 seconds=${2:?usage: device_chunk.sh RECIPE SECONDS [SEED]}
@@ -40,7 +45,20 @@ rc=$?
 while kill -0 "$trainer" 2>/dev/null; do wait "$trainer"; rc=$?; done
 if [ -d "$run/$name" ]; then
   rm -f "$pack/$name".tar.gz.??
-  tar -cz -C "$run" "$name" | split -b 15M - "$pack/$name.tar.gz." &&
+  if [ "${PACK:-full}" = actor ]; then
+    stage=$(mktemp -d)
+    python3 -m ddhrl.policy export "$run/$name" "$stage/$name" >/dev/null || rc=2
+    for f in "$run/$name"/*; do
+      case ${f##*/} in [0-9]* | sketches_*.png | config.json) ;; *) cp -r "$f" "$stage/$name/" ;; esac
+    done
+    last=$(ls "$run/$name"/sketches_*.png 2>/dev/null | tail -n 1)
+    [ -z "$last" ] || cp "$last" "$stage/$name/"
+    [ -f "$stage/$name/actor.msgpack" ] &&
+      tar -cz -C "$stage" "$name" | split -b 15M - "$pack/$name.tar.gz."
+  else
+    tar -cz -C "$run" "$name" | split -b 15M - "$pack/$name.tar.gz."
+  fi
+  ls "$pack/$name".tar.gz.?? >/dev/null 2>&1 &&
     echo "device_chunk: packed $(ls "$pack/$name".tar.gz.?? | tr '\n' ' ')"
 fi
 exit $rc

@@ -2,7 +2,8 @@
 # The GPU runs behind the README's GPU numbers, one PHASE per `device` call (a call lasts at
 # most 10 minutes; runs continue from call to call through experiments/device_chunk.sh).
 #
-#   experiments/gpu_session.sh train SECONDS RECIPE[:SEED]...  # side by side
+#   experiments/gpu_session.sh train SECONDS RECIPE[:SEED]...  # side by side (PACK=actor: see
+#                                               # device_chunk.sh)
 #                                               # (experiments/recipes.py), bundled into $OUT
 #   experiments/gpu_session.sh eval CKPT...     # physics drift, deployments (sync, no sync,
 #                                               # 1,024 UNIPEN)

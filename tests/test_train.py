@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import commander, metrics, stroker, train_commander, train_stroker, training
+from ddhrl import commander, metrics, policy, stroker, train_commander, train_stroker, training
 from ddhrl.checkpoint import CheckpointError
 from experiments import recipes
 from experiments.baselines import sketch_targets
@@ -170,6 +170,28 @@ def test_device_chunks_continue_one_run(tmp_path):
     bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown recipe 'painter'" in bad.stderr
+
+
+@pytest.mark.slow
+def test_device_chunk_packs_only_the_actor_on_request(tmp_path):
+    """PACK=actor: the pack holds the exported actor, config and logs, no training state, and
+    the unpacked run loads as the trained policy."""
+    done = subprocess.run([str(DEVICE_CHUNK), "smoke", "0"], cwd=tmp_path, capture_output=True,
+                          text=True, env={**device_chunk_env(), "PACK": "actor"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    parts = sorted((tmp_path / "runs" / "smoke").glob("stroker.tar.gz.??"))
+    unpacked = tmp_path / "unpacked"
+    unpacked.mkdir()
+    subprocess.run(["tar", "-xz", "-C", str(unpacked)], input=b"".join(
+        p.read_bytes() for p in parts), check=True)
+    names = sorted(p.name for p in (unpacked / "stroker").iterdir())
+    assert {"actor.msgpack", "config.json", "metrics.jsonl", "tb"} <= set(names)
+    assert not [n for n in names if n[0].isdigit()], names
+    trained = policy.load_stroker(tmp_path / "runs" / "smoke" / "stroker")
+    packed = policy.load_stroker(unpacked / "stroker")
+    for a, b in zip(jax.tree.leaves(trained.actor_params), jax.tree.leaves(packed.actor_params),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 @pytest.mark.slow
