@@ -11,7 +11,7 @@ Choices (each a ``DiscriminatorConfig`` field):
   head, every kernel spectrally normalised (Miyato et al. 2018) with Flax Linen's
   ``nn.SpectralNorm`` (one power iteration per training call, ``u`` kept in the ``spectral``
   collection; a conv kernel is normalised as its ``(kh*kw*cin, cout)`` matrix, as in SN-GAN).
-  Input: the canvas and target planes, mapped to [-1, 1].
+  Input: the canvas and target planes, mapped to [-1, 1] (blurred first by ``input_blur``).
 * **Loss**: ``"hinge"`` (SN-GAN's) by default; ``"wgan"`` is the critic loss of Learning to
   Paint with spectral normalisation in place of its gradient penalty; ``"wgan-gp"`` adds the
   penalty back (``gp_weight * (|grad d| - 1)^2`` at pairs on the straight line between each
@@ -47,6 +47,7 @@ import optax
 from flax import struct
 
 from ddhrl.envs.commander import canvas_and_target
+from ddhrl.quality import gaussian_blur
 
 SPECTRAL = "spectral"
 """Flax collection that holds the spectral-norm power-iteration state (``u``, ``sigma``)."""
@@ -71,11 +72,17 @@ class DiscriminatorConfig:
     """Power-iteration steps per training call of each spectral-norm layer."""
     gp_weight: float = 10.0
     """Weight of the gradient penalty (``loss="wgan-gp"`` only; Learning to Paint's 10)."""
+    input_blur: float = 0.0
+    """Sigma (px) of a Gaussian blur of the canvas and target planes before the first conv (0:
+    none). Unblurred 1.5-px lines one pixel apart share little ink, so ``d`` can tell
+    ``V != I`` exactly without grading how close ``V`` is; blurred, a near miss stays near."""
 
     def __post_init__(self):
         if self.loss not in ("hinge", "wgan", "wgan-gp"):
             raise ValueError("DiscriminatorConfig.loss must be 'hinge', 'wgan' or 'wgan-gp', "
                              f"got {self.loss!r}")
+        if not self.input_blur >= 0.0:
+            raise ValueError(f"DiscriminatorConfig.input_blur must be >= 0, got {self.input_blur}")
         if not self.gp_weight >= 0.0:
             raise ValueError(f"DiscriminatorConfig.gp_weight must be >= 0, got {self.gp_weight}")
         if self.reward_params not in ("polyak", "online"):
@@ -96,6 +103,7 @@ class Discriminator(nn.Module):
 
     channels: Sequence[int]
     power_iterations: int = 1
+    input_blur: float = 0.0
 
     @nn.compact
     def __call__(self, canvas: jax.Array, target: jax.Array, update_stats: bool) -> jax.Array:
@@ -104,6 +112,8 @@ class Discriminator(nn.Module):
                 layer, n_steps=self.power_iterations, collection_name=SPECTRAL
             )
 
+        if self.input_blur > 0:
+            canvas, target = (gaussian_blur(x, self.input_blur) for x in (canvas, target))
         x = 2.0 * jnp.stack([canvas, target], axis=-1) - 1.0
         for c in self.channels:
             x = sn(nn.Conv(c, (4, 4), strides=(2, 2), padding="SAME"))(x, update_stats=update_stats)
@@ -126,7 +136,7 @@ class DiscriminatorState:
 
 
 def _network(config: DiscriminatorConfig) -> Discriminator:
-    return Discriminator(config.channels, config.power_iterations)
+    return Discriminator(config.channels, config.power_iterations, config.input_blur)
 
 
 def _optimizer(config: DiscriminatorConfig) -> optax.GradientTransformation:

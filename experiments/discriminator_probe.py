@@ -88,11 +88,16 @@ def grading(scores: np.ndarray, rel_l2: np.ndarray) -> dict:
     }
 
 
-def probe(loss: str, train: np.ndarray, train_targets: np.ndarray, valid: np.ndarray,
-          valid_targets: np.ndarray, updates: int, every: int, batch: int, seed: int) -> list:
-    """Train a fresh discriminator with ``loss`` on ``train`` canvases; its measures on
+def variant_name(config: discriminator.DiscriminatorConfig) -> str:
+    """``config``'s loss, and its input blur where it has one (a row of the table)."""
+    return config.loss + (f", blur {config.input_blur:g}" if config.input_blur else "")
+
+
+def probe(config: discriminator.DiscriminatorConfig, train: np.ndarray,
+          train_targets: np.ndarray, valid: np.ndarray, valid_targets: np.ndarray,
+          updates: int, every: int, batch: int, seed: int) -> list:
+    """Train a fresh discriminator of ``config`` on ``train`` canvases; its measures on
     ``valid`` after every ``every`` updates (and before the first)."""
-    config = discriminator.DiscriminatorConfig(loss=loss, reward_params="online")
     state = discriminator.init(config, jax.random.key(seed), train.shape[-2:])
     flat = jnp.asarray(train.reshape(-1, *train.shape[-2:]))
     owner = jnp.repeat(jnp.arange(train.shape[0]), train.shape[1])  # episode of each canvas
@@ -121,7 +126,7 @@ def probe(loss: str, train: np.ndarray, train_targets: np.ndarray, valid: np.nda
         rows.append({"updates": done, **grading(s, rel),
                      "real_past_margin": float(np.mean(real > 1.0)),
                      "real_score": float(np.mean(real)), "fake_score": float(np.mean(s[:, 1:]))})
-        print(loss, rows[-1], flush=True)
+        print(variant_name(config), rows[-1], flush=True)
         if done < updates:
             key, sub = jax.random.split(key)
             for k in jax.random.split(sub, every):
@@ -156,6 +161,8 @@ def main(argv=None) -> int:
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", default="pretrained", help="pair or run whose Commander draws")
     ap.add_argument("--loss", nargs="+", default=["hinge", "wgan"])
+    ap.add_argument("--input-blur", nargs="+", type=float, default=[0.0], metavar="SIGMA",
+                    help="DiscriminatorConfig.input_blur (px): each loss is probed at each")
     ap.add_argument("--train-limit", type=int, default=512)
     ap.add_argument("--valid-limit", type=int, default=128)
     ap.add_argument("--updates", type=int, default=3000)
@@ -177,8 +184,12 @@ def main(argv=None) -> int:
         sets[split] = (np.concatenate([np.asarray(c) for c in canvases]),
                        np.concatenate([np.asarray(env.targets)] * len(NOISE)))
     (train, train_targets), (valid, valid_targets) = sets["train"], sets["valid"]
-    results = {loss: probe(loss, train, train_targets, valid, valid_targets, args.updates,
-                           args.every, args.batch, args.seed) for loss in args.loss}
+    configs = [discriminator.DiscriminatorConfig(loss=loss, input_blur=blur,
+                                                 reward_params="online")
+               for loss in args.loss for blur in args.input_blur]
+    results = {variant_name(c): probe(c, train, train_targets, valid, valid_targets,
+                                      args.updates, args.every, args.batch, args.seed)
+               for c in configs}
     meta = {**machine_info(), "ckpt": args.ckpt, "noise": NOISE, "min_change": MIN_CHANGE,
             "train_targets": args.train_limit, "valid_targets": args.valid_limit,
             "batch": args.batch,

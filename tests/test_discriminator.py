@@ -12,6 +12,7 @@ import pytest
 from ddhrl import canvas
 from ddhrl import discriminator as D
 from ddhrl.envs.commander import CommanderEnv, canvas_and_target
+from ddhrl.quality import gaussian_blur
 
 SIZE = 42
 TINY = D.DiscriminatorConfig(channels=(8, 16), learning_rate=1e-3)
@@ -218,6 +219,24 @@ def test_bad_config_is_rejected():
         D.DiscriminatorConfig(loss="wgan-gp", gp_weight=-1.0)
     with pytest.raises(ValueError, match="reward_params"):
         D.DiscriminatorConfig(reward_params="target")
+    with pytest.raises(ValueError, match="input_blur"):
+        D.DiscriminatorConfig(input_blur=-1.0)
+
+
+def test_input_blur_scores_the_blurred_pair():
+    """With ``input_blur`` d scores (V, I) as the same weights score the blurred planes."""
+    targets = drawings(jax.random.key(1), 4)
+    shifted = jnp.roll(targets, 1, axis=-1)
+    blurred = dataclasses.replace(TINY, input_blur=1.0)
+    state = D.init(blurred, jax.random.key(0), (SIZE, SIZE))
+    sharp_net, blur_net = D._network(TINY), D._network(blurred)
+    variables = {"params": state.params, D.SPECTRAL: state.spectral}
+    score = lambda net, v, i: net.apply(variables, v, i, update_stats=False)  # noqa: E731
+    np.testing.assert_allclose(
+        score(blur_net, shifted, targets),
+        score(sharp_net, gaussian_blur(shifted, 1.0), gaussian_blur(targets, 1.0)), rtol=1e-5,
+        atol=1e-6)
+    assert not np.allclose(score(blur_net, shifted, targets), score(sharp_net, shifted, targets))
 
 
 def test_the_gradient_penalty_pulls_the_slope_between_fake_and_real_to_one():
