@@ -237,12 +237,16 @@ def load_stroker(run_dir: str | Path) -> Policy:
 
 
 def resolve_checkpoint(ckpt: str | Path) -> Path:
-    """``ckpt`` as a path; the bare name ``pretrained`` (no such folder here) is ``PRETRAINED``."""
+    """``ckpt`` as a path; a bare name with no such folder here names a pair shipped beside
+    ``PRETRAINED`` (``pretrained`` itself, ``ego``: ``EGO``)."""
     path = Path(ckpt)
-    if str(ckpt) == "pretrained" and not path.exists():
-        if not PRETRAINED.is_dir():
-            raise CheckpointError(f"no pretrained models shipped at {PRETRAINED}")
-        return PRETRAINED
+    if path.exists() or len(path.parts) != 1:
+        return path
+    shipped = PRETRAINED if path.name == "pretrained" else PRETRAINED.parent / path.name
+    if shipped.is_dir():
+        return shipped
+    if path.name == "pretrained":
+        raise CheckpointError(f"no pretrained models shipped at {PRETRAINED}")
     return path
 
 

@@ -210,6 +210,11 @@ def test_pretrained_resolves_to_the_shipped_folder(tmp_path, monkeypatch):
         policy.resolve_checkpoint("pretrained")
     (tmp_path / "pretrained").mkdir()  # a folder of that name here wins
     assert policy.resolve_checkpoint("pretrained") == Path("pretrained")
+    shipped = tmp_path / "checkpoints"
+    monkeypatch.setattr(policy, "PRETRAINED", shipped / "pretrained")
+    (shipped / "ego").mkdir(parents=True)  # another shipped pair, beside the pretrained one
+    assert policy.resolve_checkpoint("ego") == shipped / "ego"
+    assert policy.resolve_checkpoint("paper") == Path("paper")  # not shipped: as given
 
 
 def test_load_errors_are_one_line(runs, tmp_path):
