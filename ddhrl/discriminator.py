@@ -76,7 +76,7 @@ class DiscriminatorConfig:
     """Sigma (px) of a Gaussian blur of the canvas and target planes before the first conv (0:
     none). Unblurred 1.5-px lines one pixel apart share little ink, so ``d`` can tell
     ``V != I`` exactly without grading how close ``V`` is; blurred, a near miss stays near.
-    On fixed canvases it grades worse, not better (``discriminator_probe_input_blur.md``)."""
+    Measured: ``experiments/results/discriminator_probe_input_blur.md``."""
 
     def __post_init__(self):
         if self.loss not in ("hinge", "wgan", "wgan-gp"):

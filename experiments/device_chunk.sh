@@ -14,11 +14,10 @@
 # is packed into $OUT/<basename of RUN>/TRAINER.tar.gz.aa, .ab, ... (RUN/ without $OUT) for the
 # next call. The trainer's exit status is this script's; a TERM (e.g. from an outer `timeout`)
 # stops the trainer at its next chunk end, checkpointed, and the run is still packed.
-# PACK=actor packs instead what evaluating the run needs, about a MB: the latest step's actor
+# PACK=actor packs instead only what evaluating the run needs: the latest step's actor
 # (`python -m ddhrl.policy export`), config, metrics, TensorBoard events, the best-validated
-# actor and the last sketch grid; the run cannot resume from it. A call's files come back only
-# up to 64 MB in all, a few full Commander runs; the runs that finish in one call fit by the
-# dozen this way.
+# actor and the last sketch grid, without the critics' and optimisers' state; the run cannot
+# resume from it. For runs that finish within a call, so that many fit in the call's files.
 set -uo pipefail
 recipe=${1:?usage: device_chunk.sh RECIPE SECONDS [SEED]}
 seconds=${2:?usage: device_chunk.sh RECIPE SECONDS [SEED]}
@@ -55,6 +54,7 @@ if [ -d "$run/$name" ]; then
     [ -z "$last" ] || cp "$last" "$stage/$name/"
     [ -f "$stage/$name/actor.msgpack" ] &&
       tar -cz -C "$stage" "$name" | split -b 15M - "$pack/$name.tar.gz."
+    rm -rf "$stage"
   else
     tar -cz -C "$run" "$name" | split -b 15M - "$pack/$name.tar.gz."
   fi

@@ -164,6 +164,7 @@ def test_exported_actors_load_and_act_alike(runs, pair, tmp_path):
     with pytest.raises(CheckpointError, match="cannot read actor parameters"):
         policy.load_stroker(dest / "stroker")
 
+
 def test_one_trainers_run_exports_on_its_own(runs, pair, tmp_path, capsys):
     commander, _ = pair
     assert policy.main(["export", str(runs / "commander"), str(tmp_path / "c")]) == 0
@@ -178,7 +179,6 @@ def test_one_trainers_run_exports_on_its_own(runs, pair, tmp_path, capsys):
     assert policy.main(["export", str(tmp_path / "renamed"), str(tmp_path / "s")]) == 2
     assert "neither a pair" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
-
 
 
 def test_a_run_keeps_its_best_validated_actor(pair, tmp_path):
