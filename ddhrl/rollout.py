@@ -98,6 +98,9 @@ class RolloutConfig:
     """How MJX runs its Newton iterations (``ddhrl.envs.stroker.SOLVER_LOOPS``): "while"
     (``mjx.step``'s loop) or "fixed" (straight-line code, ``ddhrl.mjx_fixed``: the same physics
     without the loop's host waits on a GPU); None: the Stroker's. Native MuJoCo ignores it."""
+    substep_unroll: int | None = None
+    """MJX physics steps a turn of the loop over a stroke's substeps
+    (``ddhrl.envs.stroker.PhysicsOptions.substep_unroll``); None: the Stroker's (1)."""
     sim: str | None = None
     """Who simulates the arm (``ddhrl.envs.stroker.SIMS``): "mjx" (the whole rollout one
     jitted function), "mujoco" (native MuJoCo on the host's cores, a host loop over strokes:
@@ -128,6 +131,9 @@ class RolloutConfig:
         if self.solver_loop is not None and self.solver_loop not in SOLVER_LOOPS:
             raise ValueError(f"RolloutConfig.solver_loop must be one of {SOLVER_LOOPS}, got "
                              f"{self.solver_loop!r}")
+        if self.substep_unroll is not None and self.substep_unroll < 1:
+            raise ValueError(f"RolloutConfig.substep_unroll must be >= 1, got "
+                             f"{self.substep_unroll}")
         if self.sim is not None and self.sim not in SIMS:
             raise ValueError(f"RolloutConfig.sim must be one of {SIMS}, got {self.sim!r}")
         if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
@@ -283,6 +289,7 @@ def make_rollout(
             s_cfg.physics, timestep=config.timestep or s_cfg.physics.timestep,
             integrator=config.integrator or s_cfg.physics.integrator,
             solver_loop=config.solver_loop or s_cfg.physics.solver_loop,
+            substep_unroll=config.substep_unroll or s_cfg.physics.substep_unroll,
         ),
     )
     config = dataclasses.replace(config, sim=sim)

@@ -6,17 +6,17 @@
     python -m experiments.bench_rollout --quick --out /tmp/bench_rollout.json   # CPU smoke run
 
 Each ``--setting`` is ``kinematic`` (forward kinematics: the rollout without its physics) or
-``N[:TIMESTEP[:INTEGRATOR[:LOOP]]]``, ``ddhrl.eval``'s ``--substeps``, ``--timestep``,
+``N[:TIMESTEP[:INTEGRATOR[:LOOP[:UNROLL]]]]``, ``ddhrl.eval``'s ``--substeps``, ``--timestep``,
 ``--integrator`` and ``--solver-loop`` (e.g. ``40:0.005:implicitfast:fixed``; ``100``: the
-Stroker's physics), simulated by MJX where JAX has a GPU (native MuJoCo elsewhere, as
-``ddhrl.eval``). For each, the rollout is compiled once for the whole batch, then run
-``--repeats`` times after one untimed run (``ddhrl.deploy.Deployer.sketch``: the host copy of
-the sketches included):
-sketches/s of every repeat, their median, and the sketches' rel-L2 and stops
-(``ddhrl.deploy``'s measures), so that a faster setting is read next to what it costs.
-``ddhrl.eval`` times a single run, which on a GPU varies from call to call. ``XLA_FLAGS`` is
-recorded (set it in the environment: it is
-read once, when JAX starts). The JSON is rewritten after every setting, so a run cut short
+Stroker's physics) and the physics steps a turn of the substep loop
+(``ddhrl.rollout.RolloutConfig.substep_unroll``, e.g. ``40:0.005:implicitfast:fixed:4``),
+simulated by MJX where JAX has a GPU (native MuJoCo elsewhere, as ``ddhrl.eval``). For each,
+the rollout is compiled once for the whole batch, then run ``--repeats`` times after one untimed
+run (``ddhrl.deploy.Deployer.sketch``: the host copy of the sketches included): sketches/s of
+every repeat, their median, and the sketches' rel-L2 and stops (``ddhrl.deploy``'s measures), so
+that a faster setting is read next to what it costs. ``ddhrl.eval`` times a single run, which on
+a GPU varies from call to call. ``XLA_FLAGS`` is recorded (set it in the environment: it is read
+once, when JAX starts). The JSON is rewritten after every setting, so a run cut short
 keeps what it measured.
 """
 
@@ -40,20 +40,22 @@ QUICK = {"limit": 4, "repeats": 2, "strokes": 3, "settings": ("2", "kinematic")}
 
 
 def parse_setting(text: str) -> rollout.RolloutConfig:
-    """``kinematic`` or ``N[:TIMESTEP[:INTEGRATOR[:LOOP]]]`` as the rollout's physics."""
+    """``kinematic`` or ``N[:TIMESTEP[:INTEGRATOR[:LOOP[:UNROLL]]]]`` as the rollout's physics."""
     if text == "kinematic":
         return rollout.RolloutConfig(sim="kinematic")
     fields = text.split(":")
-    if len(fields) > 4 or not fields[0].isdigit():
-        raise ValueError(f"--setting must be 'kinematic' or N[:TIMESTEP[:INTEGRATOR[:LOOP]]], "
-                         f"got {text!r}")
-    substeps, timestep, integrator, loop = [*fields, None, None, None][:4]
+    if len(fields) > 5 or not fields[0].isdigit() or (len(fields) == 5
+                                                       and not fields[4].isdigit()):
+        raise ValueError(f"--setting must be 'kinematic' or "
+                         f"N[:TIMESTEP[:INTEGRATOR[:LOOP[:UNROLL]]]], got {text!r}")
+    substeps, timestep, integrator, loop, unroll = [*fields, None, None, None, None][:5]
     try:
         timestep = float(timestep) if timestep else None
     except ValueError:
         raise ValueError(f"--setting {text!r}: the timestep {timestep!r} is not a number") from None
     return rollout.RolloutConfig(n_substeps=int(substeps), timestep=timestep,
-                                 integrator=integrator or None, solver_loop=loop or None)
+                                 integrator=integrator or None, solver_loop=loop or None,
+                                 substep_unroll=int(unroll) if unroll else None)
 
 
 def measure(pair: policy.Pair, targets: np.ndarray, config: rollout.RolloutConfig,

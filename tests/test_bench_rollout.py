@@ -12,8 +12,11 @@ def test_settings_parse_as_the_eval_options():
     assert (config.n_substeps, config.timestep, config.integrator, config.solver_loop) == (
         40, 0.005, "implicitfast", "fixed")
     assert bench_rollout.parse_setting("100").timestep is None
+    assert bench_rollout.parse_setting("40:0.005:implicitfast:fixed:4").substep_unroll == 4
+    assert bench_rollout.parse_setting("40").substep_unroll is None
     assert bench_rollout.parse_setting("kinematic").sim == "kinematic"
-    for bad in ("", "fast", "40:x", "40:0.005:euler:fixed:more", "40:0.005:rk9"):
+    for bad in ("", "fast", "40:x", "40:0.005:euler:fixed:more", "40:0.005:rk9",
+                "40:0.005:euler:fixed:0", "40:0.005:euler:fixed:4:1"):
         with pytest.raises(ValueError):
             bench_rollout.parse_setting(bad)
 

@@ -725,7 +725,7 @@ def plan_actions(out: rollout.Sketches, i: int, env) -> jnp.ndarray:
                       -offset[:, 1]], axis=-1)
 
 
-def test_the_solver_loop_reaches_the_stroker_and_a_bad_one_is_refused():
+def test_the_solver_loop_and_unroll_reach_the_stroker_and_bad_ones_are_refused():
     from ddhrl.envs.stroker import PhysicsOptions
 
     pair = policy.load_pair("pretrained")
@@ -733,7 +733,14 @@ def test_the_solver_loop_reaches_the_stroker_and_a_bad_one_is_refused():
     assert fixed.stroker_env.config.physics.solver_loop == "fixed"
     default = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx"))
     assert default.stroker_env.config.physics.solver_loop == "while"
+    assert default.stroker_env.config.physics.substep_unroll == 1
+    unrolled = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx", substep_unroll=4))
+    assert unrolled.stroker_env.config.physics.substep_unroll == 4
     with pytest.raises(ValueError, match="solver_loop"):
         rollout.RolloutConfig(solver_loop="for")
     with pytest.raises(ValueError, match="solver_loop"):
         PhysicsOptions(solver_loop="for")
+    with pytest.raises(ValueError, match="substep_unroll"):
+        rollout.RolloutConfig(substep_unroll=0)
+    with pytest.raises(ValueError, match="substep_unroll"):
+        PhysicsOptions(substep_unroll=0)

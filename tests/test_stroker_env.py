@@ -328,6 +328,22 @@ def test_physics_stroke_presses_the_pen_and_agrees_with_kinematics():
     np.testing.assert_allclose(estimated, phys.info["tip_trace"][:, -1], atol=5e-4)
 
 
+@pytest.mark.slow
+def test_unrolling_the_substep_loop_simulates_the_same_stroke():
+    """MJX, 8 substeps, looped one at a time and 4 to a turn of the loop: the same tips, joints
+    and pen travel (unrolled, XLA may fuse the float operations differently)."""
+    config = StrokerConfig(mode="physics", n_substeps=8)
+    looped, unrolled = (StrokerEnv(dataclasses.replace(
+        config, physics=PhysicsOptions(substep_unroll=k))) for k in (1, 4))
+    q0 = jnp.asarray(robot.INITIAL_POSES[4], jnp.float32)
+    q1 = q0 + 0.05 * jax.random.uniform(jax.random.key(3), (6,), minval=-1, maxval=1)
+    a, b = (jax.jit(env.execute)(env.init_pipeline(q0), q1) for env in (looped, unrolled))
+    assert float(jnp.max(jnp.abs(a.joints[-1] - q0))) > 1e-3  # the arm moved
+    np.testing.assert_allclose(a.tips, b.tips, atol=1e-6)
+    np.testing.assert_allclose(a.joints, b.joints, atol=1e-6)
+    np.testing.assert_allclose(a.retraction, b.retraction, atol=1e-6)
+
+
 RESIDUAL = dataclasses.replace(CONFIG, action="ik_residual", residual_scale=0.25)
 
 

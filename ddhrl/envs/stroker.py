@@ -163,8 +163,14 @@ class PhysicsOptions:
     stops once converged, or "fixed", all ``iterations`` as straight-line code
     (``ddhrl.mjx_fixed``): the same physics, without the loop's wait on the host at each turn
     on a GPU. Native MuJoCo always loops (on the CPU the loop costs nothing)."""
+    substep_unroll: int = 1
+    """Physics steps a turn of the loop over a stroke's substeps (``lax.scan``'s ``unroll``):
+    the same physics; on a GPU each turn of the loop waits on the host, so fewer turns wait
+    less, at the cost of a longer compile."""
 
     def __post_init__(self):
+        if self.substep_unroll < 1:
+            raise ValueError(f"substep_unroll must be >= 1, got {self.substep_unroll}")
         if self.impl not in ("jax", "warp"):
             raise ValueError(f"impl must be 'jax' or 'warp', got {self.impl!r}")
         if self.solver_loop not in SOLVER_LOOPS:
@@ -551,7 +557,8 @@ class StrokerEnv(Env):
             # mjx.step leaves the positions it computed before integrating: one substep behind.
             return d, (d.site_xpos[self._tip_site], d.qpos[self._pen_qpos], d.qpos[:6])
 
-        data, (lagged_tips, retractions, joints) = jax.lax.scan(substep, data, self._fractions)
+        data, (lagged_tips, retractions, joints) = jax.lax.scan(
+            substep, data, self._fractions, unroll=self.config.physics.substep_unroll)
         data = mjx.kinematics(self.mjx_model, data)
         tip = data.site_xpos[self._tip_site]
         tips = jnp.concatenate([lagged_tips[1:], tip[None]])
