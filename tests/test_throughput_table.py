@@ -22,6 +22,25 @@ def test_rows_are_the_evaluations_and_the_table_reads_them(tmp_path):
     assert "python -m ddhrl.eval --substeps 40" in text
 
 
+def test_a_benchmark_run_is_a_row_per_setting_with_its_gap(tmp_path):
+    bench = {"command": "python -m experiments.bench_rollout --setting 35",
+             "machine": {"device": "gpu:Y"}, "xla_flags": "", "ckpt": "pretrained",
+             "n_targets": 1024, "repeats": 3, "results": [
+                 {"setting": "35", "sketches_per_s": [1190.2, 1201.7, 1202.1],
+                  "median_sketches_per_s": 1201.7, "rel_l2_imaginary": 0.40,
+                  "rel_l2_real": 0.42, "stopped": 0.0},
+                 {"setting": "kinematic", "sketches_per_s": [7988.3], "median_sketches_per_s":
+                  7988.3, "rel_l2_imaginary": 0.40, "rel_l2_real": 0.40, "stopped": 0.0}]}
+    (tmp_path / "bench.json").write_text(json.dumps(bench))
+    assert throughput_table.main([str(tmp_path)]) == 0
+    text = (tmp_path / "throughput.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| `")]
+    assert len(rows) == 2
+    assert "| `35` |" in rows[0] and "| 1202 | 1190-1202 |" in rows[0] and "| +5.0% |" in rows[0]
+    assert "| `kinematic` |" in rows[1] and "| +0.0% |" in rows[1] and "gpu:Y" in rows[1]
+    assert "python -m experiments.bench_rollout --setting 35" in text
+
+
 def test_a_folder_without_evaluations_is_an_error(tmp_path, capsys):
     assert throughput_table.main([str(tmp_path)]) == 2
-    assert "no evaluation metrics JSON" in capsys.readouterr().err
+    assert "no evaluation metrics or benchmark JSON" in capsys.readouterr().err
