@@ -100,7 +100,8 @@ def evaluate_run(run: str, limit: int) -> dict:
 def kept_recipes(path: Path | None, replaced: set[str], limit: int) -> dict[str, dict]:
     """The recipes of the table at ``path`` (``{}`` for None) but those in ``replaced``, their
     rows marked with the evaluation that made them (rows kept before already are); the table
-    must have sketched ``limit`` targets a set."""
+    must have sketched ``limit`` targets a set. Their curves' steps are ints again (JSON keys
+    are strings)."""
     if path is None:
         return {}
     earlier = json.loads(path.read_text())
@@ -108,7 +109,8 @@ def kept_recipes(path: Path | None, replaced: set[str], limit: int) -> dict[str,
     if meta["limit"] != limit:
         raise ValueError(f"its rows sketched {meta['limit']} targets a set, not {limit}")
     evaluation = {"commit": meta["commit"], "device": meta["device"], "what": meta["what"]}
-    return {name: {"rows": [{**row, "evaluation": row.get("evaluation", evaluation)}
+    return {name: {"rows": [{**row, "evaluation": row.get("evaluation", evaluation),
+                             "curve": {int(s): v for s, v in row.get("curve", {}).items()}}
                             for row in group["rows"]]}
             for name, group in earlier["recipes"].items() if name not in replaced}
 

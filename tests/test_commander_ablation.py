@@ -66,7 +66,7 @@ def test_the_curve_table_meets_rows_at_the_base_row_s_steps(tmp_path):
 def test_kept_recipes_are_the_earlier_rows_not_named_again_with_their_evaluation(tmp_path):
     earlier = tmp_path / "earlier.json"
     meta = {"commit": "abc", "device": "cpu:cpu", "what": "old runs", "limit": 256}
-    row = {"run": "runs/a_s0", "qd_test/rel_l2": 0.6}
+    row = {"run": "runs/a_s0", "qd_test/rel_l2": 0.6, "curve": {10: 0.9, 20: 0.7}}
     moved = {**row, "evaluation": {"commit": "older", "device": "gpu:X", "what": ""}}
     earlier.write_text(json.dumps({"meta": meta, "recipes": {
         "a": {"rows": [row], "summary": {}}, "b": {"rows": [moved]}, "c": {"rows": [row]}}}))
@@ -75,6 +75,9 @@ def test_kept_recipes_are_the_earlier_rows_not_named_again_with_their_evaluation
     assert kept["a"]["rows"] == [{**row, "evaluation": {"commit": "abc", "device": "cpu:cpu",
                                                         "what": "old runs"}}]
     assert kept["b"]["rows"] == [moved]  # kept twice: still its first evaluation
+    # the curves' steps come back as ints, so a kept row's curve joins the new rows' table
+    assert commander_ablation.curve_table({"a": [kept["a"]["rows"][0]["curve"]]}).startswith(
+        "| recipe | runs | 0.00M | 0.00M |")
     assert commander_ablation.kept_recipes(None, set(), 256) == {}
     with pytest.raises(ValueError, match="256 targets"):
         commander_ablation.kept_recipes(earlier, set(), 8)
