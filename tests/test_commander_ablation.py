@@ -1,6 +1,8 @@
 """The ablation table: a row per recipe with its seeds' mean and spread, and one-line errors."""
 
+import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 
@@ -91,3 +93,17 @@ def test_an_unreadable_kept_table_is_one_line(tmp_path, capsys):
                                     "--out", str(out)]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line.startswith("commander_ablation: --keep") and not out.exists()
+
+
+def test_the_kept_runs_load_as_the_recipes_they_are_named_for():
+    """Every run kept beside the table (RECIPE_sSEED/commander) still loads, so its row can be
+    re-evaluated, and was trained by that recipe at that seed."""
+    from experiments import recipes
+
+    results = Path(__file__).parents[1] / "experiments" / "results"
+    kept = sorted((results / "commander_ablation" / "runs").glob("*_s*/commander"))
+    assert kept, "no runs kept beside the ablation table"
+    for run_dir in kept:
+        recipe, _, seed = run_dir.parent.name.rpartition("_s")
+        config = policy.load_commander(run_dir).config
+        assert config == dataclasses.replace(recipes.get(recipe).config(), seed=int(seed)), run_dir
