@@ -165,8 +165,8 @@ class PhysicsOptions:
     on a GPU. Native MuJoCo always loops (on the CPU the loop costs nothing)."""
     substep_unroll: int = 1
     """Physics steps a turn of the loop over a stroke's substeps (``lax.scan``'s ``unroll``):
-    the same physics; on a GPU each turn of the loop waits on the host, so fewer turns wait
-    less, at the cost of a longer compile."""
+    the same physics up to float rounding; on a GPU each turn of the loop waits on the host, so
+    fewer turns wait less, at the cost of a longer compile."""
 
     def __post_init__(self):
         if self.substep_unroll < 1:
