@@ -8,7 +8,8 @@
 # (default runs/RECIPE, or runs/RECIPE_sSEED) is the run directory, so that several runs can
 # share a call. If RUN/TRAINER.tar.gz.* exists (TRAINER: the recipe's,
 # commander or stroker; the previous chunk's result, in 15 MB parts because `device` returns
-# files of at most 16 MiB; carried into the checkout), it is unpacked and the run resumes; then
+# files of at most 16 MiB; carried into the checkout), it is unpacked and the run resumes, as it
+# does from RUN/TRAINER's own checkpoints (a machine kept warm between calls keeps runs/); then
 # `python -m experiments.recipes train RECIPE --out RUN --time-limit SECONDS` trains until done
 # or out of time (checkpointed either way), and RUN/TRAINER (checkpoints, metrics, sketch PNGs)
 # is packed into $OUT/<basename of RUN>/TRAINER.tar.gz.aa, .ab, ... (RUN/ without $OUT) for the
@@ -32,6 +33,8 @@ parts=("$run/$name".tar.gz.??)
 if [ -f "${parts[0]}" ]; then
   cat "${parts[@]}" | tar -xz -C "$run" || { echo "device_chunk: cannot unpack ${parts[*]}" >&2; exit 2; }
   resume=(--resume)
+elif compgen -G "$run/$name/[0-9]*" >/dev/null; then
+  resume=(--resume)  # a machine kept warm since the last call still holds the run itself
 fi
 python3 -m experiments.recipes train "$recipe" --out "$run" --time-limit "$seconds" \
   ${seed:+--seed "$seed"} "${resume[@]}" &

@@ -167,6 +167,15 @@ def test_device_chunks_continue_one_run(tmp_path):
         assert ("resuming" in done.stderr) == (call == 1)
     assert 0 < steps[0] < steps[1] < stroker.PRESETS["tiny"].sac.num_timesteps
     assert walltimes[1] > walltimes[0]  # the clock runs on across calls
+    # A machine kept warm between calls: the parts went to $OUT, the run itself stayed.
+    for part in (tmp_path / "runs" / "smoke").glob("stroker.tar.gz.??"):
+        part.unlink()
+    warm = subprocess.run(command, cwd=tmp_path, env={**env, "OUT": str(tmp_path / "out")},
+                          capture_output=True, text=True)
+    assert warm.returncode == 0 and "resuming" in warm.stderr, warm.stderr[-2000:]
+    assert (tmp_path / "out" / "smoke" / "stroker.tar.gz.aa").is_file()
+    rows = (tmp_path / "runs" / "smoke" / "stroker" / "metrics.jsonl").read_text()
+    assert json.loads(rows.splitlines()[-1])["step"] > steps[1]
     bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown recipe 'painter'" in bad.stderr
