@@ -18,7 +18,12 @@ episodes of the valid targets, and the probe reports:
 * ``final_spearman``: across episodes, the rank correlation of the return ``d(V_T) - d(V_0)``
   with ``1 - rel_l2(V_T)`` (does the reward rank finished sketches as L2 does);
 * ``fake_past_margin`` / ``real_past_margin``: the share of fakes scored below -1 and of reals
-  above 1: under the hinge loss those pairs give the discriminator no gradient.
+  above 1: under the hinge loss those pairs give the discriminator no gradient;
+* ``step_scale``: the spread (std) of the Eq. 1 stroke reward over that of the L2 decrease, on
+  the same strokes: at one ``reward_scale`` the Eq. 1 reward is this many times the L2 reward's
+  size, which SAC's temperature must then match;
+* ``step_correlation``: their Pearson correlation on those strokes (the share of the Eq. 1
+  reward's variance that grades closeness is its square).
 """
 
 from __future__ import annotations
@@ -80,11 +85,15 @@ def grading(scores: np.ndarray, rel_l2: np.ndarray) -> dict:
     """The probe's measures from ``d`` and rel-L2 of the same ``(E, T + 1)`` canvases."""
     step_d, step_l2 = np.diff(scores, axis=1), -np.diff(rel_l2, axis=1)
     moved = np.abs(step_l2) > MIN_CHANGE
+    d, l2 = step_d[moved], step_l2[moved]
     return {
         "episode_spearman": float(np.mean(spearman(scores, -rel_l2))),
         "step_agreement": float(np.mean(np.sign(step_d[moved]) == np.sign(step_l2[moved]))),
         "final_spearman": float(spearman(scores[:, -1] - scores[:, 0], 1.0 - rel_l2[:, -1])),
         "fake_past_margin": float(np.mean(scores[:, 1:] < -1.0)),
+        "step_scale": float(np.std(d) / np.std(l2)),
+        # A constant reward grades nothing: correlation 0, not NaN.
+        "step_correlation": float(np.corrcoef(d, l2)[0, 1]) if np.std(d) > 0 else 0.0,
     }
 
 
@@ -134,8 +143,8 @@ def probe(config: discriminator.DiscriminatorConfig, train: np.ndarray,
     return rows
 
 
-TABLE_KEYS = ("episode_spearman", "step_agreement", "final_spearman", "fake_past_margin",
-              "real_past_margin", "fake_score", "real_score")
+TABLE_KEYS = ("episode_spearman", "step_agreement", "step_scale", "step_correlation",
+              "final_spearman", "fake_past_margin", "real_past_margin", "fake_score", "real_score")
 
 
 def table(result: dict) -> str:

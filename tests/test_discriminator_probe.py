@@ -18,6 +18,9 @@ def test_a_score_that_is_one_minus_rel_l2_grades_perfectly():
     assert measures["step_agreement"] == 1.0
     assert measures["final_spearman"] > 0.999
     assert measures["fake_past_margin"] == 0.0
+    assert abs(measures["step_scale"] - 1.0) < 1e-9 and measures["step_correlation"] > 0.999
+    tenfold = grading(10.0 * (1.0 - rel), rel)
+    assert abs(tenfold["step_scale"] - 10.0) < 1e-6 and tenfold["step_agreement"] == 1.0
 
 
 def test_a_reversed_or_saturated_score_is_caught():
@@ -26,6 +29,8 @@ def test_a_reversed_or_saturated_score_is_caught():
     assert reversed_["episode_spearman"] < -0.999 and reversed_["step_agreement"] == 0.0
     saturated = grading(np.full_like(rel, -3.0), rel)
     assert saturated["fake_past_margin"] == 1.0
+    assert saturated["step_scale"] == 0.0 and saturated["step_correlation"] == 0.0
+    assert reversed_["step_correlation"] < -0.999
 
 
 def test_the_table_has_a_line_per_loss_and_measurement():
