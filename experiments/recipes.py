@@ -65,6 +65,11 @@ RECIPES: dict[str, Recipe] = {
                                          "discriminator.loss": "wgan-gp"},
                     "eq1 with Learning to Paint's gradient penalty: a unit slope from each "
                     "fake to its real makes d grade closeness (discriminator_probe_wgan_gp.md)"),
+    "eq1gps": Recipe("commander", "ego", {"reward": "discriminator",
+                                          "discriminator.loss": "wgan-gp",
+                                          "sac.reward_scale": 3.7},
+                     "eq1gp at ego's reward scale over the probe's step_scale "
+                     "(discriminator_probe_wgan_gp.md): its stroke reward at the L2 reward's size"),
     # The controlled ablation (issue 29): from ego, one factor back to the paper's each.
     "cnn": Recipe("commander", "ego", {"sac.encoder": "cnn"},
                   "ego with the paper's CNN on canvas, pen and target: the encoder alone"),
