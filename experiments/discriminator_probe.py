@@ -88,7 +88,7 @@ def grading(scores: np.ndarray, rel_l2: np.ndarray) -> dict:
     d, l2 = step_d[moved], step_l2[moved]
     return {
         "episode_spearman": float(np.mean(spearman(scores, -rel_l2))),
-        "step_agreement": float(np.mean(np.sign(step_d[moved]) == np.sign(step_l2[moved]))),
+        "step_agreement": float(np.mean(np.sign(d) == np.sign(l2))),
         "final_spearman": float(spearman(scores[:, -1] - scores[:, 0], 1.0 - rel_l2[:, -1])),
         "fake_past_margin": float(np.mean(scores[:, 1:] < -1.0)),
         "step_scale": float(np.std(d) / np.std(l2)),
