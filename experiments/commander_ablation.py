@@ -11,8 +11,9 @@ reported); ``ddhrl.quality``'s rel-L2, blurred rel-L2 and chamfer distance per s
 holds a row per run (with its training steps and wall-clock from ``metrics.jsonl``) and per
 recipe the mean and the spread (min, max) over its seeds; ``.md`` beside it is the generated
 table, with a second one from the training logs: each recipe's logged evaluation
-(``eval/rel_l2`` on its trainer's ``eval_data``) at the steps the first row's runs logged, so
-that rows trained for different lengths still meet at equal steps.
+(``eval/rel_l2`` on its trainer's ``eval_data``) at the steps the first row's runs logged (each
+run's nearest logged step), so that rows trained for different lengths or resumed still meet at
+equal steps.
 """
 
 from __future__ import annotations
@@ -62,10 +63,22 @@ def training_curve(run_dir: Path) -> dict[int, float]:
             if "eval/rel_l2" in r}
 
 
+STEP_TOLERANCE = 0.02
+"""How far (a fraction of the step) a run's logged step may lie from a column's step and still
+fill its cell: a resumed run's evaluations fall a chunk or two off the base row's."""
+
+
+def value_near(curve: dict[int, float], step: int) -> float | None:
+    """The value logged at the step of ``curve`` nearest ``step``, None if none lies within
+    ``STEP_TOLERANCE`` of it."""
+    near = min(curve, key=lambda s: abs(s - step), default=None)
+    return None if near is None or abs(near - step) > STEP_TOLERANCE * step else curve[near]
+
+
 def curve_table(curves: dict[str, list[dict[int, float]]]) -> str:
     """Markdown: a line per recipe, a column per step logged by every run of the first recipe
-    (the base), each cell "mean (min-max)" over the recipe's runs, "-" where one of them did not
-    log that step; "" without curves."""
+    (the base), each cell "mean (min-max)" over the recipe's runs at their nearest logged steps
+    (``value_near``), "-" where one of them logged none near that step; "" without curves."""
     base = next(iter(curves.values()), [])
     steps = sorted(set.intersection(*(set(c) for c in base))) if base else []
     if not steps:
@@ -75,7 +88,7 @@ def curve_table(curves: dict[str, list[dict[int, float]]]) -> str:
     for name, runs in curves.items():
         cells = []
         for step in steps:
-            values = [c[step] for c in runs if step in c]
+            values = [v for v in (value_near(c, step) for c in runs) if v is not None]
             cells.append(f"{np.mean(values):.3f} ({min(values):.3f}-{max(values):.3f})"
                          if len(values) == len(runs) else "-")
         lines.append(f"| {name} | {len(runs)} | " + " | ".join(cells) + " |")
@@ -167,7 +180,8 @@ def main(argv=None) -> int:
         f"{', '.join(commits)} on {meta['device']}; the JSON says which row where). Mean over "
         f"seeds (min-max); steps_M: the millions of training steps each run had.\n\n{table}"
         + (f"\nThe training logs' evaluation (`eval/rel_l2`, the trainer's `eval_data`) at the "
-           f"steps the first row's runs logged (- where a run of the row did not get there):"
+           f"steps the first row's runs logged, each run's nearest logged step within "
+           f"{STEP_TOLERANCE:.0%} (- where a run of the row logged none):"
            f"\n\n{curves}" if curves else ""))
     print(table + curves)
     return 0

@@ -61,6 +61,10 @@ def test_the_curve_table_meets_rows_at_the_base_row_s_steps(tmp_path):
     assert header.count("M |") == 2  # 10 and 20: 30 is not logged by every base run
     assert base.startswith("| base | 2 | 0.700 (0.500-0.900) | 0.650 (0.600-0.700) |")
     assert short == "| short | 1 | 0.950 (0.950-0.950) | - |"
+    # a resumed run's evaluation a chunk off the base's step fills the cell; one further off not
+    near = commander_ablation.curve_table({"base": [{1000: 0.9, 2000: 0.7}],
+                                           "resumed": [{1010: 0.8, 1950: 0.6}]})
+    assert near.strip().splitlines()[-1] == "| resumed | 1 | 0.800 (0.800-0.800) | - |"
     assert commander_ablation.curve_table({"a": [{1: 0.5}, {2: 0.5}]}) == ""
     assert commander_ablation.curve_table({}) == ""
 
