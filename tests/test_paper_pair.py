@@ -1,0 +1,59 @@
+"""`--ckpt paper` is the paper's agent as written: a Commander trained with the discriminator
+reward (Eq. 1) and the paper's CNN encoder to 3M steps, and a Stroker that sees only its joint
+angles and the goal, trained to 5M strokes; the pair loads and sketches in physics."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import numpy as np
+import pytest
+
+from ddhrl import commander, data, policy, robot, rollout, stroker
+from ddhrl.metrics import read_metrics
+from experiments.baselines import sketch_targets
+from experiments.baselines.random_policy import random_sketch
+
+PAPER = policy.PRETRAINED.parent / "paper"
+pytestmark = [
+    pytest.mark.xdist_group("pretrained"),
+    pytest.mark.skipif(not PAPER.is_dir(), reason="no checkpoints/paper"),
+]
+
+
+def test_paper_pair_is_the_paper_presets_trained_to_the_paper_s_step_counts():
+    sketcher, arm = policy.load_pair("paper")
+    assert policy.resolve_checkpoint("paper") == PAPER
+    # Bookkeeping (how many checkpoints a run keeps) and the Stroker's CPU layout of its SAC
+    # passes aside, each config is its trainer's paper preset.
+    assert dataclasses.replace(sketcher.config, keep=commander.PRESETS["paper"].keep) == \
+        commander.PRESETS["paper"]
+    paper_stroker = stroker.PRESETS["paper"]
+    assert dataclasses.replace(arm.config, env=paper_stroker.env, sac=dataclasses.replace(
+        arm.config.sac, fused_passes=paper_stroker.sac.fused_passes)) == paper_stroker
+    assert sketcher.config.reward == "discriminator"
+    assert sketcher.config.discriminator.loss == "hinge"
+    assert sketcher.config.sac.encoder == "cnn"
+    assert sketcher.config.env.pen_start == "centre"
+    assert not arm.config.env.kinematic_features
+    assert arm.config.env.action == "joint_delta"
+    assert arm.config.env.observation_size == len(robot.JOINT_NAMES) + 3  # joints, goal
+    assert read_metrics(PAPER / "commander")[-1]["step"] >= 3_000_000
+    card = (PAPER / "MODEL_CARD.md").read_text()
+    for needed in ("Data", "Steps", "Seed", "Commit", "Device", "Wall-clock", "Metrics"):
+        assert needed in card, needed
+
+
+def test_paper_pair_sketches_the_builtin_targets_in_physics():
+    sketcher, arm = policy.load_pair("paper")
+    targets = data.load("builtin:test", size=sketcher.config.env.size, limit=8, seed=0).images
+    deployment = rollout.make_rollout(sketcher, arm, rollout.RolloutConfig(sim="mujoco"))
+    sketches = jax.device_get(deployment.sketch(sketcher, arm, targets))
+    ours = float(np.mean(sketches.rel_l2_real))
+    env = commander.CommanderEnv(targets, sketcher.config.env)
+    random = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))(
+        env.targets, jax.random.key(0))
+    theirs = float(np.mean(random.metrics["rel_l2"]))
+    assert np.isfinite(ours) and ours < 0.9 * theirs, (ours, theirs)
