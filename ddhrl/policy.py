@@ -56,6 +56,8 @@ EGO = PRETRAINED.parent / "ego"
 """The pair shipped before: the same Stroker with the GPU-trained ego Commander, its actor an MLP
 without the end-point head; the shipped Commander's starting point
 (``experiments.improve_commander``)."""
+PAPER = PRETRAINED.parent / "paper"
+"""The paper's agent as written (``--ckpt paper``): the paper presets' Commander and Stroker."""
 ROBOT_TIP_TOLERANCE = 1e-3
 """How far (m) the scene's pen tip may sit from ``ddhrl.robot``'s at an initial pose."""
 
@@ -238,7 +240,7 @@ def load_stroker(run_dir: str | Path) -> Policy:
 
 def resolve_checkpoint(ckpt: str | Path) -> Path:
     """``ckpt`` as a path; a bare name with no such folder here names a pair shipped beside
-    ``PRETRAINED`` (``pretrained`` itself, ``ego``: ``EGO``)."""
+    ``PRETRAINED`` (``pretrained`` itself, ``ego``: ``EGO``, ``paper``: ``PAPER``)."""
     path = Path(ckpt)
     if path.exists() or len(path.parts) != 1:
         return path

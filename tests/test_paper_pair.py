@@ -5,7 +5,6 @@ angles and the goal, trained to 5M strokes; the pair loads and sketches in physi
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import numpy as np
@@ -13,10 +12,9 @@ import pytest
 
 from ddhrl import commander, data, policy, robot, rollout, stroker
 from ddhrl.metrics import read_metrics
-from experiments.baselines import sketch_targets
-from experiments.baselines.random_policy import random_sketch
+from experiments.baselines.random_policy import random_rel_l2
 
-PAPER = policy.PRETRAINED.parent / "paper"
+PAPER = policy.PAPER
 pytestmark = [
     pytest.mark.xdist_group("pretrained"),
     pytest.mark.skipif(not PAPER.is_dir(), reason="no checkpoints/paper"),
@@ -26,13 +24,16 @@ pytestmark = [
 def test_paper_pair_is_the_paper_presets_trained_to_the_paper_s_step_counts():
     sketcher, arm = policy.load_pair("paper")
     assert policy.resolve_checkpoint("paper") == PAPER
-    # Bookkeeping (how many checkpoints a run keeps) and the Stroker's CPU layout of its SAC
-    # passes aside, each config is its trainer's paper preset.
+    # Bookkeeping (how many checkpoints a run keeps, where the scene file was), and the
+    # Stroker's CPU layout of its SAC passes aside, each config is its trainer's paper preset.
     assert dataclasses.replace(sketcher.config, keep=commander.PRESETS["paper"].keep) == \
         commander.PRESETS["paper"]
     paper_stroker = stroker.PRESETS["paper"]
-    assert dataclasses.replace(arm.config, env=paper_stroker.env, sac=dataclasses.replace(
-        arm.config.sac, fused_passes=paper_stroker.sac.fused_passes)) == paper_stroker
+    assert dataclasses.replace(
+        arm.config,
+        env=dataclasses.replace(arm.config.env, xml_path=paper_stroker.env.xml_path),
+        sac=dataclasses.replace(arm.config.sac, fused_passes=paper_stroker.sac.fused_passes),
+    ) == paper_stroker
     assert sketcher.config.reward == "discriminator"
     assert sketcher.config.discriminator.loss == "hinge"
     assert sketcher.config.sac.encoder == "cnn"
@@ -52,8 +53,6 @@ def test_paper_pair_sketches_the_builtin_targets_in_physics():
     deployment = rollout.make_rollout(sketcher, arm, rollout.RolloutConfig(sim="mujoco"))
     sketches = jax.device_get(deployment.sketch(sketcher, arm, targets))
     ours = float(np.mean(sketches.rel_l2_real))
-    env = commander.CommanderEnv(targets, sketcher.config.env)
-    random = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))(
-        env.targets, jax.random.key(0))
-    theirs = float(np.mean(random.metrics["rel_l2"]))
+    theirs = random_rel_l2(commander.CommanderEnv(targets, sketcher.config.env),
+                           jax.random.key(0))
     assert np.isfinite(ours) and ours < 0.9 * theirs, (ours, theirs)

@@ -3,7 +3,6 @@ a broken checkpoint can never ship; `make demo` uses them."""
 
 from __future__ import annotations
 
-import functools
 import json
 
 import jax
@@ -14,8 +13,7 @@ from ddhrl import data, demo, policy, rollout
 from ddhrl.commander import make_sketcher
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.envs.stroker import default_sim
-from experiments.baselines import sketch_targets
-from experiments.baselines.random_policy import random_sketch
+from experiments.baselines.random_policy import random_rel_l2
 
 pytestmark = [
     pytest.mark.xdist_group("pretrained"),
@@ -38,13 +36,9 @@ def test_shipped_commander_beats_a_random_policy_on_builtin_targets():
     commander = policy.load_commander(policy.PRETRAINED / "commander")
     targets = data.load("builtin:test", size=commander.config.env.size, limit=32, seed=0).images
     env = CommanderEnv(targets, commander.config.env)
-    key = jax.random.key(0)
     _, scores = make_sketcher(env, commander.networks.actor)(commander.actor_params, env.targets)
-    trained = scores["rel_l2"]
-    random = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))(
-        env.targets, key)
-    ours = float(np.mean(trained))
-    theirs = float(np.mean(random.metrics["rel_l2"]))
+    ours = float(np.mean(scores["rel_l2"]))
+    theirs = random_rel_l2(env, jax.random.key(0))
     assert np.isfinite(ours) and ours < 0.9 * theirs, (ours, theirs)
 
 

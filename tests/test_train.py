@@ -11,15 +11,13 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from ddhrl import commander, metrics, policy, stroker, train_commander, train_stroker, training
 from ddhrl.checkpoint import CheckpointError
 from experiments import recipes
-from experiments.baselines import sketch_targets
-from experiments.baselines.random_policy import random_sketch
+from experiments.baselines.random_policy import random_rel_l2
 
 pytestmark = pytest.mark.xdist_group("train")
 
@@ -43,8 +41,7 @@ def test_tiny_commander_beats_random_policy(commander_run):
         commander.load_targets(config.eval_data, config.env.size, config.eval_limit),
         config.env,
     )
-    sketch = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))
-    random_rel = float(jnp.mean(sketch(env.targets, jax.random.PRNGKey(0)).metrics["rel_l2"]))
+    random_rel = random_rel_l2(env, jax.random.PRNGKey(0))
     trained_rel = result.metrics["eval/rel_l2"]
     # Random ink lands off the target (rel-L2 ~1.4, worse than a blank page's 1).
     assert trained_rel < 0.9 * random_rel, (trained_rel, random_rel)

@@ -6,10 +6,14 @@ pen-down; random ink lands mostly off the target, so its rel-L2 ends above the b
 
 from __future__ import annotations
 
+import functools
+
 import jax
+import numpy as np
 
 from ddhrl.envs.commander import CommanderEnv
 from ddhrl.protocol import State
+from experiments.baselines import sketch_targets
 
 
 def random_sketch(env: CommanderEnv, target: jax.Array, key: jax.Array) -> State:
@@ -22,3 +26,10 @@ def random_sketch(env: CommanderEnv, target: jax.Array, key: jax.Array) -> State
     keys = jax.random.split(key, env.config.episode_length)
     final, _ = jax.lax.scan(stroke, env.reset_to(target), keys)
     return final
+
+
+def random_rel_l2(env: CommanderEnv, key: jax.Array) -> float:
+    """Mean rel-L2 of one random episode on each of ``env.targets``: the bar a trained
+    Commander must clear."""
+    sketch = jax.jit(functools.partial(sketch_targets, functools.partial(random_sketch, env)))
+    return float(np.mean(sketch(env.targets, key).metrics["rel_l2"]))
