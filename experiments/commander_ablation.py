@@ -1,10 +1,12 @@
 """Commander runs side by side, a row per recipe and its seeds: the controlled ablation table.
 
     python -m experiments.commander_ablation --row NAME=RUN[,RUN...] [--row ...]
-        [--keep JSON] [--limit 256] [--out experiments/results/commander_ablation.json]
+        [--keep JSON [--add NAME=RUN[,RUN...]]] [--limit 256]
+        [--out experiments/results/commander_ablation.json]
 
 Each RUN is a run directory holding ``commander/`` (e.g. ``runs/ego_s0``) or ``pretrained``;
-a row holds the seeds of one recipe (``experiments/recipes.py``). Every Commander sketches, with
+a row holds the seeds of one recipe (``experiments/recipes.py``); ``--add`` appends seeds to a
+row kept from ``--keep`` (whose earlier runs may no longer be at hand). Every Commander sketches, with
 its deterministic policy on its imaginary canvas, ``--limit`` targets of each set in ``SETS``
 (the Quick, Draw! valid split is the one to choose a recipe on; test and UNIPEN digits are
 reported); ``ddhrl.quality``'s rel-L2, blurred rel-L2 and chamfer distance per set. The JSON
@@ -131,7 +133,9 @@ def kept_recipes(path: Path | None, replaced: set[str], limit: int) -> dict[str,
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.commander_ablation",
                                  description=__doc__.splitlines()[0])
-    ap.add_argument("--row", action="append", required=True, metavar="NAME=RUN[,RUN...]")
+    ap.add_argument("--row", action="append", default=[], metavar="NAME=RUN[,RUN...]")
+    ap.add_argument("--add", action="append", default=[], metavar="NAME=RUN[,RUN...]",
+                    help="runs appended to the row NAME of --keep's table")
     ap.add_argument("--limit", type=int, default=256, help="targets of each set")
     ap.add_argument("--what", default="", help="how the runs were trained (kept in the JSON)")
     ap.add_argument("--keep", type=Path, metavar="JSON",
@@ -139,6 +143,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path,
                     default=Path("experiments/results/commander_ablation.json"))
     args = ap.parse_args(argv)
+    if not args.row and not args.add:
+        ap.error("give at least one --row or --add")
     try:
         recipes = kept_recipes(args.keep, {spec.partition("=")[0] for spec in args.row},
                                args.limit)
@@ -147,11 +153,15 @@ def main(argv=None) -> int:
         return 2
     machine = machine_info()
     evaluation = {k: machine[k] for k in ("commit", "device")} | {"what": args.what}
-    for spec in args.row:
+    for option, spec in [("--row", s) for s in args.row] + [("--add", s) for s in args.add]:
         name, _, runs = spec.partition("=")
         if not name or not runs:
-            print(f"commander_ablation: --row wants NAME=RUN[,RUN...], got {spec!r}",
+            print(f"commander_ablation: {option} wants NAME=RUN[,RUN...], got {spec!r}",
                   file=sys.stderr)
+            return 2
+        if option == "--add" and name not in recipes:
+            print(f"commander_ablation: --add {name}: no such row kept from --keep "
+                  f"({', '.join(recipes) or 'none'})", file=sys.stderr)
             return 2
         try:
             rows = [evaluate_run(run, args.limit) for run in runs.split(",")]
@@ -161,7 +171,7 @@ def main(argv=None) -> int:
         for row in rows:
             row["evaluation"] = evaluation
             print(json.dumps({k: v for k, v in row.items() if k != "curve"}))
-        recipes[name] = {"rows": rows}
+        recipes[name] = {"rows": (recipes[name]["rows"] if option == "--add" else []) + rows}
     columns = (["steps_M"] if all("steps_M" in r for g in recipes.values() for r in g["rows"])
                else []) + COLUMNS
     for group in recipes.values():

@@ -23,6 +23,14 @@ def test_a_row_holds_its_seeds_and_their_spread(tmp_path):
     summary = json.loads(out.read_text())["recipes"]["start"]["summary"]["qd_test/rel_l2"]
     assert summary["min"] == summary["max"] == summary["mean"] < 1.0
     assert "| start | 2 |" in out.with_suffix(".md").read_text()
+    # --add appends a seed to a kept row, which keeps its earlier runs as evaluated
+    grown = tmp_path / "grown.json"
+    assert commander_ablation.main(["--keep", str(out), "--add", "start=pretrained",
+                                    "--limit", "2", "--out", str(grown)]) == 0
+    rows = json.loads(grown.read_text())["recipes"]["start"]["rows"]
+    assert len(rows) == 3 and rows[0]["evaluation"]["commit"] == rows[2]["evaluation"]["commit"]
+    assert rows[2]["qd_test/rel_l2"] == rows[0]["qd_test/rel_l2"]
+    assert "| start | 3 |" in grown.with_suffix(".md").read_text()
 
 
 def test_a_missing_run_or_a_malformed_row_is_one_line(tmp_path, capsys):
@@ -31,6 +39,17 @@ def test_a_missing_run_or_a_malformed_row_is_one_line(tmp_path, capsys):
     assert commander_ablation.main(["--row", "pretrained", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("commander_ablation:") for line in err)
+    assert not out.exists()
+
+
+def test_adding_to_a_row_the_kept_table_lacks_is_one_line(tmp_path, capsys):
+    earlier, out = tmp_path / "earlier.json", tmp_path / "ablation.json"
+    earlier.write_text(json.dumps({"meta": {"commit": "abc", "device": "cpu:cpu", "what": "",
+                                            "limit": 256}, "recipes": {"a": {"rows": []}}}))
+    assert commander_ablation.main(["--keep", str(earlier), "--add", "b=pretrained",
+                                    "--out", str(out)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == "commander_ablation: --add b: no such row kept from --keep (a)"
     assert not out.exists()
 
 
