@@ -5,17 +5,18 @@
         [--out experiments/results/commander_ablation.json]
 
 Each RUN is a run directory holding ``commander/`` (e.g. ``runs/ego_s0``) or ``pretrained``;
-a row holds the seeds of one recipe (``experiments/recipes.py``); ``--add`` appends seeds to a
-row kept from ``--keep`` (whose earlier runs may no longer be at hand). Every Commander sketches, with
-its deterministic policy on its imaginary canvas, ``--limit`` targets of each set in ``SETS``
-(the Quick, Draw! valid split is the one to choose a recipe on; test and UNIPEN digits are
-reported); ``ddhrl.quality``'s rel-L2, blurred rel-L2 and chamfer distance per set. The JSON
-holds a row per run (with its training steps and wall-clock from ``metrics.jsonl``) and per
-recipe the mean and the spread (min, max) over its seeds; ``.md`` beside it is the generated
-table, with a second one from the training logs: each recipe's logged evaluation
-(``eval/rel_l2`` on its trainer's ``eval_data``) at the steps the first row's runs logged (each
-run's nearest logged step), so that rows trained for different lengths or resumed still meet at
-equal steps.
+a row holds the seeds of one recipe (``experiments/recipes.py``). ``--keep`` keeps an earlier
+table's rows as evaluated, in its order, a ``--row`` of one of its recipes replacing that row
+in place; ``--add`` appends seeds to a kept row (whose earlier runs may no longer be at hand).
+Every Commander sketches, with its deterministic policy on its imaginary canvas, ``--limit``
+targets of each set in ``SETS`` (the Quick, Draw! valid split is the one to choose a recipe
+on; test and UNIPEN digits are reported); ``ddhrl.quality``'s rel-L2, blurred rel-L2 and
+chamfer distance per set. The JSON holds a row per run (with its training steps and wall-clock
+from ``metrics.jsonl``) and per recipe the mean and the spread (min, max) over its seeds;
+``.md`` beside it is the generated table, with a second one from the training logs: each
+recipe's logged evaluation (``eval/rel_l2`` on its trainer's ``eval_data``) at the steps the
+first row's runs logged (each run's nearest logged step), so that rows trained for different
+lengths or resumed still meet at equal steps.
 """
 
 from __future__ import annotations
@@ -112,11 +113,11 @@ def evaluate_run(run: str, limit: int) -> dict:
     return row
 
 
-def kept_recipes(path: Path | None, replaced: set[str], limit: int) -> dict[str, dict]:
-    """The recipes of the table at ``path`` (``{}`` for None) but those in ``replaced``, their
-    rows marked with the evaluation that made them (rows kept before already are); the table
-    must have sketched ``limit`` targets a set. Their curves' steps are ints again (JSON keys
-    are strings)."""
+def kept_recipes(path: Path | None, limit: int) -> dict[str, dict]:
+    """The recipes of the table at ``path`` (``{}`` for None), in its order, their rows marked
+    with the evaluation that made them (rows kept before already are); the table must have
+    sketched ``limit`` targets a set. Their curves' steps are ints again (JSON keys are
+    strings)."""
     if path is None:
         return {}
     earlier = json.loads(path.read_text())
@@ -127,7 +128,7 @@ def kept_recipes(path: Path | None, replaced: set[str], limit: int) -> dict[str,
     return {name: {"rows": [{**row, "evaluation": row.get("evaluation", evaluation),
                              "curve": {int(s): v for s, v in row.get("curve", {}).items()}}
                             for row in group["rows"]]}
-            for name, group in earlier["recipes"].items() if name not in replaced}
+            for name, group in earlier["recipes"].items()}
 
 
 def main(argv=None) -> int:
@@ -139,15 +140,15 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=256, help="targets of each set")
     ap.add_argument("--what", default="", help="how the runs were trained (kept in the JSON)")
     ap.add_argument("--keep", type=Path, metavar="JSON",
-                    help="an earlier table whose recipes no --row names are kept as evaluated")
+                    help="an earlier table whose recipes are kept as evaluated, in its order, "
+                         "but those a --row names again")
     ap.add_argument("--out", type=Path,
                     default=Path("experiments/results/commander_ablation.json"))
     args = ap.parse_args(argv)
     if not args.row and not args.add:
         ap.error("give at least one --row or --add")
     try:
-        recipes = kept_recipes(args.keep, {spec.partition("=")[0] for spec in args.row},
-                               args.limit)
+        recipes = kept_recipes(args.keep, args.limit)
     except (OSError, ValueError, KeyError) as error:  # a JSONDecodeError is a ValueError
         print(f"commander_ablation: --keep {args.keep}: {error}", file=sys.stderr)
         return 2
@@ -171,6 +172,7 @@ def main(argv=None) -> int:
         for row in rows:
             row["evaluation"] = evaluation
             print(json.dumps({k: v for k, v in row.items() if k != "curve"}))
+        # a --row of a kept recipe replaces its rows in place: the first recipe is the curves' base
         recipes[name] = {"rows": (recipes[name]["rows"] if option == "--add" else []) + rows}
     columns = (["steps_M"] if all("steps_M" in r for g in recipes.values() for r in g["rows"])
                else []) + COLUMNS

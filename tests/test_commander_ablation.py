@@ -31,6 +31,12 @@ def test_a_row_holds_its_seeds_and_their_spread(tmp_path):
     assert len(rows) == 3 and rows[0]["evaluation"]["commit"] == rows[2]["evaluation"]["commit"]
     assert rows[2]["qd_test/rel_l2"] == rows[0]["qd_test/rel_l2"]
     assert "| start | 3 |" in grown.with_suffix(".md").read_text()
+    # a --row of a kept recipe replaces it in place; a new one comes last
+    assert commander_ablation.main(["--keep", str(grown), "--row", "next=pretrained",
+                                    "--row", "start=pretrained", "--limit", "2",
+                                    "--out", str(out)]) == 0
+    recipes = json.loads(out.read_text())["recipes"]
+    assert list(recipes) == ["start", "next"] and len(recipes["start"]["rows"]) == 1
 
 
 def test_a_missing_run_or_a_malformed_row_is_one_line(tmp_path, capsys):
@@ -88,24 +94,24 @@ def test_the_curve_table_meets_rows_at_the_base_row_s_steps(tmp_path):
     assert commander_ablation.curve_table({}) == ""
 
 
-def test_kept_recipes_are_the_earlier_rows_not_named_again_with_their_evaluation(tmp_path):
+def test_kept_recipes_are_the_earlier_rows_in_order_with_their_evaluation(tmp_path):
     earlier = tmp_path / "earlier.json"
     meta = {"commit": "abc", "device": "cpu:cpu", "what": "old runs", "limit": 256}
     row = {"run": "runs/a_s0", "qd_test/rel_l2": 0.6, "curve": {10: 0.9, 20: 0.7}}
     moved = {**row, "evaluation": {"commit": "older", "device": "gpu:X", "what": ""}}
     earlier.write_text(json.dumps({"meta": meta, "recipes": {
         "a": {"rows": [row], "summary": {}}, "b": {"rows": [moved]}, "c": {"rows": [row]}}}))
-    kept = commander_ablation.kept_recipes(earlier, {"c"}, 256)
-    assert list(kept) == ["a", "b"]
+    kept = commander_ablation.kept_recipes(earlier, 256)
+    assert list(kept) == ["a", "b", "c"]
     assert kept["a"]["rows"] == [{**row, "evaluation": {"commit": "abc", "device": "cpu:cpu",
                                                         "what": "old runs"}}]
     assert kept["b"]["rows"] == [moved]  # kept twice: still its first evaluation
     # the curves' steps come back as ints, so a kept row's curve joins the new rows' table
     assert commander_ablation.curve_table({"a": [kept["a"]["rows"][0]["curve"]]}).startswith(
         "| recipe | runs | 0.00M | 0.00M |")
-    assert commander_ablation.kept_recipes(None, set(), 256) == {}
+    assert commander_ablation.kept_recipes(None, 256) == {}
     with pytest.raises(ValueError, match="256 targets"):
-        commander_ablation.kept_recipes(earlier, set(), 8)
+        commander_ablation.kept_recipes(earlier, 8)
 
 
 def test_an_unreadable_kept_table_is_one_line(tmp_path, capsys):
