@@ -15,6 +15,8 @@
 # is packed into $OUT/<basename of RUN>/TRAINER.tar.gz.aa, .ab, ... (RUN/ without $OUT) for the
 # next call. The trainer's exit status is this script's; a TERM (e.g. from an outer `timeout`)
 # stops the trainer at its next chunk end, checkpointed, and the run is still packed.
+# STEPS=N stops the run at N env steps in all (the recipe's otherwise; `recipes train --steps`),
+# so that a later chunk resumes it at a chosen step.
 # PACK=actor packs instead only what evaluating the run needs: the latest step's actor
 # (`python -m ddhrl.policy export`), config, metrics, TensorBoard events, the best-validated
 # actor and the last sketch grid, without the critics' and optimisers' state; the run cannot
@@ -37,7 +39,7 @@ elif compgen -G "$run/$name/[0-9]*" >/dev/null; then
   resume=(--resume)  # a machine kept warm since the last call still holds the run itself
 fi
 python3 -m experiments.recipes train "$recipe" --out "$run" --time-limit "$seconds" \
-  ${seed:+--seed "$seed"} "${resume[@]}" &
+  ${seed:+--seed "$seed"} ${STEPS:+--steps "$STEPS"} "${resume[@]}" &
 trainer=$!
 # A TERM or INT here (e.g. an outer `timeout`) goes to the trainer, which stops at its next
 # chunk end with a checkpoint; the run is packed all the same.

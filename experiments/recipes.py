@@ -2,13 +2,16 @@
 
     python -m experiments.recipes list
     python -m experiments.recipes trainer NAME          # prints commander or stroker
-    python -m experiments.recipes train NAME --out RUN [--seed S] [--time-limit S] [--resume]
+    python -m experiments.recipes train NAME --out RUN [--seed S] [--steps N] [--time-limit S]
+        [--resume]
 
 ``train`` builds the recipe's config (``ddhrl.commander`` / ``ddhrl.stroker`` preset, then
 the overrides, dotted as ``--set`` takes them) and trains it into ``RUN/<trainer>``;
 ``experiments/device_chunk.sh`` runs one recipe for one `device` call and packs the run for the
 next, and ``experiments/gpu_session.sh train SECONDS NAME...`` runs several side by side. Every
-recipe keeps one checkpoint (``keep=1``): the run is carried from call to call.
+recipe keeps one checkpoint (``keep=1``): the run is carried from call to call. ``--steps`` stops
+a run at N env steps in all instead of the recipe's; a later ``--resume`` may extend it (a
+resume at chosen steps, as ``egoresumed`` wants).
 """
 
 from __future__ import annotations
@@ -80,6 +83,10 @@ RECIPES: dict[str, Recipe] = {
                      "ego at the paper preset's reward scale and initial temperature (1, 1)"),
     "centre": Recipe("commander", "ego", {"env.pen_start": "centre"},
                      "ego with training episodes starting at the centre, as the paper's do"),
+    "egoresumed": Recipe("commander", "ego", {},
+                         "ego resumed without its replay buffer at about 1.02M and 2.08M steps "
+                         "(--steps), where eq1gps's runs were (their logged buffer size drops "
+                         "there): its L2 comparator at equal settings"),
     "stroker": Recipe("stroker", "paper", _STROKER,
                       "the paper Stroker with the kinematic observation features"),
     "s5m": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": False},
@@ -112,6 +119,18 @@ def get(name: str) -> Recipe:
     return RECIPES[name]
 
 
+def recipe_config(name: str, seed: int | None = None, steps: int | None = None):
+    """The config ``train`` trains: recipe ``name``'s, at ``seed`` and stopping at ``steps`` env
+    steps in all where given."""
+    config = get(name).config()
+    if seed is not None:
+        config = dataclasses.replace(config, seed=seed)
+    if steps is not None:
+        config = dataclasses.replace(config, sac=dataclasses.replace(config.sac,
+                                                                     num_timesteps=steps))
+    return config
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.recipes",
                                  description=__doc__.splitlines()[0])
@@ -123,6 +142,7 @@ def main(argv=None) -> int:
     train.add_argument("name")
     train.add_argument("--out", type=Path, required=True, help="run directory")
     train.add_argument("--seed", type=int, help="the recipe's seed otherwise (the preset's)")
+    train.add_argument("--steps", type=int, help="env steps in all, the recipe's otherwise")
     train.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS")
     train.add_argument("--resume", action="store_true")
     args = ap.parse_args(argv)
@@ -138,9 +158,7 @@ def main(argv=None) -> int:
             return 0
         options = training.RunOptions(out=args.out, resume=args.resume, progress=False,
                                       time_limit=args.time_limit)
-        config = recipe.config()
-        if args.seed is not None:
-            config = dataclasses.replace(config, seed=args.seed)
+        config = recipe_config(args.name, args.seed, args.steps)
         result = TRAINERS[recipe.trainer].run(config, options)
         training.report_early_stop(args.name, result, config)
         return 0

@@ -314,3 +314,10 @@ def test_every_recipe_builds_its_config():
             assert field == (tuple(value) if isinstance(value, list) else value), (name, key)
     with pytest.raises(ValueError, match="unknown recipe"):
         recipes.get("painter")
+    # train's --seed and --steps change those two fields and nothing else
+    ego = recipes.get("ego").config()
+    resumed = recipes.recipe_config("egoresumed", seed=2, steps=1_264_640)
+    assert (resumed.seed, resumed.sac.num_timesteps) == (2, 1_264_640) != (ego.seed,
+                                                                           ego.sac.num_timesteps)
+    assert dataclasses.replace(resumed, seed=ego.seed, sac=ego.sac) == ego
+    assert recipes.recipe_config("ego") == ego
