@@ -84,9 +84,9 @@ RECIPES: dict[str, Recipe] = {
     "centre": Recipe("commander", "ego", {"env.pen_start": "centre"},
                      "ego with training episodes starting at the centre, as the paper's do"),
     "egoresumed": Recipe("commander", "ego", {},
-                         "ego resumed without its replay buffer at about 1.02M and 2.08M steps "
-                         "(--steps), where eq1gps's runs were (their logged buffer size drops "
-                         "there): its L2 comparator at equal settings"),
+                         "ego resumed without its replay buffer (--steps) where eq1gps's runs "
+                         "were (results/commander_ablation/README.md): its L2 comparator at "
+                         "equal settings"),
     "stroker": Recipe("stroker", "paper", _STROKER,
                       "the paper Stroker with the kinematic observation features"),
     "s5m": Recipe("stroker", "paper", {**_STROKER, "env.kinematic_features": False},
