@@ -1,6 +1,5 @@
 """The ablation table: a row per recipe with its seeds' mean and spread, and one-line errors."""
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -126,7 +125,8 @@ def test_an_unreadable_kept_table_is_one_line(tmp_path, capsys):
 
 def test_the_kept_runs_load_as_the_recipes_they_are_named_for():
     """Every run kept beside the table (RECIPE_sSEED/commander) still loads, so its row can be
-    re-evaluated, and was trained by that recipe at that seed."""
+    re-evaluated, and was trained by that recipe at that seed (stopped early by ``--steps``
+    where its config says so, never past the recipe's steps)."""
     from experiments import recipes
 
     results = Path(__file__).parents[1] / "experiments" / "results"
@@ -135,4 +135,6 @@ def test_the_kept_runs_load_as_the_recipes_they_are_named_for():
     for run_dir in kept:
         recipe, _, seed = run_dir.parent.name.rpartition("_s")
         config = policy.load_commander(run_dir).config
-        assert config == dataclasses.replace(recipes.get(recipe).config(), seed=int(seed)), run_dir
+        steps = config.sac.num_timesteps
+        assert steps <= recipes.get(recipe).config().sac.num_timesteps, run_dir
+        assert config == recipes.recipe_config(recipe, int(seed), steps), run_dir
