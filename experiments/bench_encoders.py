@@ -5,13 +5,13 @@ fused, as the recipes train on a GPU, and separate passes, as the CPU presets do
 twin critics' convolutions are one vmapped, grouped convolution, which XLA's CPU backend runs
 far slower than two).
 
-    python -m experiments.bench_encoders [--recipe ego --recipe egoraw --recipe cnn]
-        [--out experiments/results/bench_encoders.json]
+    python -m experiments.bench_encoders [--recipe ego --recipe egoraw --recipe egolearned
+        --recipe cnn] [--out experiments/results/bench_encoders.json]
 
 Each recipe's networks and batch sizes as it trains (``experiments/recipes.py``: the ablation's
-encoders are ``ego``, the paper's ``cnn`` and ``egoraw``, ego without the hand-made difference
-maps); the observations are random canvases. Times are per call of the jitted function on this
-machine's default JAX device, after compiling.
+encoders are ``ego``, the paper's ``cnn``, and ``egoraw`` and ``egolearned``, ego without the
+hand-made difference maps); the observations are random canvases. Times are per call of the
+jitted function on this machine's default JAX device, after compiling.
 """
 
 from __future__ import annotations
@@ -75,10 +75,11 @@ def bench(recipe: str, seed: int = 0) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_encoders")
-    ap.add_argument("--recipe", action="append", help="Commander recipes (default: ego egoraw cnn)")
+    ap.add_argument("--recipe", action="append",
+                    help="Commander recipes (default: ego egoraw egolearned cnn)")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/bench_encoders.json"))
     args = ap.parse_args(argv)
-    rows = [bench(r) for r in args.recipe or ("ego", "egoraw", "cnn")]
+    rows = [bench(r) for r in args.recipe or ("ego", "egoraw", "egolearned", "cnn")]
     print_table(rows, ["recipe", "encoder", "parameters", "gradient_step_fused_ms",
                        "gradient_step_separate_ms", "actor_step_ms"])
     command = " ".join(["python -m experiments.bench_encoders",

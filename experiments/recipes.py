@@ -79,6 +79,9 @@ RECIPES: dict[str, Recipe] = {
     "egoraw": Recipe("commander", "ego", {"env.ego_surround": "raw"},
                      "ego with raw canvas and target planes in its surround, no hand-made "
                      "difference maps"),
+    "egolearned": Recipe("commander", "ego", {"env.ego_surround": "learned"},
+                         "ego whose surround pools maps of canvas and target learned with the "
+                         "networks (a 1x1 convolution and relu) in place of the hand-made ones"),
     "scale1": Recipe("commander", "ego", {"sac.reward_scale": 1, "sac.init_alpha": 1},
                      "ego at the paper preset's reward scale and initial temperature (1, 1)"),
     "centre": Recipe("commander", "ego", {"env.pen_start": "centre"},

@@ -12,6 +12,7 @@ from ddhrl.envs.commander import (
     TARGET,
     CommanderConfig,
     CommanderEnv,
+    LearnedSurround,
     canvas_and_target,
     egocentric_features,
     relative_l2,
@@ -229,6 +230,28 @@ def test_raw_ego_surround_pools_canvas_and_target_instead_of_their_difference():
     assert not np.allclose(raw_s[:, :2], made_s[:, :2])
     with pytest.raises(ValueError, match="ego_surround"):
         CommanderConfig(ego_surround="diff")
+
+
+def test_learned_ego_surround_holds_the_hand_made_maps_as_one_setting_of_its_weights():
+    """``ego_surround="learned"``: a module on a batch whose pointwise maps, set to
+    ``relu(I - V)`` and ``relu(V - I)``, give the hand-made features exactly, and whose own
+    initial maps differ from them; networks built twice compare equal."""
+    target = np.zeros((1, 42, 42), np.float32)
+    target[0, 12:20, 15] = 1.0
+    config = CommanderConfig(ego_surround="learned")
+    env_ = CommanderEnv(target, config)
+    assert env_.features == CommanderEnv(target, config).features
+    state = env_.step(env_.reset_to(target[0]), jnp.array([1.0, 0.6, 0.8]))
+    obs = env_.observe(state.pipeline_state)[None]
+    module = LearnedSurround(maps=2)
+    params = module.init(jax.random.key(0), obs)
+    made = jax.vmap(CommanderEnv(target).features)(obs)
+    assert module.apply(params, obs).shape == made.shape
+    assert not np.allclose(module.apply(params, obs), made)
+    by_hand = {"params": {"pointwise": {"kernel": jnp.array([[-1.0, 1.0], [1.0, -1.0]]),
+                                        "bias": jnp.zeros(2)}}}  # rows: canvas, target
+    np.testing.assert_allclose(module.apply(by_hand, obs), made, atol=1e-6)
+    assert made[0, 15 * 15 * 4:].max() > 0
 
 
 def test_ink_start_puts_the_pen_on_target_ink():

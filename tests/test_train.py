@@ -16,6 +16,7 @@ import pytest
 
 from ddhrl import commander, metrics, policy, stroker, train_commander, train_stroker, training
 from ddhrl.checkpoint import CheckpointError
+from ddhrl.sac.networks import init_params
 from experiments import recipes
 from experiments.baselines.random_policy import random_rel_l2
 
@@ -97,6 +98,38 @@ def test_commander_resume_with_a_different_config_is_refused(commander_run, caps
 
 
 @pytest.mark.slow
+def _pointwise_kernels(params) -> list[np.ndarray]:
+    """The kernels of the "learned" surround's pointwise maps in a network's parameters."""
+    return [np.asarray(leaf) for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]
+            if "pointwise" in jax.tree_util.keystr(path) and "kernel" in jax.tree_util.keystr(path)]
+
+
+@pytest.mark.slow
+def test_a_commander_with_a_learned_surround_trains_and_reloads_its_pointwise_maps(tmp_path):
+    """The "learned" surround's pointwise maps are parameters of the actor and the critics:
+    gradient steps move them, and the saved run and its export load them back as trained."""
+    tiny = commander.PRESETS["tiny"]
+    config = dataclasses.replace(
+        tiny, env=dataclasses.replace(tiny.env, ego_surround="learned"),
+        sac=dataclasses.replace(tiny.sac, encoder="ego", hidden=(64, 64), num_timesteps=1_600,
+                                min_replay_size=800, eval_every=1_600, log_every=1_600))
+    result = commander.run(config, training.RunOptions(out=tmp_path / "run", progress=False))
+    learner = result.state.learner
+    [trained] = _pointwise_kernels(learner.actor_params)
+    # The trainer initialises from the first of five keys split from PRNGKey(seed).
+    networks = policy.commander_networks(config)
+    initial, _ = init_params(networks, jax.random.split(jax.random.PRNGKey(config.seed), 5)[0])
+    assert not np.allclose(_pointwise_kernels(initial)[0], trained)
+    # The critics' maps moved: their Polyak targets lag behind them.
+    [critic], [target] = map(_pointwise_kernels, (learner.critic_params,
+                                                  learner.target_critic_params))
+    assert critic.shape[-2:] == (2, 4) and not np.allclose(critic, target)
+    policy.export_run(tmp_path / "run" / "commander", tmp_path / "export")
+    for run_dir in (tmp_path / "run" / "commander", tmp_path / "export"):
+        [loaded] = _pointwise_kernels(policy.load_commander(run_dir).actor_params)
+        np.testing.assert_array_equal(loaded, trained)
+
+
 def test_tiny_stroker_improves_tip_error(tmp_path):
     config = stroker.PRESETS["tiny"]
     result = stroker.run(config, training.RunOptions(out=tmp_path, progress=False))

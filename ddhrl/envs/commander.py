@@ -65,7 +65,7 @@ CANVAS, PEN, TARGET = 0, 1, 2
 """Channel indices of the canvas, pen-position and target planes in an observation."""
 ACTION_SIZE = 3
 """``(down, dx, dy)`` in [-1, 1] (``paper_action`` maps it to the paper's units)."""
-EGO_SURROUNDS = ("ink_difference", "raw")
+EGO_SURROUNDS = ("ink_difference", "raw", "learned")
 """The choices of ``CommanderConfig.ego_surround``."""
 
 
@@ -88,8 +88,10 @@ class CommanderConfig:
     ink >= 0.5). ``reset_to`` always uses the centre."""
     ego_surround: str = "ink_difference"
     """Planes of the "ego" encoder's pooled surround (``egocentric_features``):
-    "ink_difference" (missing and excess ink, made by hand from canvas and target) or "raw"
-    (the canvas and target themselves: what the paper's encoder sees, re-centred on the pen)."""
+    "ink_difference" (missing and excess ink, made by hand from canvas and target), "raw"
+    (the canvas and target themselves: what the paper's encoder sees, re-centred on the pen) or
+    "learned" (``LearnedSurround``: per-pixel maps of canvas and target learned with the
+    networks, in place of the hand-made pair)."""
     end_point_head: bool = False
     """Place pen-down strokes' end points with ``EndPointHead`` (a convolutional head on the
     pen-centred fovea) after the actor's MLP; a network choice the env holds, like the "ego"
@@ -192,7 +194,8 @@ def pen_fovea(obs: jax.Array, radius: int) -> tuple[jax.Array, jax.Array, jax.Ar
 
 
 def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
-                        surround_planes: str = "ink_difference") -> jax.Array:
+                        surround_planes: str = "ink_difference",
+                        learned: jax.Array | None = None) -> jax.Array:
     """Flat pen-centred features of one observation ``(H, W, C)`` (the "ego" SAC encoder).
 
     Strokes are relative to the pen, so the policy's job is nearly translation-equivariant:
@@ -206,14 +209,20 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
     * surround: the whole ``(2H - 1) x (2W - 1)`` pen-centred window, average-pooled in
       ``pool`` x ``pool`` cells symmetric about the pen, planes ``[missing ink = relu(I - V),
       excess ink = relu(V - I), inside]``: where to go next. With ``surround_planes="raw"`` the
-      planes are ``[canvas, target, inside]``: no hand-made difference, the network forms it.
+      planes are ``[canvas, target, inside]``: no hand-made difference, the network forms it;
+      with ``"learned"`` they are ``learned`` ``(H, W, K)`` (``LearnedSurround``'s maps) and
+      ``inside``.
     """
     h, w = obs.shape[:2]
     canvas_, pen, target = obs[..., CANVAS], obs[..., PEN], obs[..., TARGET]
     fovea, row, col = pen_fovea(obs, fovea_radius)
     # An odd number of cells covering 2n - 1 pixels, the middle one centred on the pen.
     cells_h, cells_w = (2 * ((n + pool - 1) // (2 * pool)) + 1 for n in (2 * h - 1, 2 * w - 1))
-    if surround_planes == "raw":
+    if surround_planes == "learned":
+        if learned is None or learned.shape[:2] != (h, w):
+            raise ValueError(f"surround 'learned' needs maps of shape ({h}, {w}, K)")
+        ink = jnp.concatenate([learned, jnp.ones_like(pen)[..., None]], axis=-1)
+    elif surround_planes == "raw":
         ink = jnp.stack([canvas_, target, jnp.ones_like(pen)], axis=-1)
     else:
         ink = jnp.stack([jax.nn.relu(target - canvas_), jax.nn.relu(canvas_ - target),
@@ -231,14 +240,38 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
     return jnp.concatenate([fovea.reshape(-1), surround.reshape(-1)])
 
 
+class LearnedSurround(nn.Module):
+    """The "ego" features with a learned surround, on a batch of observations ``(N, H, W, C)``.
+
+    The hand-made missing and excess ink, ``relu(I - V)`` and ``relu(V - I)``, are two maps of
+    one 1 x 1 convolution of canvas and target followed by a relu. Here ``maps`` such maps,
+    ``relu(W [V, I] + b)``, are learned with the networks and pooled about the pen as the
+    hand-made ones are, so that the encoder sees only the raw channels; pooling the raw planes
+    themselves (``"raw"``) instead loses which ink is missing where missing and excess ink share
+    a cell.
+    """
+
+    maps: int = 4
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        raw = jnp.stack([obs[..., CANVAS], obs[..., TARGET]], axis=-1)
+        learned = nn.relu(nn.Dense(self.maps, name="pointwise")(raw))
+        features = functools.partial(egocentric_features, surround_planes="learned")
+        return jax.vmap(lambda o, m: features(o, learned=m))(obs, learned)
+
+
 def ego_features(config: CommanderConfig):
-    """One observation -> the "ego" encoder's features under ``config`` (one function per
+    """The "ego" encoder's features under ``config``: one observation -> flat features, or for
+    the "learned" surround the ``LearnedSurround`` module on a batch (one function or module per
     surround, so networks built twice from one config compare equal)."""
+    if config.ego_surround == "learned":
+        return LearnedSurround()
     return _EGO_FEATURES[config.ego_surround]
 
 
 _EGO_FEATURES = {name: functools.partial(egocentric_features, surround_planes=name)
-                 for name in EGO_SURROUNDS}
+                 for name in ("ink_difference", "raw")}
 
 
 class EndPointHead(nn.Module):

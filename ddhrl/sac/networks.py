@@ -51,7 +51,8 @@ class Encoder(nn.Module):
     obs_shape: tuple[int, ...]
     kind: str
     features: Callable[[jax.Array], jax.Array] | None = None
-    """One observation -> flat features (``kind="ego"``), e.g. ``CommanderEnv.features``."""
+    """One observation -> flat features (``kind="ego"``), e.g. ``CommanderEnv.features``; or a
+    Module on a batch ``(N, *obs_shape) -> (N, F)``, for features with parameters of their own."""
     channels: Sequence[int] = ()
     kernels: Sequence[int] = ()
     strides: Sequence[int] = ()
@@ -69,7 +70,9 @@ class Encoder(nn.Module):
                 )(x)
                 x = nn.relu(x)
         elif self.kind == "ego":
-            x = jax.vmap(self.features)(x.reshape((-1, *self.obs_shape)))
+            x = x.reshape((-1, *self.obs_shape))
+            x = self.features(x) if isinstance(self.features, nn.Module) else jax.vmap(
+                self.features)(x)
         return x.reshape((*batch_shape, -1))
 
 
