@@ -97,7 +97,6 @@ def test_commander_resume_with_a_different_config_is_refused(commander_run, caps
     assert "config" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def _pointwise_kernels(params) -> list[np.ndarray]:
     """The kernels of the "learned" surround's pointwise maps in a network's parameters."""
     return [np.asarray(leaf) for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]
@@ -130,6 +129,7 @@ def test_a_commander_with_a_learned_surround_trains_and_reloads_its_pointwise_ma
         np.testing.assert_array_equal(loaded, trained)
 
 
+@pytest.mark.slow
 def test_tiny_stroker_improves_tip_error(tmp_path):
     config = stroker.PRESETS["tiny"]
     result = stroker.run(config, training.RunOptions(out=tmp_path, progress=False))

@@ -257,8 +257,8 @@ class LearnedSurround(nn.Module):
     def __call__(self, obs: jax.Array) -> jax.Array:
         raw = jnp.stack([obs[..., CANVAS], obs[..., TARGET]], axis=-1)
         learned = nn.relu(nn.Dense(self.maps, name="pointwise")(raw))
-        features = functools.partial(egocentric_features, surround_planes="learned")
-        return jax.vmap(lambda o, m: features(o, learned=m))(obs, learned)
+        return jax.vmap(lambda o, m: egocentric_features(o, surround_planes="learned",
+                                                         learned=m))(obs, learned)
 
 
 def ego_features(config: CommanderConfig):
