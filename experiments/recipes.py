@@ -82,6 +82,9 @@ RECIPES: dict[str, Recipe] = {
     "egolearned": Recipe("commander", "ego", {"env.ego_surround": "learned"},
                          "ego whose surround pools maps of canvas and target learned with the "
                          "networks (a 1x1 convolution and relu) in place of the hand-made ones"),
+    "egosigned": Recipe("commander", "ego", {"env.ego_surround": "learned_signed"},
+                        "egolearned with each learned map beside its opposite, relu(z) and "
+                        "relu(-z): no map starts dead, and excess ink comes with missing ink"),
     "scale1": Recipe("commander", "ego", {"sac.reward_scale": 1, "sac.init_alpha": 1},
                      "ego at the paper preset's reward scale and initial temperature (1, 1)"),
     "centre": Recipe("commander", "ego", {"env.pen_start": "centre"},

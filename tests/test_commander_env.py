@@ -1,5 +1,7 @@
 """CommanderEnv: shapes, stroke geometry, pen-up moves, truncation, vmap, reward, bad input."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -232,26 +234,47 @@ def test_raw_ego_surround_pools_canvas_and_target_instead_of_their_difference():
         CommanderConfig(ego_surround="diff")
 
 
-def test_learned_ego_surround_holds_the_hand_made_maps_as_one_setting_of_its_weights():
-    """``ego_surround="learned"``: a module on a batch whose pointwise maps, set to
-    ``relu(I - V)`` and ``relu(V - I)``, give the hand-made features exactly, and whose own
-    initial maps differ from them; networks built twice compare equal."""
+@pytest.mark.parametrize("surround, by_hand_kernel", [
+    ("learned", [[-1.0, 1.0], [1.0, -1.0]]),  # rows: canvas, target; columns: the maps
+    ("learned_signed", [[-1.0], [1.0]]),  # one map I - V and its opposite
+])
+def test_learned_ego_surround_holds_the_hand_made_maps_as_one_setting_of_its_weights(
+        surround, by_hand_kernel):
+    """A learned surround: a module on a batch whose pointwise maps, set to ``relu(I - V)``
+    and ``relu(V - I)``, give the hand-made features exactly, and whose own initial maps differ
+    from them; networks built twice compare equal."""
     target = np.zeros((1, 42, 42), np.float32)
     target[0, 12:20, 15] = 1.0
-    config = CommanderConfig(ego_surround="learned")
+    config = CommanderConfig(ego_surround=surround)
     env_ = CommanderEnv(target, config)
     assert env_.features == CommanderEnv(target, config).features
+    assert isinstance(env_.features, LearnedSurround)
     state = env_.step(env_.reset_to(target[0]), jnp.array([1.0, 0.6, 0.8]))
     obs = env_.observe(state.pipeline_state)[None]
-    module = LearnedSurround(maps=2)
+    module = dataclasses.replace(env_.features, maps=2)
     params = module.init(jax.random.key(0), obs)
     made = jax.vmap(CommanderEnv(target).features)(obs)
     assert module.apply(params, obs).shape == made.shape
     assert not np.allclose(module.apply(params, obs), made)
-    by_hand = {"params": {"pointwise": {"kernel": jnp.array([[-1.0, 1.0], [1.0, -1.0]]),
-                                        "bias": jnp.zeros(2)}}}  # rows: canvas, target
+    kernel = jnp.array(by_hand_kernel)
+    by_hand = {"params": {"pointwise": {"kernel": kernel, "bias": jnp.zeros(kernel.shape[1])}}}
     np.testing.assert_allclose(module.apply(by_hand, obs), made, atol=1e-6)
     assert made[0, 15 * 15 * 4:].max() > 0
+
+
+def test_a_signed_learned_surround_has_no_dead_map():
+    """Each signed pair ``relu(z), relu(-z)`` has one map that is nonzero wherever ``z`` is,
+    whatever the weights' signs; plain relu maps with negative weights are zero everywhere."""
+    obs = jnp.asarray(np.random.default_rng(0).uniform(size=(2, 42, 42, 3)), jnp.float32)
+    negative = {"params": {"pointwise": {"kernel": -jnp.ones((2, 2)), "bias": jnp.zeros(2)}}}
+    plain = LearnedSurround(maps=2).apply(negative, obs)
+    signed = LearnedSurround(maps=4, signed=True).apply(negative, obs)
+    surround = slice(15 * 15 * 4, None)
+    cells = plain[:, surround].reshape(2, -1, 3)
+    assert np.all(cells[..., :2] == 0) and cells[..., 2].max() > 0
+    assert signed[:, surround].reshape(2, -1, 5)[..., 2:4].max() > 0
+    with pytest.raises(ValueError, match="even number"):
+        LearnedSurround(maps=3, signed=True).init(jax.random.key(0), obs)
 
 
 def test_ink_start_puts_the_pen_on_target_ink():

@@ -65,7 +65,7 @@ CANVAS, PEN, TARGET = 0, 1, 2
 """Channel indices of the canvas, pen-position and target planes in an observation."""
 ACTION_SIZE = 3
 """``(down, dx, dy)`` in [-1, 1] (``paper_action`` maps it to the paper's units)."""
-EGO_SURROUNDS = ("ink_difference", "raw", "learned")
+EGO_SURROUNDS = ("ink_difference", "raw", "learned", "learned_signed")
 """The choices of ``CommanderConfig.ego_surround``."""
 
 
@@ -91,7 +91,8 @@ class CommanderConfig:
     "ink_difference" (missing and excess ink, made by hand from canvas and target), "raw"
     (the canvas and target themselves: what the paper's encoder sees, re-centred on the pen) or
     "learned" (``LearnedSurround``: per-pixel maps of canvas and target learned with the
-    networks, in place of the hand-made pair)."""
+    networks, in place of the hand-made pair) or "learned_signed" (the same, each learned map
+    beside its opposite)."""
     end_point_head: bool = False
     """Place pen-down strokes' end points with ``EndPointHead`` (a convolutional head on the
     pen-centred fovea) after the actor's MLP; a network choice the env holds, like the "ego"
@@ -249,24 +250,37 @@ class LearnedSurround(nn.Module):
     hand-made ones are, so that the encoder sees only the raw channels; pooling the raw planes
     themselves (``"raw"``) instead loses which ink is missing where missing and excess ink share
     a cell.
+
+    With ``signed``, ``maps / 2`` linear maps ``z`` give ``[relu(z), relu(-z)]`` (a concatenated
+    relu; the hand-made pair is ``z = I - V``). Plain relu maps of inputs in [0, 1] die where
+    both weights start negative, and trained ones kept a missing-ink map but rarely an
+    excess-ink one; a signed pair is never dead and carries each difference and its opposite.
     """
 
     maps: int = 4
+    signed: bool = False
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
+        if self.signed and self.maps % 2:
+            raise ValueError(f"a signed LearnedSurround needs an even number of maps, "
+                             f"got {self.maps}")
         raw = jnp.stack([obs[..., CANVAS], obs[..., TARGET]], axis=-1)
-        learned = nn.relu(nn.Dense(self.maps, name="pointwise")(raw))
+        if self.signed:
+            linear = nn.Dense(self.maps // 2, name="pointwise")(raw)
+            learned = nn.relu(jnp.concatenate([linear, -linear], axis=-1))
+        else:
+            learned = nn.relu(nn.Dense(self.maps, name="pointwise")(raw))
         return jax.vmap(lambda o, m: egocentric_features(o, surround_planes="learned",
                                                          learned=m))(obs, learned)
 
 
 def ego_features(config: CommanderConfig):
     """The "ego" encoder's features under ``config``: one observation -> flat features, or for
-    the "learned" surround the ``LearnedSurround`` module on a batch (one function or module per
+    a learned surround the ``LearnedSurround`` module on a batch (one function or module per
     surround, so networks built twice from one config compare equal)."""
-    if config.ego_surround == "learned":
-        return LearnedSurround()
+    if config.ego_surround in ("learned", "learned_signed"):
+        return LearnedSurround(signed=config.ego_surround == "learned_signed")
     return _EGO_FEATURES[config.ego_surround]
 
 
