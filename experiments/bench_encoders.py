@@ -6,12 +6,12 @@ twin critics' convolutions are one vmapped, grouped convolution, which XLA's CPU
 far slower than two).
 
     python -m experiments.bench_encoders [--recipe ego --recipe egoraw --recipe egolearned
-        --recipe cnn] [--out experiments/results/bench_encoders.json]
+        --recipe egosigned --recipe cnn] [--out experiments/results/bench_encoders.json]
 
 Each recipe's networks and batch sizes as it trains (``experiments/recipes.py``: the ablation's
-encoders are ``ego``, the paper's ``cnn``, and ``egoraw`` and ``egolearned``, ego without the
-hand-made difference maps); the observations are random canvases. Times are per call of the
-jitted function on this machine's default JAX device, after compiling.
+encoders are ``ego``, the paper's ``cnn``, and ``egoraw``, ``egolearned`` and ``egosigned``, ego
+without the hand-made difference maps); the observations are random canvases. Times are per call
+of the jitted function on this machine's default JAX device, after compiling.
 """
 
 from __future__ import annotations
@@ -76,10 +76,10 @@ def bench(recipe: str, seed: int = 0) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_encoders")
     ap.add_argument("--recipe", action="append",
-                    help="Commander recipes (default: ego egoraw egolearned cnn)")
+                    help="Commander recipes (default: ego egoraw egolearned egosigned cnn)")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/bench_encoders.json"))
     args = ap.parse_args(argv)
-    rows = [bench(r) for r in args.recipe or ("ego", "egoraw", "egolearned", "cnn")]
+    rows = [bench(r) for r in args.recipe or ("ego", "egoraw", "egolearned", "egosigned", "cnn")]
     print_table(rows, ["recipe", "encoder", "parameters", "gradient_step_fused_ms",
                        "gradient_step_separate_ms", "actor_step_ms"])
     command = " ".join(["python -m experiments.bench_encoders",
