@@ -73,13 +73,17 @@ def bench(recipe: str, seed: int = 0) -> dict:
     }
 
 
+ENCODER_RECIPES = ("ego", "egoraw", "egolearned", "egosigned", "cnn")
+"""The recipes benched by default: the ablation's encoders."""
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_encoders")
     ap.add_argument("--recipe", action="append",
-                    help="Commander recipes (default: ego egoraw egolearned egosigned cnn)")
+                    help=f"Commander recipes (default: {' '.join(ENCODER_RECIPES)})")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/bench_encoders.json"))
     args = ap.parse_args(argv)
-    rows = [bench(r) for r in args.recipe or ("ego", "egoraw", "egolearned", "egosigned", "cnn")]
+    rows = [bench(r) for r in args.recipe or ENCODER_RECIPES]
     print_table(rows, ["recipe", "encoder", "parameters", "gradient_step_fused_ms",
                        "gradient_step_separate_ms", "actor_step_ms"])
     command = " ".join(["python -m experiments.bench_encoders",

@@ -252,9 +252,9 @@ class LearnedSurround(nn.Module):
     a cell.
 
     With ``signed``, ``maps / 2`` linear maps ``z`` give ``[relu(z), relu(-z)]`` (a concatenated
-    relu; the hand-made pair is ``z = I - V``). Plain relu maps of inputs in [0, 1] die where
-    both weights start negative, and trained ones kept a missing-ink map but rarely an
-    excess-ink one; a signed pair is never dead and carries each difference and its opposite.
+    relu; the hand-made pair is ``z = I - V``). A plain relu map of inputs in [0, 1] is dead
+    wherever both its weights are negative, and one sign of a difference says nothing of the
+    other; a signed pair is never dead and carries each difference and its opposite.
     """
 
     maps: int = 4
@@ -266,11 +266,8 @@ class LearnedSurround(nn.Module):
             raise ValueError(f"a signed LearnedSurround needs an even number of maps, "
                              f"got {self.maps}")
         raw = jnp.stack([obs[..., CANVAS], obs[..., TARGET]], axis=-1)
-        if self.signed:
-            linear = nn.Dense(self.maps // 2, name="pointwise")(raw)
-            learned = nn.relu(jnp.concatenate([linear, -linear], axis=-1))
-        else:
-            learned = nn.relu(nn.Dense(self.maps, name="pointwise")(raw))
+        linear = nn.Dense(self.maps // 2 if self.signed else self.maps, name="pointwise")(raw)
+        learned = nn.relu(jnp.concatenate([linear, -linear], axis=-1) if self.signed else linear)
         return jax.vmap(lambda o, m: egocentric_features(o, surround_planes="learned",
                                                          learned=m))(obs, learned)
 
