@@ -85,6 +85,10 @@ RECIPES: dict[str, Recipe] = {
     "egosigned": Recipe("commander", "ego", {"env.ego_surround": "learned_signed"},
                         "egolearned with each learned map beside its opposite, relu(z) and "
                         "relu(-z): no map starts dead, and excess ink comes with missing ink"),
+    "egoshared": Recipe("commander", "ego", {"env.ego_surround": "learned_signed",
+                                             "sac.share_critic_encoder": True},
+                        "egosigned whose twin critics read one learned surround, trained by "
+                        "both critics' losses, in place of one each"),
     "scale1": Recipe("commander", "ego", {"sac.reward_scale": 1, "sac.init_alpha": 1},
                      "ego at the paper preset's reward scale and initial temperature (1, 1)"),
     "centre": Recipe("commander", "ego", {"env.pen_start": "centre"},

@@ -12,6 +12,7 @@ from brax.training.distribution import NormalTanhDistribution
 from jax.scipy.stats import norm
 
 from ddhrl.envs import probes
+from ddhrl.envs.commander import LearnedSurround
 from ddhrl.envs.pointmass import PointMass, PointMassConfig
 from ddhrl.metrics import MetricsLogger, read_metrics
 from ddhrl.sac import SACConfig, make_policy
@@ -150,6 +151,60 @@ def test_cnn_encoder_on_canvas_images(fused):
     assert conv.shape == (3, 3, 32, 32)
     with pytest.raises(ValueError, match=r"encoder 'cnn' needs \(H, W, C\) observations"):
         make_networks((4,), 2, config)
+
+
+def _stacked(critic_params):
+    """Separate critics' parameters laid out as the fused (stacked) critics' are."""
+    params = dict(critic_params["params"])
+    params["critics"] = jax.tree.map(lambda *p: jnp.stack(p), params.pop("critic_0"),
+                                     params.pop("critic_1"))
+    return {"params": params}
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_learned_features_are_each_critics_own_or_shared_and_fused_passes_agree(shared):
+    def networks(fused):
+        config = SACConfig(encoder="ego", hidden=(16,), fused_passes=fused, reward_scale=5.0,
+                           share_critic_encoder=shared)
+        return config, make_networks((42, 42, 5), 3, config,
+                                     features=LearnedSurround(maps=4, signed=True))
+
+    separate_config, separate = networks(False)
+    fused_config, fused = networks(True)
+    actor_params, critic_params = init_params(separate, jax.random.PRNGKey(0))
+    maps = {jax.tree_util.keystr(path): leaf for path, leaf in
+            jax.tree_util.tree_flatten_with_path(critic_params)[0]
+            if "pointwise" in jax.tree_util.keystr(path) and "kernel" in jax.tree_util.keystr(path)}
+    assert len(maps) == (1 if shared else 2)
+    if not shared:  # each critic its own maps, initialised apart
+        first, second = maps.values()
+        assert not np.allclose(first, second)
+    stacked = _stacked(critic_params)
+    assert (jax.tree.structure(stacked)
+            == jax.tree.structure(init_params(fused, jax.random.PRNGKey(0))[1]))
+
+    key = jax.random.PRNGKey(1)
+    obs = jax.random.uniform(key, (8, 42, 42, 5))
+    batch = Transition(obs=obs, action=jax.random.uniform(key, (8, 3), minval=-1, maxval=1),
+                       reward=jnp.linspace(0, 1, 8), discount=jnp.ones(8), next_obs=obs[::-1])
+
+    def value_and_grads(networks_, config, params):
+        loss, _ = make_losses(networks_, config)
+        target = jax.tree.map(lambda p: 0.9 * p, params)
+        return jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(
+            params, actor_params, target, 0.1, batch, key)
+
+    (loss_separate, _), (critic_grad, actor_grad) = value_and_grads(separate, separate_config,
+                                                                    critic_params)
+    (loss_fused, _), (critic_grad_fused, actor_grad_fused) = value_and_grads(fused, fused_config,
+                                                                             stacked)
+    assert float(loss_fused) == pytest.approx(float(loss_separate), rel=1e-5)
+    for mine, theirs in zip(jax.tree.leaves(_stacked(critic_grad)),
+                            jax.tree.leaves(critic_grad_fused), strict=True):
+        np.testing.assert_allclose(theirs, mine, rtol=1e-4, atol=1e-6)
+    for mine, theirs in zip(jax.tree.leaves(actor_grad), jax.tree.leaves(actor_grad_fused),
+                            strict=True):
+        np.testing.assert_allclose(theirs, mine, rtol=1e-4, atol=1e-6)
 
 
 def test_deployment_policy_is_the_squashed_mean_or_a_sample():

@@ -119,10 +119,12 @@ def test_a_commander_with_a_learned_surround_trains_and_reloads_its_pointwise_ma
     networks = policy.commander_networks(config)
     initial, _ = init_params(networks, jax.random.split(jax.random.PRNGKey(config.seed), 5)[0])
     assert not np.allclose(_pointwise_kernels(initial)[0], trained)
-    # The critics' maps moved: their Polyak targets lag behind them.
-    [critic], [target] = map(_pointwise_kernels, (learner.critic_params,
-                                                  learner.target_critic_params))
-    assert critic.shape[-2:] == (2, 4) and not np.allclose(critic, target)
+    # Each critic has maps of its own, and they moved: their Polyak targets lag behind them.
+    critics, targets = map(_pointwise_kernels, (learner.critic_params,
+                                                learner.target_critic_params))
+    assert len(critics) == 2 and not np.allclose(*critics)
+    for critic, target in zip(critics, targets, strict=True):
+        assert critic.shape == (2, 4) and not np.allclose(critic, target)
     policy.export_run(tmp_path / "run" / "commander", tmp_path / "export")
     for run_dir in (tmp_path / "run" / "commander", tmp_path / "export"):
         [loaded] = _pointwise_kernels(policy.load_commander(run_dir).actor_params)

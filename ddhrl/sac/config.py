@@ -70,7 +70,11 @@ class SACConfig:
     (H, W, C) images, e.g. the Commander's 42x42 canvas) or "ego" (the env's own feature
     function ``env.features``, then the MLP head: the Commander's pen-centred fovea + pooled
     surround, ``ddhrl.envs.commander.egocentric_features``).
-    Each network owns its encoder."""
+    Each network owns its encoder (but see ``share_critic_encoder``)."""
+    share_critic_encoder: bool = False
+    """The twin critics read one encoder, trained by both critics' losses, in place of one
+    each (their MLP heads stay apart; the actor keeps its own). Only an encoder with
+    parameters (a learned ego surround, the CNN) is changed by it."""
     cnn_channels: tuple[int, ...] = (32, 32, 32)
     """Channels per conv layer (our pick; SAC-AE style, sized for 42x42 inputs)."""
     cnn_kernels: tuple[int, ...] = (3, 3, 3)

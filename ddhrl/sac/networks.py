@@ -116,15 +116,16 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """One soft Q function Q(s, a) -> (...,)."""
+    """One soft Q function Q(s, a) -> (...,); with ``encoder`` None, ``obs`` is already the
+    flat features (an encoder the twin critics share)."""
 
-    encoder: Encoder
+    encoder: Encoder | None
     hidden: Sequence[int]
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        features = jnp.concatenate([self.encoder(obs), action], axis=-1)
-        return MLP((*self.hidden, 1))(features)[..., 0]
+        encoded = obs if self.encoder is None else self.encoder(obs)
+        return MLP((*self.hidden, 1))(jnp.concatenate([encoded, action], axis=-1))[..., 0]
 
 
 # Params with a leading axis of NUM_CRITICS, evaluated as batched matmuls.
@@ -139,24 +140,37 @@ _StackedCritics = nn.vmap(
 
 
 class TwinCritic(nn.Module):
-    """Two independent critics; output (..., 2). ``stacked``: one batched module (fewer
-    kernels, for GPUs) rather than two (plain matmuls, about 15% faster on CPU)."""
+    """Two critics; output (..., 2). ``stacked``: one batched module (fewer kernels, for
+    GPUs) rather than two (plain matmuls, about 15% faster on CPU); ``shared_encoder``: one
+    encoder for both (computed once) rather than one each."""
 
     encoder: Encoder
     hidden: Sequence[int]
     stacked: bool
+    shared_encoder: bool = False
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        # Unbound copies of the encoder prototype, so each critic owns its encoder.
+        if self.shared_encoder:
+            obs, encoder = self.encoder(obs), None
+        else:
+            encoder = _unbound_copy(self.encoder)
         if self.stacked:
-            critics = _StackedCritics(self.encoder.clone(parent=None), self.hidden, name="critics")
-            return critics(obs, action)
-        q = [
-            Critic(self.encoder.clone(parent=None), self.hidden, name=f"critic_{i}")(obs, action)
-            for i in range(NUM_CRITICS)
-        ]
+            return _StackedCritics(encoder, self.hidden, name="critics")(obs, action)
+        q = [Critic(_unbound_copy(encoder), self.hidden, name=f"critic_{i}")(obs, action)
+             for i in range(NUM_CRITICS)]
         return jnp.stack(q, axis=-1)
+
+
+def _unbound_copy(encoder: Encoder | None) -> Encoder | None:
+    """A copy of the encoder prototype with parameters of its own: its feature Module (a
+    learned surround) copied too, which a plain ``clone`` would leave shared."""
+    if encoder is None:
+        return None
+    features = encoder.features
+    if isinstance(features, nn.Module):
+        features = features.clone(parent=None)
+    return encoder.clone(parent=None, features=features)
 
 
 class SACNetworks(NamedTuple):
@@ -186,6 +200,7 @@ def make_networks(
             encoder=encoder_from_config(obs_shape, config, features),
             hidden=config.hidden,
             stacked=config.fused_passes,
+            shared_encoder=config.share_critic_encoder,
         ),
         obs_shape=obs_shape,
         action_size=action_size,
