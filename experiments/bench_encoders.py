@@ -6,12 +6,14 @@ twin critics' convolutions are one vmapped, grouped convolution, which XLA's CPU
 far slower than two).
 
     python -m experiments.bench_encoders [--recipe ego --recipe egoraw --recipe egolearned
-        --recipe egosigned --recipe cnn] [--out experiments/results/bench_encoders.json]
+        --recipe egosigned --recipe egoshared --recipe cnn]
+        [--out experiments/results/bench_encoders.json]
 
 Each recipe's networks and batch sizes as it trains (``experiments/recipes.py``: the ablation's
-encoders are ``ego``, the paper's ``cnn``, and ``egoraw``, ``egolearned`` and ``egosigned``, ego
-without the hand-made difference maps); the observations are random canvases. Times are per call
-of the jitted function on this machine's default JAX device, after compiling.
+encoders are ``ego``, the paper's ``cnn``, and ``egoraw``, ``egolearned``, ``egosigned`` and
+``egoshared``, ego without the hand-made difference maps); the observations are random
+canvases. Times are per call of the jitted function on this machine's default JAX device, after
+compiling.
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ def bench(recipe: str, seed: int = 0) -> dict:
     }
 
 
-ENCODER_RECIPES = ("ego", "egoraw", "egolearned", "egosigned", "cnn")
+ENCODER_RECIPES = ("ego", "egoraw", "egolearned", "egosigned", "egoshared", "cnn")
 """The recipes benched by default: the ablation's encoders."""
 
 
