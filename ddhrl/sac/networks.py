@@ -151,12 +151,11 @@ class TwinCritic(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        encoder = self.encoder
         if self.shared_encoder:
-            obs, encoder = self.encoder(obs), None
-        else:
-            encoder = _unbound_copy(self.encoder)
+            obs, encoder = encoder(obs), None
         if self.stacked:
-            return _StackedCritics(encoder, self.hidden, name="critics")(obs, action)
+            return _StackedCritics(_unbound_copy(encoder), self.hidden, name="critics")(obs, action)
         q = [Critic(_unbound_copy(encoder), self.hidden, name=f"critic_{i}")(obs, action)
              for i in range(NUM_CRITICS)]
         return jnp.stack(q, axis=-1)
