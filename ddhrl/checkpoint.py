@@ -275,7 +275,9 @@ class Checkpointer:
     def all_steps(self) -> list[int]:
         return list(self._manager.all_steps())
 
-    def _check_config(self) -> None:
+    def check_config(self) -> None:
+        """Raises ``CheckpointError`` unless the saved ``config.json`` equals the run's config
+        (``mutable`` fields aside); callers check it before writing anything into the run."""
         path = self.directory / CONFIG_FILE
         try:
             saved = json.loads(path.read_text())
@@ -297,7 +299,7 @@ class Checkpointer:
     def _write_config(self) -> None:
         path = self.directory / CONFIG_FILE
         if path.exists():
-            self._check_config()
+            self.check_config()
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.config, indent=2, sort_keys=True))
         os.replace(tmp, path)
@@ -378,7 +380,7 @@ class Checkpointer:
         step = self.latest_step() if step is None else step
         if step is None or step not in self.all_steps():
             raise CheckpointError(f"no checkpoint at step {step} in {self.directory}")
-        self._check_config()
+        self.check_config()
         where = f"checkpoint step {step} in {self.directory}"
         _drop_late_read_callbacks()  # every read of a step starts here
         try:
