@@ -19,12 +19,12 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # `make test` leaves out the tests marked slow (learning checks and end-to-end runs of 20 s or
-# more each on 2 cores); CI runs both.
+# more each on 2 cores); CI runs both. The fuzz suites run in both, longer in test-slow.
 test: install
 	$(PY) -m pytest -n 2 --dist loadgroup -m "not slow" $(ARGS)
 
 test-slow: install
-	$(PY) -m pytest -n 2 --dist loadgroup -m slow $(ARGS)
+	$(PY) -m pytest -n 2 --dist loadgroup -m "slow or fuzz" $(ARGS)
 
 lint: install
 	$(VENV)/bin/ruff check ddhrl experiments tests $(ARGS)
