@@ -8,6 +8,8 @@ Specs:
   * ``data:RELATIVE`` -- a file or directory spec below the data root (``root()``:
     ``$DDHRL_DATA``, else the ``shared/data`` folder beside this checkout), e.g.
     ``data:quickdraw/quickdraw_345cat_stroke3.npz:test`` or ``data:eval/unipen_digits.npz``.
+    A path that leaves the root (``..``, an absolute path, a symbolic link pointing outside,
+    also a directory's file linking outside) is refused.
   * a file: Google simplified or raw ``.ndjson``, sketch-rnn stroke-3 ``.npz`` (``PATH.npz:valid``
     picks a split, default ``train``), Google numpy_bitmap ``.npy``, or a ``.png`` / ``.jpg``.
   * a directory: every such file directly inside it (not in sub-directories), in name order;
@@ -140,15 +142,17 @@ def _read(spec: str, size: int, seed: int) -> tuple[list[_Part], tuple[str, ...]
         categories = quickdraw.parse_categories(spec.removeprefix("quickdraw:"))
         return [_Part(*strokes.read_ndjson(quickdraw.category_file(c))) for c in categories], ()
     below_root = spec.startswith(ROOT_PREFIX)
+    path, split = _path_and_split(spec.removeprefix(ROOT_PREFIX) if below_root else spec)
     if below_root:
-        spec = str(root() / spec.removeprefix(ROOT_PREFIX))
-    path, split = _path_and_split(spec)
+        path = below_data_root(path)
     if path.is_dir():
-        everything = sorted(p for p in path.iterdir() if p.is_file())
+        everything = _directory_files(path)
         files = [p for p in everything if p.suffix.lower() in FILE_SUFFIXES]
         if not files:
             raise DataError(f"{path}: no {'/'.join(FILE_SUFFIXES)} files in this directory")
-        skipped = tuple(p.name for p in everything if p not in files)
+        if below_root:  # a file of the directory may itself link out of the root
+            files = [below_data_root(f) for f in files]
+        skipped = tuple(p.name for p in everything if p.suffix.lower() not in FILE_SUFFIXES)
         return [_read_file(f, split, size) for f in files], skipped
     if path.is_file():
         return [_read_file(path, split, size)], ()
@@ -159,6 +163,28 @@ def _read(spec: str, size: int, seed: int) -> tuple[list[_Part], tuple[str, ...]
         f"unknown data spec {spec!r}: not builtin[:train|test], quickdraw:<categories>, "
         "or an existing file or directory"
     )
+
+
+def below_data_root(relative: Path) -> Path:
+    """``root() / relative``, or DataError if it resolves (``..`` and symbolic links followed)
+    to a path outside the data root: ``data:`` specs name files below it and nothing else."""
+    path = root() / relative
+    try:
+        base, resolved = root().resolve(), path.resolve()
+    except (OSError, RuntimeError) as e:  # a symbolic link loop
+        raise DataError(f"data:{relative}: cannot resolve {path}: {e}") from None
+    if not resolved.is_relative_to(base):
+        raise DataError(f"data:{relative} leaves the data root {base} (it is {resolved}); "
+                        "data: paths must stay below it")
+    return path
+
+
+def _directory_files(path: Path) -> list[Path]:
+    """The files directly inside ``path``, in name order."""
+    try:
+        return sorted(p for p in path.iterdir() if p.is_file())
+    except OSError as e:
+        raise DataError(f"{path}: cannot list this directory: {e.strerror or e}") from None
 
 
 def _path_and_split(spec: str) -> tuple[Path, str | None]:

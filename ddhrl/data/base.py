@@ -13,9 +13,29 @@ import numpy as np
 
 Drawing = list[np.ndarray]
 
+MAX_COORDINATE = 1e12
+"""Largest coordinate magnitude a drawing may have, in any units. Far beyond every format's
+range (screen pixels, font units, 0..255), and small enough that differences, sums and scales
+of coordinates stay finite: bigger values are damage, refused rather than rendered as a dot."""
+
 
 class DataError(ValueError):
     """Bad data or a bad data spec; the message is one line naming the file and the problem."""
+
+    def __init__(self, message: str):
+        # File names and the names a file quotes may hold line breaks: the message stays one
+        # line, with each break written as \n.
+        super().__init__("\\n".join(str(message).splitlines()))
+
+
+MESSAGE_CHARS = 200
+"""Longest error text quoted from a library (some quote the bytes they choked on)."""
+
+
+def first_line(error: BaseException) -> str:
+    """``"TypeName: first line of the message"``, shortened, for one-line error reports."""
+    text = (str(error).splitlines() or [""])[0][:MESSAGE_CHARS]
+    return f"{type(error).__name__}: {text}" if text else type(error).__name__
 
 
 @dataclass(frozen=True, eq=False)

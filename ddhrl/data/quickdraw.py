@@ -3,7 +3,8 @@
 ``quickdraw:cat,dog`` fetches ``<BASE_URL>/<category>.ndjson`` (Google "simplified" ndjson,
 all drawings of the category, ~100k each) into ``$DDHRL_CACHE/quickdraw/`` (default
 ``~/.cache/ddhrl/quickdraw/``) and reads it from there afterwards. Without network and
-without a cached copy, loading fails with one line saying where to put the file.
+without a cached copy, loading fails with one line saying where to put the file; a cache folder
+that cannot be created or written fails with one line naming it and ``DDHRL_CACHE``.
 """
 
 from __future__ import annotations
@@ -25,10 +26,25 @@ DOWNLOAD_TIMEOUT_S = 30.0
 """Seconds without a byte from the server before a download gives up."""
 
 
+CACHE_VARIABLE = "DDHRL_CACHE"
+"""Environment variable naming the cache's parent folder."""
+
+
 def cache_dir() -> Path:
     """The download cache: ``$DDHRL_CACHE/quickdraw``, default ``~/.cache/ddhrl/quickdraw``."""
-    root = os.environ.get("DDHRL_CACHE") or Path.home() / ".cache" / "ddhrl"
+    root = os.environ.get(CACHE_VARIABLE)
+    if not root:
+        try:
+            root = Path.home() / ".cache" / "ddhrl"
+        except RuntimeError:  # no HOME and no password entry
+            raise DataError(f"quickdraw: no home directory for the download cache; set "
+                            f"{CACHE_VARIABLE} to a writable folder") from None
     return Path(root) / "quickdraw"
+
+
+def _unusable_cache(folder: Path, error: OSError) -> DataError:
+    return DataError(f"quickdraw: cannot use the download cache {folder} "
+                     f"({error.strerror or error}); set {CACHE_VARIABLE} to a writable folder")
 
 
 def parse_categories(names: str) -> list[str]:
@@ -42,25 +58,22 @@ def parse_categories(names: str) -> list[str]:
 
 def category_file(category: str) -> Path:
     """The cached ndjson of ``category``, downloading it first if it is not cached."""
-    path = cache_dir() / f"{category}.ndjson"
-    if path.is_file():
-        return path
-    url = f"{BASE_URL}/{urllib.parse.quote(category)}.ndjson"
-    path.parent.mkdir(parents=True, exist_ok=True)
+    folder = cache_dir()
+    path = folder / f"{category}.ndjson"
     partial = path.with_name(path.name + ".part")
     try:
-        with urllib.request.urlopen(url, timeout=DOWNLOAD_TIMEOUT_S) as response:
+        if path.is_file():
+            return path
+        folder.mkdir(parents=True, exist_ok=True)
+        out = open(partial, "wb")  # before downloading: a cache we cannot write fails first
+    except OSError as e:
+        raise _unusable_cache(folder, e) from None
+    url = f"{BASE_URL}/{urllib.parse.quote(category)}.ndjson"
+    try:
+        with out, urllib.request.urlopen(url, timeout=DOWNLOAD_TIMEOUT_S) as response:
             total = int(response.headers.get("Content-Length") or 0) or None
-            with (
-                open(partial, "wb") as out,
-                tqdm(
-                    total=total,
-                    unit="B",
-                    unit_scale=True,
-                    desc=f"quickdraw {category}",
-                    file=sys.stderr,
-                ) as bar,
-            ):
+            with tqdm(total=total, unit="B", unit_scale=True, desc=f"quickdraw {category}",
+                      file=sys.stderr) as bar:
                 for block in iter(lambda: response.read(1 << 20), b""):
                     out.write(block)
                     bar.update(len(block))
@@ -76,5 +89,9 @@ def category_file(category: str) -> Path:
             f"quickdraw: cannot download {category!r} from {url} ({reason}) and no cached copy at "
             f"{path}; offline? copy the file there by hand or load a local .ndjson instead"
         ) from None
-    shutil.move(partial, path)  # only a complete download ever becomes the cached file
+    try:
+        shutil.move(partial, path)  # only a complete download ever becomes the cached file
+    except OSError as e:
+        partial.unlink(missing_ok=True)
+        raise _unusable_cache(folder, e) from None
     return path

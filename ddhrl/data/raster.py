@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from ddhrl import canvas
-from ddhrl.data.base import Drawing
+from ddhrl.data.base import DataError, Drawing
 
 MARGIN = 2.0
 """Pixels between a fitted drawing's bounding box and the canvas edge."""
@@ -34,13 +34,24 @@ _render_batch = jax.jit(
 
 
 def fit_to_canvas(drawing: Drawing, size: int, margin: float = MARGIN) -> Drawing:
-    """Scale and centre ``drawing`` (any units) into a ``size x size`` canvas, in pixels."""
+    """Scale and centre ``drawing`` (any units) into a ``size x size`` canvas, in pixels.
+
+    The loaders bound coordinates (``base.MAX_COORDINATE``); here the arithmetic avoids overflow
+    anyway: the centre is a sum of halves, and points are divided by the extent before they are
+    scaled (a tiny extent would overflow the scale). A bounding box wider than the float range
+    raises DataError instead of collapsing the drawing to a dot.
+    """
     points = np.concatenate(drawing)
     low, high = points.min(axis=0), points.max(axis=0)
-    extent = float((high - low).max())
-    scale = (size - 2.0 * margin) / extent if extent > 0 else 0.0
-    centre = 0.5 * (low + high)
-    return [(s - centre) * scale + 0.5 * size for s in drawing]
+    with np.errstate(over="ignore", invalid="ignore"):
+        extent = float((high - low).max())
+    if not np.isfinite(extent):
+        raise DataError(f"a drawing's bounding box ({low} to {high}) overflows the float range")
+    centre = 0.5 * low + 0.5 * high
+    if extent == 0:
+        return [np.full(s.shape, 0.5 * size) for s in drawing]  # a dot, centred
+    span = size - 2.0 * margin
+    return [(s - centre) / extent * span + 0.5 * size for s in drawing]
 
 
 def to_segments(drawing: Drawing) -> tuple[np.ndarray, np.ndarray]:

@@ -13,30 +13,38 @@ Formats read here (all in image coordinates, x right, y down):
     ``fonts`` and ``chars``, as in the Hershey file).
 
 Parsers return drawings in the source's units (see :mod:`ddhrl.data.base`); strokes with no
-points are removed, so an empty drawing is an empty list. Fitting to the canvas happens later,
-in :mod:`ddhrl.data.raster`.
+points are removed, so an empty drawing is an empty list. Coordinates beyond
+``base.MAX_COORDINATE`` are refused, so that no later extent or scale overflows. Fitting to the
+canvas happens later, in :mod:`ddhrl.data.raster`. ``.npz`` files are read by
+:mod:`ddhrl.data.npyfile`, which unpickles nothing but NumPy arrays.
 """
 
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from ddhrl.data.base import DataError, Drawing
+from ddhrl.data import npyfile
+from ddhrl.data.base import MAX_COORDINATE, DataError, Drawing, first_line
 
 STROKE3_SPLITS = ("train", "valid", "test")
 GOOGLE_EXTENT = 255.0
 """Simplified Quick, Draw! drawings span 0..255 along their longer side."""
 GOOGLE_RDP_EPSILON = 2.0
 """Ramer-Douglas-Peucker tolerance of Google's simplification, in 0..255 units."""
+BOUND = f"{MAX_COORDINATE:.0e} in magnitude".replace("e+", "e")
+"""``MAX_COORDINATE`` as messages name it."""
 
 
 def from_stroke3(rows: np.ndarray) -> Drawing:
-    """Stroke-3 rows ``(n, 3)`` -> drawing in absolute coordinates."""
-    points = np.cumsum(rows[:, :2].astype(np.float64), axis=0)
+    """Stroke-3 rows ``(n, 3)`` -> drawing in absolute coordinates.
+
+    Finite offsets can sum past the float range (to inf, silently: callers check the points).
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        points = np.cumsum(rows[:, :2].astype(np.float64), axis=0)
     # A stroke ends at each point whose pen_lift is set; the last point always ends one.
     ends = np.flatnonzero(rows[:-1, 2] > 0) + 1
     return [s for s in np.split(points, ends) if len(s)]
@@ -90,12 +98,24 @@ def simplify_like_google(drawing: Drawing) -> Drawing:
 
     Align to the top-left (minimum 0), scale uniformly so the longer side spans 0..255, resample
     every stroke at 1-unit spacing, simplify it with RDP (epsilon 2.0) and round to integers.
+    Dividing by the extent before multiplying keeps a tiny extent from overflowing the scale.
     """
     points = np.concatenate(drawing)
     low = points.min(axis=0)
     extent = float((points.max(axis=0) - low).max())
-    scale = GOOGLE_EXTENT / extent if extent > 0 else 1.0
-    return [np.round(rdp(resample((s - low) * scale, 1.0), GOOGLE_RDP_EPSILON)) for s in drawing]
+    if extent <= 0:
+        return [np.round(rdp(resample(s - low, 1.0), GOOGLE_RDP_EPSILON)) for s in drawing]
+    return [
+        np.round(rdp(resample((s - low) / extent * GOOGLE_EXTENT, 1.0), GOOGLE_RDP_EPSILON))
+        for s in drawing
+    ]
+
+
+def within_bounds(points: np.ndarray) -> bool:
+    """Whether every coordinate is finite and at most ``MAX_COORDINATE`` from 0."""
+    if not np.isfinite(points).all():
+        return False
+    return float(np.abs(points).max(initial=0.0)) <= MAX_COORDINATE
 
 
 def _ndjson_drawing(record: object, where: str) -> tuple[Drawing, bool]:
@@ -108,14 +128,30 @@ def _ndjson_drawing(record: object, where: str) -> tuple[Drawing, bool]:
             raise DataError(f"{where}: stroke {k} is not [[x...], [y...]] or [[x...], [y...], [t]]")
         try:
             xy = np.asarray(stroke[:2], dtype=np.float64)
-        except (TypeError, ValueError):
+        except OverflowError:  # an integer past the float range
+            raise DataError(f"{where}: stroke {k} has coordinates beyond {BOUND}") from None
+        except (TypeError, ValueError, RecursionError):
             raise DataError(f"{where}: stroke {k} has non-numeric or unequal x/y lists") from None
         if xy.ndim != 2 or not np.isfinite(xy).all():
             raise DataError(f"{where}: stroke {k} has non-numeric or unequal x/y lists")
+        if not within_bounds(xy):
+            raise DataError(f"{where}: stroke {k} has coordinates beyond {BOUND}")
         is_raw |= len(stroke) == 3
         if xy.shape[1]:
             drawing.append(xy.T)
     return drawing, is_raw
+
+
+def _json_record(line: str, where: str) -> object:
+    """One ndjson line's value; malformed, too deeply nested or too long numbers -> DataError."""
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError as e:
+        raise DataError(f"{where}: malformed ndjson line: {e.msg} at column {e.colno}") from None
+    except RecursionError:
+        raise DataError(f"{where}: malformed ndjson line: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer of more digits than Python converts
+        raise DataError(f"{where}: malformed ndjson line: {first_line(e)}") from None
 
 
 def read_ndjson(path: Path) -> tuple[list[Drawing], np.ndarray | None]:
@@ -127,12 +163,7 @@ def read_ndjson(path: Path) -> tuple[list[Drawing], np.ndarray | None]:
                 if not line.strip():
                     continue
                 where = f"{path}:{lineno}"
-                try:
-                    record = json.loads(line)
-                except json.JSONDecodeError as e:
-                    raise DataError(
-                        f"{where}: malformed ndjson line: {e.msg} at column {e.colno}"
-                    ) from None
+                record = _json_record(line, where)
                 drawing, is_raw = _ndjson_drawing(record, where)
                 drawings.append(simplify_like_google(drawing) if is_raw and drawing else drawing)
                 words.append(record.get("word"))
@@ -144,56 +175,89 @@ def read_ndjson(path: Path) -> tuple[list[Drawing], np.ndarray | None]:
     return drawings, np.asarray(words, dtype=str) if has_words else None
 
 
+def _stroke3_rows(item: object, i: int, where: str) -> np.ndarray:
+    """Drawing ``i`` of a stroke-3 array as ``(n, 3)`` real numbers, else DataError."""
+    try:
+        rows = np.asarray(item)
+    except (TypeError, ValueError, RecursionError, OverflowError):  # ragged or odd lists
+        raise DataError(f"{where}: drawing {i} is not an (n, 3) array of numbers") from None
+    if rows.dtype.kind not in "iuf":
+        raise DataError(f"{where}: drawing {i} has dtype {rows.dtype}, expected numbers")
+    if rows.ndim != 2 or rows.shape[1] != 3:
+        raise DataError(f"{where}: drawing {i} has shape {rows.shape}, expected (n, 3) rows")
+    if not np.isfinite(rows).all():
+        raise DataError(f"{where}: drawing {i} has non-finite coordinates")
+    return rows
+
+
 def _stroke3_drawings(arrays: np.ndarray, where: str) -> list[Drawing]:
     drawings = []
-    for i, rows in enumerate(arrays):
-        rows = np.asarray(rows)
-        if rows.ndim != 2 or rows.shape[1] != 3 or not np.issubdtype(rows.dtype, np.number):
-            raise DataError(f"{where}: drawing {i} has shape {rows.shape}, expected (n, 3) rows")
-        if not np.isfinite(rows).all():
-            raise DataError(f"{where}: drawing {i} has non-finite coordinates")
+    for i, item in enumerate(arrays):
+        rows = _stroke3_rows(item, i, where)
         drawing = from_stroke3(rows) if len(rows) else []
-        # Finite offsets can still sum past the float range.
-        if not all(np.isfinite(stroke).all() for stroke in drawing):
-            raise DataError(f"{where}: drawing {i}'s coordinates overflow (offsets too large)")
+        if not all(within_bounds(stroke) for stroke in drawing):
+            raise DataError(f"{where}: drawing {i}'s coordinates overflow: offsets sum beyond "
+                            f"{BOUND}")
         drawings.append(drawing)
     return drawings
 
 
-def read_stroke3_npz(path: Path, split: str | None) -> tuple[list[Drawing], np.ndarray | None]:
-    """sketch-rnn stroke-3 ``.npz`` -> (drawings, labels or None); ``split`` defaults to train."""
-    # Object arrays need pickle; only ever unpickle members of a real .npz (zip) archive.
-    if not zipfile.is_zipfile(path):
-        raise DataError(f"{path}: unreadable .npz: not a zip archive")
+def _label_strings(array: np.ndarray, name: str, n: int, where: str) -> np.ndarray:
+    """Labels ``(n,)`` as str: strings, or numbers written as numbers; else DataError."""
+    if array.shape != (n,):
+        raise DataError(f"{where}: '{name}' has shape {array.shape} for {n} drawings")
+    plain = array.dtype.kind in "USiubf"
+    if not plain and not (array.dtype.kind == "O" and all(
+            isinstance(x, str | int | float | np.str_ | np.number) for x in array)):
+        raise DataError(f"{where}: '{name}' holds {array.dtype} values, not labels")
     try:
-        with np.load(path, allow_pickle=True, encoding="latin1") as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception as e:  # a damaged archive fails in zipfile, zlib, pickle or NumPy alike
-        first = (str(e).splitlines() or [""])[0]
-        raise DataError(f"{path}: unreadable .npz: {type(e).__name__}: {first}") from None
-    if "strokes" in arrays:
+        return array.astype(str)
+    except UnicodeDecodeError:  # bytes labels that are not ASCII
+        raise DataError(f"{where}: '{name}' holds bytes that are not ASCII text") from None
+
+
+def _stroke3_labels(arrays: dict[str, np.ndarray], key: str, n: int, where: str):
+    """The labels of split ``key``: ``<split>_word``, ``labels``, or ``"<font>:<char>"``."""
+    if key != "strokes":
+        word = f"{key}_word"
+        return _label_strings(arrays[word], word, n, where) if word in arrays else None
+    if "labels" in arrays:
+        return _label_strings(arrays["labels"], "labels", n, where)
+    if "fonts" in arrays and "chars" in arrays:  # Hershey: a glyph is a character of a font
+        fonts = _label_strings(arrays["fonts"], "fonts", n, where)
+        chars = _label_strings(arrays["chars"], "chars", n, where)
+        return np.char.add(np.char.add(fonts, ":"), chars)
+    return None
+
+
+def _stroke3_key(names: list[str], split: str | None, path: Path) -> str:
+    """The member holding the drawings: ``strokes``, or the split (default ``train``)."""
+    if "strokes" in names:
         if split is not None:
             raise DataError(f"{path}: has no splits (one 'strokes' array), but {split!r} given")
-        key, label_keys = "strokes", ("labels", "glyphs")
-    elif any(s in arrays for s in STROKE3_SPLITS):
+        return "strokes"
+    if any(s in names for s in STROKE3_SPLITS):
         key = split or "train"
-        if key not in STROKE3_SPLITS or key not in arrays:
-            have = [s for s in STROKE3_SPLITS if s in arrays]
+        if key not in STROKE3_SPLITS or key not in names:
+            have = [s for s in STROKE3_SPLITS if s in names]
             raise DataError(f"{path}: no split {key!r}; it has {', '.join(have)}")
-        label_keys = (f"{key}_word",)
-    else:
-        raise DataError(
-            f"{path}: not a stroke-3 .npz (keys {sorted(arrays)}; want 'strokes' or "
-            f"{'/'.join(STROKE3_SPLITS)})"
-        )
+        return key
+    raise DataError(
+        f"{path}: not a stroke-3 .npz (keys {sorted(names)}; want 'strokes' or "
+        f"{'/'.join(STROKE3_SPLITS)})"
+    )
+
+
+def read_stroke3_npz(path: Path, split: str | None) -> tuple[list[Drawing], np.ndarray | None]:
+    """sketch-rnn stroke-3 ``.npz`` -> (drawings, labels or None); ``split`` defaults to train.
+
+    Only the members needed are read: the drawings and their labels.
+    """
+    names = npyfile.npz_names(path)
+    key = _stroke3_key(names, split, path)
+    labels = ("labels", "fonts", "chars") if key == "strokes" else (f"{key}_word",)
+    arrays = npyfile.read_npz(path, [key, *(n for n in labels if n in names)])
     if arrays[key].ndim != 1:
         raise DataError(f"{path}: '{key}' has shape {arrays[key].shape}, expected (N,) drawings")
     drawings = _stroke3_drawings(arrays[key], f"{path}:{key}")
-    if "fonts" in arrays and "chars" in arrays:  # Hershey: a glyph is a character of a font
-        arrays["glyphs"] = np.char.add(
-            np.char.add(arrays["fonts"].astype(str), ":"), arrays["chars"]
-        )
-    labels = next((arrays[k].astype(str) for k in label_keys if k in arrays), None)
-    if labels is not None and labels.shape != (len(drawings),):
-        raise DataError(f"{path}: {labels.shape} labels for {len(drawings)} drawings")
-    return drawings, labels
+    return drawings, _stroke3_labels(arrays, key, len(drawings), f"{path}")
