@@ -9,16 +9,23 @@ pen-down flag is relaxed to ``sigmoid(sharpness * action[0])`` with the sharpnes
 geometrically from ``sharpness[0]`` to ``sharpness[1]``. The loss is the squared rel-L2 of the
 relaxed canvas plus that after a Gaussian blur (the blur widens the basin of a thin line); the
 plan returned is the best iterate by the env's measure, rel-L2 of the hard canvas, the initial
-plan included, so refinement never makes a sketch worse.
+plan included, so refinement never makes the plan's own canvas worse than the initial plan's.
 
-In deployment (``ddhrl.rollout``) the Commander plans its whole sketch on its imaginary
-canvas, the plan is refined, and the Stroker tracks the plan's end points: each stroke's goal
-is the offset from where the pen is (the synced tip) to the planned end, clipped into the
-stroke square, so the Stroker's errors do not accumulate along the plan. The arm does not ink
-a stroke as the Commander's canvas does: its pen lands part way along a pen-down stroke after a
-pen-up one and lifts part way along a pen-up one after a pen-down one. ``landing`` and
-``lifting`` make the refinement draw so (``ddhrl.deploy.with_ink_timing`` measures them on the
-arm), or the refined plan is optimised for ink the arm never lays.
+That is no promise about the sketch the policy draws unrefined: deployed, the policy acts
+closed loop, each stroke on its canvas as the arm left it, while a plan is open loop, so a plan
+refined for a few steps can be worse than the policy's own sketch. In deployment
+(``ddhrl.rollout``) the Commander also plans its whole sketch on its imaginary canvas, the plan
+is refined, and the Stroker tracks the plan's end points: each stroke's goal is the offset from
+where the pen is (the synced tip) to the planned end, clipped into the stroke square, so the
+Stroker's errors do not accumulate along the plan. The rollout keeps, per target, whichever of
+that sketch and the unrefined closed-loop one left ink closer to the target in simulation
+(``rollout.choose_sketch``): so refinement never makes a deployed sketch worse, and as the
+choice is made before any paper is drawn, a real arm draws the kept sketch once.
+
+The arm does not ink a stroke as the Commander's canvas does: its pen lands part way along a
+pen-down stroke after a pen-up one and lifts part way along a pen-up one after a pen-down one.
+``landing`` and ``lifting`` make the refinement draw so (``ddhrl.deploy.with_ink_timing``
+measures them on the arm), or the refined plan is optimised for ink the arm never lays.
 
 ``refine_stroke`` is the one-stroke, closed-loop counterpart: it moves the end point of a single
 pen-down action (its pen-down flag held) to lower the loss of the canvas right after that

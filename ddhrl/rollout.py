@@ -5,8 +5,9 @@ native MuJoCo, ``RolloutConfig.sim="mujoco"``, the same pieces run jitted around
 whose physics is ``ddhrl.native``). Each stroke:
 
 1. the Commander acts (deterministically) on its imaginary canvas, pen position and target
-   (with ``RolloutConfig.refine``: it has planned the whole sketch, the plan was refined
-   through the canvas, and its goal is the offset from the pen to the plan's next end point);
+   (with ``RolloutConfig.refine``, in the refined of two candidate sketches: it has planned the
+   whole sketch, the plan was refined through the canvas, and its goal is the offset from the
+   pen to the plan's next end point);
 2. its action in paper units ``(down, dx, dy)`` is the Stroker's goal: the Stroker's
    observation is ``[q, goal]`` (``StrokerEnv.observe``, with its features if the Stroker was
    trained with them) with ``q`` the arm's joint state, carried over from the previous stroke
@@ -40,6 +41,11 @@ surface (within the Stroker's ``contact_tolerance`` of ``conditions.surface_z``)
 condition's line width. A stroke's pieces are united (the ink of a pixel is that of its nearest
 piece, so a dense trace is one line, not a hundred overlapping ones) and the stroke is
 composited onto the canvas like the Commander's strokes are.
+
+With refinement the rollout draws two candidate sketches of every target, the policy's own
+closed-loop one (exactly the unrefined rollout's) and the refined plan's, and keeps the one
+``choose_sketch`` picks: the refined plan is open loop, and where the Commander's closed-loop
+corrections on its synced canvas beat it, refinement must not undo them.
 
 The drawing condition (its MJX scene fields, surface height, line width and ink) and sync are
 arrays given to the compiled rollout (a ``Setting``), not constants compiled into it: one
@@ -109,10 +115,12 @@ class RolloutConfig:
     start_pose: int = len(robot.INITIAL_POSES) // 2
     """Index into ``robot.INITIAL_POSES``; the default's tip is over the canvas centre."""
     refine: refine.RefineConfig | None = None
-    """Test-time refinement (``ddhrl.refine``): the Commander plans its whole sketch on its
-    imaginary canvas, the plan is refined through the canvas, and the Stroker tracks the
-    refined plan's end points from wherever the (synced) pen is. None: the Commander acts
-    stroke by stroke on the canvas as it is."""
+    """Test-time refinement (``ddhrl.refine``): besides the unrefined sketch, the Commander
+    plans its whole sketch on its imaginary canvas, the plan is refined through the canvas, and
+    the Stroker tracks the refined plan's end points from wherever the (synced) pen is; per
+    target the rollout keeps the refined sketch only where it is closer to the target, so
+    refinement never makes a sketch worse than None does (``choose_sketch``).
+    None: the Commander acts stroke by stroke on the canvas as it is."""
     stop_on_unsafe: bool = True
     """A protective stop: after the first unsafe stroke (joint limit, pen pushed past its
     travel, a link at the table, non-finite state) the arm and the Commander halt, and the
@@ -169,7 +177,9 @@ class Sketches(NamedTuple):
     executed: jax.Array  # (N, T) 1 for strokes executed, 0 after a protective stop
     tip_trace: jax.Array  # (N, T, S, 3) the tip after each substep (m, world frame)
     tip_contact: jax.Array  # (N, T, S) 1 where that tip touches the real surface
-    errors: dict[str, jax.Array]  # ERROR_KEYS + "drift_mm": (N, T); valid where executed
+    errors: dict[str, jax.Array]  # ERROR_KEYS + "drift_mm": (N, T); valid where executed;
+    # with refinement also "refined": (N, T) 1 for every stroke of a sketch whose refined
+    # candidate was kept (``choose_sketch``)
 
 
 class Deployment(NamedTuple):
@@ -219,6 +229,31 @@ class Deployment(NamedTuple):
 
 def _select(flag: jax.Array, on_true, on_false):
     return jax.tree.map(lambda a, b: jnp.where(flag, a, b), on_true, on_false)
+
+
+def unsafe_strokes(sketch: Sketches) -> jax.Array:
+    """How many of one sketch's executed strokes were unsafe (with a protective stop, 0 or 1:
+    the stroke it stopped at)."""
+    return jnp.sum(sketch.errors["unsafe"] * sketch.executed)
+
+
+def choose_sketch(closed: Sketches, refined: Sketches) -> Sketches:
+    """Of one target's two candidate sketches, the refined plan's where its real canvas is
+    closer to the target, its imaginary one no further (the rel-L2s the evaluation reports:
+    neither gets worse) and it has no more unsafe strokes, else the policy's closed-loop one
+    (ties and non-finite scores too), whole: canvases, joints, traces and flags of one
+    candidate. ``errors["refined"]`` records which.
+
+    The choice is made in the simulated rollout, before anything is drawn on paper: the chosen
+    sketch is the one deploy reports and whose servo targets a real arm would replay, so the
+    paper is drawn once. It is as good as the simulation's ink under the drawing condition, not
+    a look at the paper."""
+    better = ((refined.rel_l2_real < closed.rel_l2_real)
+              & (refined.rel_l2_imaginary <= closed.rel_l2_imaginary)
+              & (unsafe_strokes(refined) <= unsafe_strokes(closed)))
+    chosen = _select(better, refined, closed)
+    flag = jnp.broadcast_to(better.astype(jnp.float32), closed.executed.shape)
+    return chosen._replace(errors={**chosen.errors, "refined": flag})
 
 
 def trace_contact(tips: jax.Array, surface_z: float, tolerance: float) -> jax.Array:
@@ -299,11 +334,15 @@ def make_rollout(
     shape, size = c_cfg.shape, c_cfg.size
     q_start = jnp.asarray(robot.INITIAL_POSES[config.start_pose], jnp.float32)
     c_actor, s_actor = commander.networks.actor, stroker.networks.actor
+    # The closed-loop sketch comes first and alone without refinement; refined: the plan's.
+    candidates = (False,) if config.refine is None else (False, True)
 
     def to_px(tip: jax.Array) -> jax.Array:
         return robot.world_to_canvas(tip[..., :2], s_cfg.canvas_px, s_cfg.metres_per_px)
 
-    def start(env, c_params, setting, target):
+    def start(env, c_params, setting, target, refined):
+        """The first carry, joints and pen; ``refined`` (static): the carry holds the refined
+        plan, which ``plan`` then tracks."""
         s_state = env.reset(jax.random.PRNGKey(0))
         # The block's pose is ours to choose; the env's reset picks one at random.
         s_state = s_state.replace(pipeline_state=env.init_pipeline(q_start))
@@ -312,7 +351,7 @@ def make_rollout(
         sketch = c_state.pipeline_state
         sketch = sketch.replace(pen=jnp.where(setting.sync, tip_px, sketch.pen))
         c_state = c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
-        if config.refine is not None:
+        if refined:
             _, actions = play_episode(cenv, c_actor, c_params, target, sketch.pen)
             actions = refine.refine_plan(c_cfg, config.refine, target, sketch.pen, actions)
             _, ends, downs = refine.draw_plan(c_cfg, sketch.pen, actions)
@@ -321,10 +360,11 @@ def make_rollout(
         return carry, env.joint_angles(s_state.pipeline_state), sketch.pen
 
     def plan(env, c_params, s_params, carry):
-        """The stroke both policies choose: the Commander's goal, the Stroker's state with it
-        as its observation, and the Stroker's command."""
+        """The stroke both policies choose: the Commander's goal (its action on its canvas, or
+        where the carry holds a refined plan the offset to the plan's next end), the Stroker's
+        state with it as its observation, and the Stroker's command."""
         c_prev, s_prev = carry[:2]
-        if config.refine is None:
+        if "plan_end" not in c_prev.info:
             c_loc, _ = c_actor.apply(c_params, c_prev.obs)
             goal = paper_action(deterministic_action(c_loc))
         else:
@@ -419,7 +459,7 @@ def make_rollout(
 
     if sim == "mujoco":
         return Deployment(config, cenv, senv, _native_run(
-            senv, strokes, start, plan, advance, finish))
+            senv, strokes, candidates, start, plan, advance, finish))
 
     def one(c_params, s_params, target, setting):
         env = senv.with_scene(setting.scene) if sim == "mjx" else senv
@@ -429,26 +469,48 @@ def make_rollout(
             result = env.execute(s_posed.pipeline_state, command.q_target)
             return advance(env, setting, carry, goal, s_posed, command, result)
 
-        carry, q0, pen0 = start(env, c_params, setting, target)
-        carry, out = jax.lax.scan(body, carry, length=strokes)
-        return finish(target, carry, q0, pen0, out)
+        def candidate(refined):
+            # A scan of its own, shaped as the unrefined rollout's: the closed-loop candidate
+            # is the sketch ``refine=None`` draws, not a slice of a wider batch.
+            carry, q0, pen0 = start(env, c_params, setting, target, refined)
+            carry, out = jax.lax.scan(body, carry, length=strokes)
+            return finish(target, carry, q0, pen0, out)
+
+        return _chosen([candidate(refined) for refined in candidates])
 
     run = jax.jit(jax.vmap(one, in_axes=(None, None, 0, None)))
     return Deployment(config=config, commander_env=cenv, stroker_env=senv, run=run)
 
 
-def _native_run(env: StrokerEnv, strokes: int, start, plan, advance, finish):
+def _chosen(sketches: list[Sketches]) -> Sketches:
+    """The only candidate, or ``choose_sketch`` of the closed-loop and the refined one."""
+    return sketches[0] if len(sketches) == 1 else choose_sketch(*sketches)
+
+
+def _concat(trees: list) -> object:
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)
+
+
+def _part(tree, i: int, n: int) -> object:
+    return jax.tree.map(lambda x: x[i * n:(i + 1) * n], tree)
+
+
+def _native_run(env: StrokerEnv, strokes: int, candidates: tuple[bool, ...], start, plan,
+                advance, finish):
     """``run`` for native MuJoCo: the rollout's pieces jitted and vmapped, the physics of each
-    stroke on the host (``ddhrl.native``), the loop over strokes in Python. ``strokes`` may be
-    overridden per call (``strokes=1`` compiles every piece at the cost of one stroke)."""
-    start_ = jax.jit(jax.vmap(lambda c, target, setting: start(env, c, setting, target),
-                              in_axes=(None, 0, None)))
+    stroke on the host (``ddhrl.native``), the loop over strokes in Python; the candidates'
+    strokes are simulated as one batch. ``strokes`` may be overridden per call (``strokes=1``
+    compiles every piece at the cost of one stroke)."""
+    start_ = {refined: jax.jit(jax.vmap(
+        lambda c, target, setting, refined=refined: start(env, c, setting, target, refined),
+        in_axes=(None, 0, None))) for refined in candidates}
     plan_ = jax.jit(jax.vmap(lambda c, s, carry: plan(env, c, s, carry), in_axes=(None, None, 0)))
     advance_ = jax.jit(jax.vmap(
         lambda setting, carry, goal, posed, command, result: advance(
             env, setting, carry, goal, posed, command, result),
         in_axes=(None, 0, 0, 0, 0, 0)))
     finish_ = jax.jit(jax.vmap(finish))
+    chosen_ = jax.jit(jax.vmap(lambda *sketches: _chosen(list(sketches))))
     simulators: dict[tuple, NativeStrokes] = {}
 
     def run(c_params, s_params, targets, setting: Setting, strokes_: int | None = None):
@@ -456,15 +518,23 @@ def _native_run(env: StrokerEnv, strokes: int, start, plan, advance, finish):
         key = tuple((k, v.tobytes()) for k, v in sorted(scene.items()))
         if key not in simulators:
             simulators[key] = NativeStrokes(env, scene)
-        physics = simulators[key]
-        carry, q0, pen0 = start_(c_params, targets, setting)
-        outs = []
+        physics, n = simulators[key], len(targets)
+        starts = [start_[refined](c_params, targets, setting) for refined in candidates]
+        carries = [carry for carry, _, _ in starts]
+        outs: list[list] = [[] for _ in candidates]
         for _ in range(strokes_ or strokes):
-            goal, posed, command = plan_(c_params, s_params, carry)
-            result = physics.execute(posed.pipeline_state, command.q_target, active=carry[3])
-            carry, out = advance_(setting, carry, goal, posed, command, result)
-            outs.append(out)
-        out = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *outs)
-        return finish_(targets, carry, q0, pen0, out)
+            planned = [plan_(c_params, s_params, carry) for carry in carries]
+            result = physics.execute(
+                _concat([posed.pipeline_state for _, posed, _ in planned]),
+                _concat([command.q_target for _, _, command in planned]),
+                active=_concat([carry[3] for carry in carries]))
+            for i, (goal, posed, command) in enumerate(planned):
+                carries[i], out = advance_(setting, carries[i], goal, posed, command,
+                                           _part(result, i, n))
+                outs[i].append(out)
+        sketches = [finish_(targets, carry, q0, pen0,
+                            jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *out))
+                    for carry, (_, q0, pen0), out in zip(carries, starts, outs, strict=True)]
+        return chosen_(*sketches)
 
     return run
