@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {shared}" if shared else f"no shared data at {args.data}; skipped its grid")
         return sketch_stage(args) if args.sketch else 0
 
-    return training.cli("demo", run)
+    return training.cli("demo", run,
+                        interrupted="stopped part way; run it again to finish")
 
 
 if __name__ == "__main__":

@@ -30,10 +30,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import os
-import shutil
-import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
-from ddhrl import conditions, data, quality, rollout, viz
+from ddhrl import conditions, data, outputs, quality, rollout, viz
 from ddhrl.data import Drawings
 from ddhrl.envs.commander import check_targets, l2_distance
 from ddhrl.envs.stroker import integrator_name
@@ -139,13 +137,17 @@ class Deployer:
     def evaluate(self, targets: Drawings | np.ndarray, *, condition: str = "sim",
                  sync: bool = True, batch: int = 256) -> Result:
         """Sketch every target (``Drawings``, or ``(N, H, W)`` ink in [0, 1]) under the drawing
-        condition named ``condition`` (``ddhrl.conditions``), with or without sync."""
+        condition named ``condition`` (``ddhrl.conditions``), with or without sync. With
+        refinement ``per_target`` and ``metrics`` also have ``refined``: 1 for (the share of)
+        sketches whose refined candidate the rollout kept (``rollout.choose_sketch``)."""
         labels = targets.labels if isinstance(targets, Drawings) else None
         images = targets.images if isinstance(targets, Drawings) else targets
         images = check_targets(images, self.deployment.commander_env.config.size)
         setting = self.deployment.setting(conditions.get(condition), sync)
         sketches, seconds = self.sketch(images, setting, batch)
         per_target = per_target_metrics(images, sketches)
+        if "refined" in sketches.errors:
+            per_target["refined"] = np.asarray(sketches.errors["refined"])[:, 0]
         config = self.config
         metrics = {
             "n_targets": len(images),
@@ -247,38 +249,53 @@ def summarise(per_target: dict[str, np.ndarray], executed: np.ndarray) -> dict[s
     return out
 
 
-def check_out(out: Path) -> None:
-    """``out`` must be a folder ``save`` may replace as a whole: absent, empty, or an earlier
-    evaluation's (it holds ``metrics.json``)."""
+def check_out(out: str | Path) -> Path:
+    """``out`` resolved and checked before anything is computed (``ddhrl.outputs.destination``):
+    a folder ``save`` may replace as a whole, i.e. absent, empty, or an earlier evaluation's (it
+    holds ``metrics.json``), in a writable place."""
+    out = outputs.destination(out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} is a file, not a directory")
+        raise outputs.OutputError(f"{out} is a file, not a directory")
     if out.is_dir() and any(out.iterdir()) and not (out / "metrics.json").is_file():
-        raise ValueError(f"{out} holds files that are not an evaluation's; choose an "
-                         "empty or new directory")
-
-
-def save(result: Result, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write ``out/metrics.json`` (``result.metrics`` and ``extra``), ``per_target.csv``,
-    ``sketches.png`` and ``targets/NNNN.png`` (target | imaginary | real of each target).
-    ``out`` is replaced whole when it holds an earlier evaluation (no stale per-target file
-    survives; a failure leaves it untouched); any other non-empty folder is refused."""
-    out = Path(out)
-    check_out(out)
-    metrics = {**result.metrics, **(extra or {})}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        (staging / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False))
-        _write_per_target(staging / "per_target.csv", result.per_target, result.labels)
-        result.grid().save(staging / "sketches.png")
-        tiles = result._tiles()
-        for i in range(len(result.targets)):
-            viz.save_grid(tiles[:, i][None], staging / "targets" / f"{i:04d}.png",
-                          labels=list(ROWS))
-        _publish(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        raise outputs.OutputError(f"{out} holds files that are not an evaluation's; choose an "
+                                  "empty or new directory")
     return out
+
+
+def save(result: Result, out: str | Path, extra: dict[str, Any] | None = None,
+         render: Callable[[Path], Any] | None = None) -> Path:
+    """Write ``out/metrics.json`` (``result.metrics`` and ``extra``; a non-finite number as
+    null), ``per_target.csv``, ``sketches.png`` and ``targets/NNNN.png`` (target | imaginary |
+    real of each target), then ``render(folder)`` for more files (a video) into the same folder.
+    All of it is staged and published at once (``ddhrl.outputs.staged_folder``): ``out`` is
+    replaced whole when it holds an earlier evaluation (no stale file survives), and a failure
+    or an interrupt at any point leaves it as it was; any other non-empty folder is refused."""
+    out = check_out(out)
+    metrics = {key: _finite_or_null(value) for key, value in
+               {**result.metrics, **(extra or {})}.items()}
+    try:
+        with outputs.staged_folder(out) as staging:
+            (staging / "metrics.json").write_text(json.dumps(metrics, indent=2,
+                                                             allow_nan=False))
+            _write_per_target(staging / "per_target.csv", result.per_target, result.labels)
+            result.grid().save(staging / "sketches.png")
+            tiles = result._tiles()
+            for i in range(len(result.targets)):
+                viz.save_grid(tiles[:, i][None], staging / "targets" / f"{i:04d}.png",
+                              labels=list(ROWS))
+            if render is not None:
+                render(staging)
+    except OSError as error:
+        raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
+                                  "it was") from None
+    return out
+
+
+def _finite_or_null(value: Any) -> Any:
+    """Strict JSON has no NaN or infinity: such a measure (nothing to measure) is null."""
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _write_per_target(path: Path, per_target: dict[str, np.ndarray], labels) -> None:
@@ -289,11 +306,3 @@ def _write_per_target(path: Path, per_target: dict[str, np.ndarray], labels) -> 
         for i in range(len(per_target[keys[0]])):
             label = "" if labels is None else str(labels[i])
             writer.writerow([i, label, *(f"{float(per_target[k][i]):.6g}" for k in keys)])
-
-
-def _publish(staging: Path, out: Path) -> None:
-    old = out.with_name(f".{out.name}.old-{os.getpid()}")
-    if out.exists():
-        out.rename(old)
-    staging.rename(out)
-    shutil.rmtree(old, ignore_errors=True)

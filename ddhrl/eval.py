@@ -34,12 +34,12 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from ddhrl import conditions, data, deploy, policy, refine, rollout, training  # noqa: E402
+from ddhrl import conditions, data, deploy, policy, refine, rollout, training, video  # noqa: E402
 from ddhrl.envs.stroker import INTEGRATORS, SIMS, SOLVER_LOOPS  # noqa: E402
-from ddhrl.video import VideoError  # noqa: E402
 
 EVAL_ROOT = Path("runs") / "eval"
 """Default outputs: ``EVAL_ROOT/<checkpoint's name>/<condition>[_nosync]``, never inside the
@@ -77,8 +77,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--refine", type=int, default=0, metavar="N",
                     help="refine the Commander's plan by N gradient steps through the canvas "
                          "before the arm draws it, inking strokes as the arm's pen lands and "
-                         "lifts, measured first on builtin targets (ddhrl.refine, "
-                         "ddhrl.deploy.with_ink_timing; default 0: no refinement)")
+                         "lifts, measured first on builtin targets; the policy's own sketch is "
+                         "kept where the refined one is not better in simulation (ddhrl.refine, "
+                         "ddhrl.rollout; default 0: no refinement)")
     return ap.parse_args(argv)
 
 
@@ -93,15 +94,40 @@ def load_targets(spec: str, size: int, limit: int | None, seed: int) -> data.Dra
     return drawings
 
 
+BOUNDS = {"batch": (1, 65_536), "limit": (1, 10_000_000), "strokes": (1, 10_000),
+          "substeps": (1, 10_000), "refine": (0, 100_000)}
+"""Inclusive ranges of the integer options: past them a run would only exhaust the machine."""
+MAX_TIMESTEP = 0.1
+"""s: the longest physics timestep accepted (the scene's is 2 ms)."""
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Every option checked before any work, so that no run fails after its evaluation."""
+    for name, (low, high) in BOUNDS.items():
+        value = getattr(args, name)
+        if value is not None and not low <= value <= high:
+            raise ValueError(f"--{name} must be in {low}..{high:,}, got {value}")
+    if args.timestep is not None and not (math.isfinite(args.timestep)
+                                          and 0 < args.timestep <= MAX_TIMESTEP):
+        raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.batch < 1:
-        raise ValueError(f"--batch must be >= 1, got {args.batch}")
-    if args.refine < 0:
-        raise ValueError(f"--refine must be >= 0, got {args.refine}")
+    try:
+        return evaluate(args)
+    except video.VideoError as error:
+        print(f"eval: {error}; nothing written (without --video it would run)", file=sys.stderr)
+        return 2
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    check_args(args)
     ckpt = policy.resolve_checkpoint(args.ckpt)
     out = args.out or EVAL_ROOT / ckpt.name / (args.condition + ("" if args.sync else "_nosync"))
-    deploy.check_out(out)
+    out = deploy.check_out(out)
     pair = policy.load_pair(ckpt)
+    if args.video:
+        video.check_renderer(pair.stroker.config.env)
     drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)
     config = rollout.RolloutConfig(
         strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
@@ -118,27 +144,24 @@ def run(args: argparse.Namespace) -> int:
     result = deployer.evaluate(drawings, condition=args.condition, sync=args.sync,
                                batch=args.batch)
     metrics = result.metrics
+    render = (lambda folder: deployer.video(result, folder / "video.gif", args.condition)
+              ) if args.video else None
     deploy.save(result, out, extra={
         "ckpt": str(ckpt), "targets": args.targets, "targets_dropped": drawings.dropped,
-        "targets_skipped_files": len(drawings.skipped)})
+        "targets_skipped_files": len(drawings.skipped)}, render=render)
     print(
         f"eval: {metrics['n_targets']} targets, rel_l2 imaginary "
         f"{metrics['rel_l2_imaginary']:.4f} real {metrics['rel_l2_real']:.4f}, "
         f"{metrics['sketches_per_s']:.3g} sketches/s; wrote {out}"
+        + (" with video.gif" if args.video else "")
     )
-    if args.video:
-        try:
-            path = deployer.video(result, out / "video.gif", args.condition)
-        except VideoError as error:
-            print(f"eval: {error}", file=sys.stderr)
-            return 2
-        print(f"eval: wrote {path}")
     return 0
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    return training.cli("eval", lambda: run(args))
+    return training.cli("eval", lambda: run(args),
+                        interrupted="the output folder is as it was")
 
 
 if __name__ == "__main__":

@@ -34,7 +34,16 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from ddhrl import conditions, data, policy, robot, rollout, training, trajectory  # noqa: E402
+from ddhrl import (  # noqa: E402
+    conditions,
+    data,
+    outputs,
+    policy,
+    robot,
+    rollout,
+    training,
+    trajectory,
+)
 
 FORMATS = ("trajectory", "csv", "urscript", "svg", "gcode")
 SCENE_ORIGIN = (float(robot.DRAWING_CENTRE[0]), float(robot.DRAWING_CENTRE[1]),
@@ -59,7 +68,21 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--pen-up", default="G0 Z5", help="gcode: the line that lifts the pen")
     ap.add_argument("--pen-down", default="G1 Z0 F500", help="gcode: the line that lowers it")
     ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
-    return ap.parse_args(argv)
+    return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
+                                      ("--canvas-origin", "--pen-up", "--pen-down")))
+
+
+def joined_values(argv: list[str], options: tuple[str, ...]) -> list[str]:
+    """``--opt VALUE`` as ``--opt=VALUE`` for options whose value may start with a dash (a
+    negative coordinate such as ``-0.1,0.5,0``, which argparse would read as an option)."""
+    out, items = [], iter(argv)
+    for item in items:
+        if item in options:
+            value = next(items, None)
+            out.append(item if value is None else f"{item}={value}")
+        else:
+            out.append(item)
+    return out
 
 
 def parse_origin(text: str) -> tuple[float, float, float]:
@@ -83,7 +106,8 @@ def export(args: argparse.Namespace) -> int:
     origin = parse_origin(args.canvas_origin)
     if args.index < 0:
         raise ValueError(f"--index must be >= 0, got {args.index}")
-    if args.out.is_dir():
+    out = outputs.destination(args.out)
+    if out.is_dir():
         raise ValueError(f"--out {args.out} is a directory, not a file")
     args.ckpt = policy.resolve_checkpoint(args.ckpt)
     commander, stroker = policy.load_pair(args.ckpt)
@@ -121,18 +145,20 @@ def export(args: argparse.Namespace) -> int:
         lines = trajectory.strokes_mm(path, args.source)
         text = (trajectory.to_svg(lines) if args.format == "svg" else
                 trajectory.to_gcode(lines, pen_up=args.pen_up, pen_down=args.pen_down))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, args.out)
+    try:
+        outputs.write_file(out, text)
+    except OSError as error:
+        raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
+                                  "it was") from None
     print(f"export: {len(path.servo_targets)} strokes, {args.format}, checked against the "
-          f"UR5e limits; wrote {args.out}")
+          f"UR5e limits; wrote {out}")
     return 0
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    return training.cli("export", lambda: export(args))
+    return training.cli("export", lambda: export(args),
+                        interrupted="--out is as it was")
 
 
 if __name__ == "__main__":

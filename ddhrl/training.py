@@ -11,8 +11,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import fcntl
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -23,17 +25,25 @@ from typing import Any
 
 import jax
 
-from ddhrl.checkpoint import Checkpointer, CheckpointError, from_json_value, write_actor
+from ddhrl.checkpoint import (
+    ACTOR_FILE,
+    CONFIG_FILE,
+    Checkpointer,
+    CheckpointError,
+    from_json_value,
+    write_actor,
+)
 from ddhrl.data import DataError
 from ddhrl.metrics import MetricsLogger
 from ddhrl.protocol import Env
 from ddhrl.sac import NonFiniteError, SACConfig, TrainResult, make_train
 
-EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, FileNotFoundError)
+EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, OSError)
 
 
-class Terminated(Exception):
-    """SIGTERM arrived; training stopped at a chunk end and saved a checkpoint."""
+class Terminated(BaseException):
+    """SIGTERM arrived: a trainer stopped at a chunk end, checkpointed; any other command where
+    it was. Not an ``Exception``, so that no ``except Exception`` on the way swallows it."""
 
 
 @contextlib.contextmanager
@@ -165,21 +175,57 @@ def train_sac(
     ``about.json`` with the step and the metric), loadable like an exported policy.
     """
     run_dir = options.out / name
+    # Every refusal comes before anything is written into the run directory.
+    if options.resume and not (run_dir / CONFIG_FILE).is_file():
+        raise CheckpointError(f"--resume: there is no checkpoint to resume in {run_dir}")
+    if (run_dir / ACTOR_FILE).is_file():
+        raise CheckpointError(f"{run_dir} holds an exported policy, not a training run; choose "
+                              "another --out")
+    with run_lock(run_dir):
+        return _train_locked(name, config, env, options, run_dir, eval_env=eval_env, show=show,
+                             auxiliary_fn=auxiliary_fn, on_eval=on_eval, select=select)
+
+
+@contextlib.contextmanager
+def run_lock(run_dir: Path):
+    """Holds a lock on the folder ``run_dir`` (``flock``: the kernel drops it with the process,
+    so a killed run leaves no stale lock, and it writes no file), or raises ``CheckpointError``
+    at once if another process holds it: two trainers on one run would delete each other's
+    checkpoints."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(run_dir, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise CheckpointError(f"{run_dir} is being trained by another process; wait for it "
+                                  "or choose another --out") from None
+        yield
+    finally:
+        os.close(descriptor)
+
+
+def _train_locked(name, config, env, options, run_dir, *, eval_env, show, auxiliary_fn,
+                  on_eval, select) -> TrainResult:
     checkpointer = Checkpointer(
         run_dir, config, save_every=config.save_every, keep=config.keep,
         mutable=("sac.num_timesteps",),
     )
     latest = checkpointer.latest_step()
-    # Refuse before the metrics logger touches the run's files.
     refusal = None
     if options.resume and latest is None:
         refusal = f"--resume: there is no checkpoint to resume in {run_dir}"
     if not options.resume and latest is not None:
         refusal = (f"{run_dir} already holds checkpoints up to step {latest}; pass --resume to "
                    "continue that run, or choose another --out")
-    if refusal:
+    try:
+        if refusal:
+            raise CheckpointError(refusal)
+        if (run_dir / CONFIG_FILE).is_file():
+            checkpointer.check_config()
+    except CheckpointError:
         checkpointer.close()
-        raise CheckpointError(refusal)
+        raise
     start = latest or 0
     best = BestActor(run_dir / BEST, config, select) if select else None
 
@@ -254,16 +300,40 @@ def report_early_stop(name: str, result: TrainResult, config) -> None:
               "continue with --resume")
 
 
-def cli(name: str, main: Callable[[], int]) -> int:
-    """Run ``main``; expected failures become one line on stderr and exit code 2."""
+def cli(name: str, main: Callable[[], int], *,
+        interrupted: str = "resume from the last checkpoint with --resume") -> int:
+    """Run ``main``; expected failures become one line on stderr and exit code 2, Ctrl-C exit
+    130 and SIGTERM 143, each with one line saying ``interrupted`` (what is left: a trainer's
+    checkpoint, or a command's previous output, untouched)."""
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    if on_main_thread:
+        # A write past `ulimit -f` then fails with EFBIG (one line) instead of killing us.
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         return main()
     except EXPECTED_ERRORS as err:
         print(f"{name}: {err}", file=sys.stderr)
         return 2
     except Terminated as err:
-        print(f"{name}: {err}", file=sys.stderr)
-        return 128 + signal.SIGTERM
+        print(f"{name}: {err or f'SIGTERM: stopped; {interrupted}'}", file=sys.stderr)
+        _exit_now(128 + signal.SIGTERM)
     except KeyboardInterrupt:
-        print(f"{name}: interrupted; resume with --resume", file=sys.stderr)
-        return 130
+        print(f"{name}: interrupted; {interrupted}", file=sys.stderr)
+        _exit_now(130)
+    finally:
+        if on_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def _exit_now(code: int) -> typing.NoReturn:
+    """Exit without the interpreter's shutdown: after an interrupt, XLA's and MuJoCo's worker
+    threads may still run, and finalising Python under them crashes (SIGSEGV). Every
+    ``finally`` and context manager on the way here has run already."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -54,6 +54,13 @@ def _open_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Ren
         ) from error
 
 
+def check_renderer(config: StrokerConfig) -> None:
+    """Raises ``VideoError`` now where this machine cannot render offscreen, so that a command
+    asked for a video fails before its work, not after it."""
+    with _open_renderer(load_mj_model(config), 16, 16):
+        pass
+
+
 def _pose_pen(model, data, q, joint_ids, pen_id, tip_site, surface: float) -> None:
     """Arm at ``q``; the pen pushed into its case as far as the surface requires."""
     data.qpos[joint_ids] = q

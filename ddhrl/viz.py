@@ -21,7 +21,9 @@ CAPTION_H = 14
 
 
 def _fit_text(draw: ImageDraw.ImageDraw, text: str, font, width: int) -> str:
-    """``text`` shortened until it is at most ``width`` pixels wide."""
+    """``text`` on one line (a label may hold newlines or tabs), shortened until it is at most
+    ``width`` pixels wide."""
+    text = " ".join(text.split())
     while text and draw.textlength(text, font=font) > width:
         text = text[:-1]
     return text

@@ -98,7 +98,8 @@ def main(argv=None) -> int:
         args.limit, args.repeats, args.strokes = QUICK["limit"], QUICK["repeats"], QUICK["strokes"]
         args.settings = args.settings or list(QUICK["settings"])
     given = sys.argv[1:] if argv is None else argv
-    return training.cli("bench_rollout", lambda: run(args, given))
+    return training.cli("bench_rollout", lambda: run(args, given),
+                        interrupted="no result written")
 
 
 def run(args: argparse.Namespace, given: list[str]) -> int:
