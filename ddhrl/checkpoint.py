@@ -10,7 +10,11 @@ kept. Saves are synchronous: the next jitted chunk may donate (overwrite) the sa
 Restoring checks, before reading any array, that the saved config equals the run's config
 (except ``mutable`` fields, e.g. a longer ``num_timesteps`` to extend a run) and that every
 item's tree, shapes and dtypes equal the target's; any mismatch or unreadable file raises
-``CheckpointError`` with a one-line message.
+``CheckpointError`` with a one-line message. A saved config that lacks a field added since is
+read with the field's default there (``check_config``), but nowhere else (``from_jsonable``).
+
+``write_actor`` writes the small folder deployment loads (config and actor parameters); it
+replaces only an absent, empty or earlier such folder unless forced.
 """
 
 from __future__ import annotations
@@ -20,8 +24,10 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import sys
+import tempfile
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -36,32 +42,102 @@ from flax import serialization
 
 CONFIG_FILE = "config.json"
 ACTOR_FILE = "actor.msgpack"
+ABOUT_FILE = "about.json"
+ACTOR_DIR_FILES = frozenset({CONFIG_FILE, ACTOR_FILE, ABOUT_FILE})
+"""All that a folder ``write_actor`` wrote holds (``ABOUT_FILE`` only when given ``extra``)."""
 CORRUPT_DIR = "corrupt"
 """Where ``Checkpointer.restore_newest`` moves unreadable steps (out of orbax's sight)."""
 
 
+def is_actor_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a folder as ``write_actor`` leaves it: ``CONFIG_FILE`` and
+    ``ACTOR_FILE``, perhaps ``ABOUT_FILE``, nothing else; replacing it loses only an actor
+    that can be written again."""
+    path = Path(path)
+    if path.is_symlink() or not path.is_dir():
+        return False
+    entries = list(path.iterdir())
+    names = {entry.name for entry in entries}
+    plain = all(entry.is_file() and not entry.is_symlink() for entry in entries)
+    return plain and {CONFIG_FILE, ACTOR_FILE} <= names <= ACTOR_DIR_FILES
+
+
+def replace_refusal(dest: Path, replaceable, force: bool = False, hint: str = "") -> str | None:
+    """Why ``dest`` must not be replaced by a folder, or ``None``: it is not a folder (always
+    refused: a user's file is never what a folder is written over), or it holds something
+    for which ``replaceable(dest)`` is false (refused unless ``force``; ``hint`` says how to
+    force it). Absent and empty folders may be replaced."""
+    if not (dest.exists() or dest.is_symlink()):
+        return None
+    if not dest.is_dir():
+        return f"{dest} exists and is not a folder"
+    # What an export writes is listed last: the user's own files are what to name.
+    names = sorted((entry.name in ACTOR_DIR_FILES, entry.name) for entry in dest.iterdir())
+    entries = [_shown_name(name) for _, name in names]
+    if not entries or force or replaceable(dest):
+        return None
+    listed = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+    return f"{dest} is not empty and not an earlier export (it holds {listed}){hint}"
+
+
+def _shown_name(name: str) -> str:
+    return name if name.isprintable() else repr(name)
+
+
 def write_actor(dest: str | Path, config: Any, actor_params: Any,
-                extra: Mapping[str, Any] | None = None) -> Path:
+                extra: Mapping[str, Any] | None = None, *, force: bool = False) -> Path:
     """``dest/config.json`` and ``dest/ACTOR_FILE`` (all that deployment loads), plus
-    ``extra`` as ``dest/about.json``; written beside ``dest`` and renamed into place, so a crash
-    never leaves a half-written actor in ``dest``."""
+    ``extra`` as ``dest/ABOUT_FILE``. ``dest`` is replaced whole: it must be absent, empty or
+    an earlier actor (``is_actor_dir``), or ``force`` given, and never a file, so that no
+    user's files are deleted. Written in a fresh folder beside ``dest`` and renamed into place:
+    a crash never leaves a half-written actor in ``dest``, and a failure leaves nothing
+    behind. Refusals and write failures raise ``CheckpointError``."""
     dest = Path(dest)
-    tmp = dest.with_name(f".{dest.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    (tmp / CONFIG_FILE).write_text(json.dumps(to_jsonable(config), indent=2))
+    try:
+        refusal = replace_refusal(dest, is_actor_dir, force)
+    except OSError as error:
+        raise CheckpointError(f"cannot write {dest}: {_os_reason(error)}") from error
+    if refusal:
+        raise CheckpointError(refusal)
     params = jax.tree.map(np.asarray, jax.device_get(actor_params))
-    (tmp / ACTOR_FILE).write_bytes(serialization.msgpack_serialize(
-        serialization.to_state_dict(params)))
+    files = {
+        CONFIG_FILE: json.dumps(to_jsonable(config), indent=2).encode(),
+        ACTOR_FILE: serialization.msgpack_serialize(serialization.to_state_dict(params)),
+    }
     if extra is not None:
-        (tmp / "about.json").write_text(json.dumps(dict(extra), indent=2))
-    old = dest.with_name(f".{dest.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if dest.exists():
-        dest.rename(old)
-    tmp.rename(dest)
-    shutil.rmtree(old, ignore_errors=True)
+        files[ABOUT_FILE] = json.dumps(dict(extra), indent=2).encode()
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        _swap_in(dest, files)
+    except OSError as error:
+        raise CheckpointError(f"cannot write {dest}: {_os_reason(error)}") from error
     return dest
+
+
+def _swap_in(dest: Path, files: Mapping[str, bytes]) -> None:
+    """``dest`` replaced by a folder of ``files``. The staging folder is this call's own
+    (``mkdtemp``: no one else's folder of a guessed name is ever deleted), and is removed
+    whatever happens; a failed rename puts the earlier ``dest`` back."""
+    staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    try:
+        new, old = staging / "new", staging / "old"
+        new.mkdir()
+        for name, data in files.items():
+            (new / name).write_bytes(data)
+        if dest.exists() or dest.is_symlink():
+            dest.rename(old)  # a symbolic link is moved itself, its target left alone
+        try:
+            new.rename(dest)
+        except OSError:
+            if os.path.lexists(old):
+                old.rename(dest)
+            raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _os_reason(error: OSError) -> str:
+    return error.strerror or str(error).splitlines()[0]
 
 
 class CheckpointError(RuntimeError):
@@ -83,41 +159,172 @@ def to_jsonable(config: Any) -> Any:
     return config
 
 
-def from_jsonable(cls: type, data: Any) -> Any:
+def from_jsonable(cls: type, data: Any, path: str = "", *, fill_defaults: bool = False) -> Any:
     """Inverse of ``to_jsonable`` for a (nested) dataclass ``cls``: dicts become the dataclasses
-    their fields are annotated with, lists become tuples. Fields absent from ``data`` take their
-    defaults; unknown keys, or a non-dict where a dataclass is expected, raise ``ValueError``
-    (and the dataclass's own validation may raise too)."""
+    their fields are annotated with, and every value must be of its field's type
+    (``from_json_value``). Every field must be present: a field absent from a saved config
+    would take today's default, which its run may never have had; ``fill_defaults`` lets
+    absent fields take their defaults where that is safe (``Checkpointer.check_config``).
+    Unknown or missing fields, values of the wrong type and the dataclasses' own validation
+    raise ``ValueError`` naming the field by its dotted path (``path`` is ``cls``'s own)."""
     if not isinstance(data, Mapping):
-        raise ValueError(f"{cls.__name__}: expected a JSON object, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
+        raise ValueError(f"{path or cls.__name__}: expected a JSON object, got {_shown(data)}")
+    fields = [f.name for f in dataclasses.fields(cls) if f.init]
+    unknown = sorted(_shown_name(str(key)) for key in set(data) - set(fields))
     if unknown:
-        raise ValueError(f"{cls.__name__}: unknown field(s) {', '.join(unknown)}")
+        raise ValueError(f"unknown field(s) {_listed([_dotted(path, k) for k in unknown])}")
     hints = typing.get_type_hints(cls)
-    return cls(**{name: from_json_value(hints[name], value) for name, value in data.items()})
+    values = {name: from_json_value(hints[name], data[name], _dotted(path, name), strict=True,
+                                    fill_defaults=fill_defaults)
+              for name in fields if name in data}
+    missing = [_dotted(path, name) for name in fields if name not in data]
+    if missing and not fill_defaults:
+        raise ValueError(f"lacks field{'s' if len(missing) > 1 else ''} {_listed(missing)}")
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as error:
+        raise ValueError(_named_fields(cls, path, str(error))) from None
 
 
-def from_json_value(annotation: Any, value: Any) -> Any:
-    """A JSON value as the type ``annotation`` names (dataclasses, tuples, optionals)."""
-    if value is None:
-        return None
+def from_json_value(annotation: Any, value: Any, path: str = "", *, strict: bool = False,
+                    fill_defaults: bool = False) -> Any:
+    """A JSON value as the type ``annotation`` names: a dataclass (``from_jsonable``, always
+    strict), a tuple (fixed length or ``...``) or list, an optional or other union, a
+    ``Literal``, or a scalar. ``strict`` also checks the value's type: ``int`` (not a bool),
+    ``float`` (an int too, made a float; finite, as JSON has no NaN), ``str``, ``bool``,
+    ``None`` only where the annotation allows it; ``Any`` takes anything. A value of another
+    type then raises ``ValueError`` naming ``path``, the value's dotted field, e.g.
+    "sac.hidden[0]: expected int, got 128.0". Without ``strict`` a mismatched value is returned
+    as it is, for callers that check and word it themselves (``ddhrl.training.override``)."""
+    if annotation is Any:
+        return value
     if dataclasses.is_dataclass(annotation):
-        return from_jsonable(annotation, value)
+        return from_jsonable(annotation, value, path, fill_defaults=fill_defaults)
     origin, args = typing.get_origin(annotation), typing.get_args(annotation)
-    if origin in (typing.Union, types.UnionType):  # e.g. `Config | None`, `float | None`
-        for option in args:
-            if dataclasses.is_dataclass(option) and isinstance(value, Mapping):
-                return from_jsonable(option, value)
-        others = [a for a in args if a is not type(None)]
-        return from_json_value(others[0] if len(others) == 1 else Any, value)
-    if isinstance(value, list):
-        if origin is tuple and args and args[-1] is not Ellipsis and len(args) == len(value):
-            return tuple(from_json_value(a, v) for a, v in zip(args, value, strict=True))
-        item = args[0] if origin in (tuple, list) and args else Any
-        items = [from_json_value(item, v) for v in value]
-        return items if origin is list else tuple(items)
+    options = dict(strict=strict, fill_defaults=fill_defaults)
+    if origin in (typing.Union, types.UnionType):
+        return _from_union(annotation, args, value, path, options)
+    if origin in (tuple, list) or annotation in (tuple, list):
+        return _from_sequence(annotation, origin or annotation, args, value, path, options)
+    if not strict:
+        return value
+    if origin is typing.Literal:
+        if not any(type(value) is type(a) and value == a for a in args):
+            raise _wrong(path, _type_name(annotation), value)
+        return value
+    if annotation in _SCALARS:
+        return _from_scalar(annotation, value, path)
+    if isinstance(annotation, type) and not isinstance(value, annotation):
+        raise _wrong(path, _type_name(annotation), value)
     return value
+
+
+_SCALARS = (int, float, str, bool, type(None))
+
+
+def _from_scalar(annotation: type, value: Any, path: str) -> Any:
+    if annotation is float and isinstance(value, int | float) and not isinstance(value, bool):
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond any float
+            number = math.inf
+        if not math.isfinite(number):
+            raise _wrong(path, "a finite float", value)
+        return number
+    bool_for_number = isinstance(value, bool) and annotation is not bool
+    if not isinstance(value, annotation) or bool_for_number:
+        raise _wrong(path, _type_name(annotation), value)
+    return value
+
+
+def _from_union(annotation: Any, args: tuple, value: Any, path: str, options: dict) -> Any:
+    if value is None and type(None) in args:
+        return None
+    choices = [a for a in args if a is not type(None)]
+    refused = None
+    for choice in choices:
+        try:
+            return from_json_value(choice, value, path, **options)
+        except ValueError as error:
+            refused = error
+    # An object or list for the one container an optional holds: what is wrong is inside it.
+    only = choices[0] if len(choices) == 1 else None
+    container = dataclasses.is_dataclass(only) or typing.get_origin(only) in (tuple, list)
+    if refused is not None and container and isinstance(value, Mapping | list):
+        raise refused
+    raise _wrong(path, _type_name(annotation), value)
+
+
+def _from_sequence(annotation: Any, origin: type, args: tuple, value: Any, path: str,
+                   options: dict) -> Any:
+    if not isinstance(value, list | tuple):
+        if options["strict"]:
+            raise _wrong(path, _type_name(annotation), value)
+        return value
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if len(args) != len(value) and options["strict"]:
+            raise _wrong(path, _type_name(annotation), value)
+        items = args if len(args) == len(value) else [Any] * len(value)
+    else:
+        items = [args[0] if args else Any] * len(value)
+    converted = [from_json_value(a, v, f"{path}[{i}]", **options)
+                 for i, (a, v) in enumerate(zip(items, value, strict=True))]
+    return converted if origin is list else tuple(converted)
+
+
+def _type_name(annotation: Any) -> str:
+    """``annotation`` as a message names it: "int", "a list of int", "float or null"."""
+    if annotation is type(None):
+        return "null"
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in args)
+    if origin is typing.Literal:
+        return f"one of {', '.join(map(_shown, args))}"
+    if origin in (tuple, list):
+        if args and args[-1] is not Ellipsis and origin is tuple:
+            return f"a list of {len(args)} items"
+        return f"a list of {_type_name(args[0])}" if args else "a list"
+    if dataclasses.is_dataclass(annotation):
+        return "a JSON object"
+    return getattr(annotation, "__name__", str(annotation))
+
+
+def _wrong(path: str, expected: str, value: Any) -> ValueError:
+    return ValueError(f"{path + ': ' if path else ''}expected {expected}, got {_shown(value)}")
+
+
+def _shown(value: Any) -> str:
+    """``value`` as one short line of JSON (``repr`` for what JSON cannot write)."""
+    try:
+        text = json.dumps(value, allow_nan=True)
+    except (TypeError, ValueError):
+        text = repr(value)
+    text = text.replace("\n", "\\n")
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _dotted(path: str, name: str) -> str:
+    return f"{path}.{name}" if path else name
+
+
+def _listed(names: Sequence[str]) -> str:
+    return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+
+
+def _named_fields(cls: type, path: str, message: str) -> str:
+    """A message of ``cls``'s own validation with its fields named by their dotted paths: the
+    validation names them "Class.field", or begins with a bare field name; anything else is
+    prefixed with ``path``. One line."""
+    message = " ".join(message.split("\n"))
+    prefix = f"{path}." if path else ""
+    message = message.replace(f"{cls.__name__}.", prefix)
+    head = re.match(r"[A-Za-z_]\w*", message)
+    names = {f.name for f in dataclasses.fields(cls)}
+    if path and not message.startswith(prefix):
+        message = (prefix + message if head and head.group() in names
+                   else f"{path}: {message}")
+    return message
 
 
 def _flatten_dict(tree: Any, prefix: str = "") -> dict[str, Any]:
@@ -284,9 +491,11 @@ class Checkpointer:
         except (OSError, json.JSONDecodeError) as error:
             raise CheckpointError(f"cannot read {path}: {_first_line(error)}") from error
         if self._config_type is not None:
-            # A run saved before a field existed ran with the field's default.
+            # A run saved before a field existed ran with the field's default. Unlike
+            # deployment, filling it in cannot go unnoticed: the filled config is compared
+            # with this run's complete one, so a run that sets the field otherwise is refused.
             try:
-                saved = to_jsonable(from_jsonable(self._config_type, saved))
+                saved = to_jsonable(from_jsonable(self._config_type, saved, fill_defaults=True))
             except (ValueError, TypeError) as error:
                 raise CheckpointError(
                     f"checkpoint config in {path} does not fit this run: {_first_line(error)}"

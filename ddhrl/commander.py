@@ -63,6 +63,15 @@ class CommanderTrainConfig:
     def __post_init__(self):
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+        for name in ("eval_limit", "save_every", "keep"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"CommanderTrainConfig.{name} must be >= 1, got "
+                                 f"{getattr(self, name)}")
+        if self.sketches < 0:
+            raise ValueError(f"CommanderTrainConfig.sketches must be >= 0, got {self.sketches}")
+        if self.data_limit is not None and self.data_limit < 1:
+            raise ValueError(f"CommanderTrainConfig.data_limit must be >= 1 or None, got "
+                             f"{self.data_limit}")
         if self.sac.episode_length != self.env.episode_length:
             raise ValueError(
                 f"sac.episode_length {self.sac.episode_length} != env.episode_length "

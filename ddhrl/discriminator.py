@@ -97,6 +97,9 @@ class DiscriminatorConfig:
             raise ValueError(f"DiscriminatorConfig.channels must be positive, got {self.channels}")
         if self.power_iterations < 1:
             raise ValueError("DiscriminatorConfig.power_iterations must be >= 1")
+        if not self.learning_rate > 0:
+            raise ValueError(f"DiscriminatorConfig.learning_rate must be > 0, got "
+                             f"{self.learning_rate}")
 
 
 class Discriminator(nn.Module):

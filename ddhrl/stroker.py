@@ -58,6 +58,14 @@ class StrokerTrainConfig:
         if self.sim not in (None, "mjx", "mujoco"):
             raise ValueError(f"StrokerTrainConfig.sim must be 'mjx', 'mujoco' or None, got "
                              f"{self.sim!r}")
+        for name in ("eval_envs", "eval_strokes", "save_every", "keep"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"StrokerTrainConfig.{name} must be >= 1, got "
+                                 f"{getattr(self, name)}")
+        # The observation is a vector: no image for a CNN, no env features for "ego".
+        if self.sac.encoder != "mlp":
+            raise ValueError(f"StrokerTrainConfig.sac.encoder must be 'mlp' for the Stroker, got "
+                             f"{self.sac.encoder!r}")
 
 
 def _sac(**overrides) -> SACConfig:

@@ -127,7 +127,7 @@ def override(config, key: str, text: str, _whole: str | None = None):
             value = text
         hint = typing.get_type_hints(type(config))[head]
         try:
-            value = from_json_value(hint, value)
+            value = from_json_value(hint, value, strict=True)
         except (TypeError, ValueError) as error:
             raise ValueError(f"--set {whole}: {text!r} is not a {hint}: {error}") from None
         if typing.get_origin(hint) in (tuple, list) and not isinstance(value, (tuple, list)):

@@ -397,5 +397,8 @@ def test_a_saved_config_round_trips_and_old_ones_load_as_joint_deltas():
     assert from_jsonable(StrokerTrainConfig, saved) == preset
     new = ("action", "residual_scale", "ik_iterations", "target_profile")
     old = {**saved, "env": {k: v for k, v in saved["env"].items() if k not in new}}
-    assert from_jsonable(StrokerTrainConfig, old).env.action == "joint_delta"
-    assert from_jsonable(StrokerTrainConfig, old).env.target_profile == "linear"
+    # Resuming fills fields added since a run was saved (deployment refuses them instead).
+    resumed = from_jsonable(StrokerTrainConfig, old, fill_defaults=True)
+    assert resumed.env.action == "joint_delta" and resumed.env.target_profile == "linear"
+    with pytest.raises(ValueError, match="lacks fields .*env.action"):
+        from_jsonable(StrokerTrainConfig, old)

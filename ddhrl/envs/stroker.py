@@ -184,6 +184,12 @@ class PhysicsOptions:
             )
         if self.tip_condim not in (None, 1, 3):
             raise ValueError(f"tip_condim must be 1 or 3, got {self.tip_condim}")
+        for name in ("iterations", "ls_iterations"):  # MuJoCo holds them as C ints
+            if getattr(self, name) is not None and not 1 <= getattr(self, name) < 2**31:
+                raise ValueError(f"{name} must be in [1, 2**31) or None, got "
+                                 f"{getattr(self, name)}")
+        if self.timestep is not None and not self.timestep > 0:
+            raise ValueError(f"timestep must be > 0 or None, got {self.timestep}")
 
 
 @dataclass(frozen=True)
@@ -285,6 +291,12 @@ class StrokerConfig:
             )
         if self.tilt_tolerance_deg < 0:
             raise ValueError(f"tilt_tolerance_deg must be >= 0, got {self.tilt_tolerance_deg}")
+        if isinstance(self.geometry, Geometry):  # name the field that differs
+            for name in (f.name for f in dataclasses.fields(Geometry)):
+                ours, built = getattr(self.geometry, name), getattr(GEOMETRY, name)
+                if ours != built:
+                    raise ValueError(f"StrokerConfig.geometry.{name} {ours} is not this build's "
+                                     f"ddhrl.geometry.GEOMETRY.{name} {built}")
         check_geometry(self.geometry, "StrokerConfig")
         if self.distance_unit_m <= 0:
             raise ValueError("distance_unit_m must be > 0")

@@ -113,17 +113,17 @@ class SACConfig:
             raise ValueError(f"SACConfig.min_replay_size must be >= 0, got {self.min_replay_size}")
         if self.min_replay_size > self.replay_size:
             raise ValueError(
-                f"SACConfig.min_replay_size {self.min_replay_size} exceeds replay_size "
+                f"SACConfig.min_replay_size {self.min_replay_size} exceeds SACConfig.replay_size "
                 f"{self.replay_size}"
             )
         if self.replay_size < self.num_envs:
             raise ValueError(
                 f"SACConfig.replay_size {self.replay_size} is smaller than one iteration's "
-                f"{self.num_envs} transitions"
+                f"transitions, SACConfig.num_envs {self.num_envs}"
             )
         if self.min_replay_size >= self.num_timesteps:
             raise ValueError(
-                f"SACConfig.min_replay_size {self.min_replay_size} >= num_timesteps "
+                f"SACConfig.min_replay_size {self.min_replay_size} >= SACConfig.num_timesteps "
                 f"{self.num_timesteps}: no gradient step would run"
             )
         if not 0.0 <= self.gamma < 1.0:
@@ -131,7 +131,8 @@ class SACConfig:
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"SACConfig.tau must be in (0, 1], got {self.tau}")
         if not 0.0 < self.final_lr_fraction <= 1.0:
-            raise ValueError(f"final_lr_fraction must be in (0, 1], got {self.final_lr_fraction}")
+            raise ValueError(f"SACConfig.final_lr_fraction must be in (0, 1], got "
+                             f"{self.final_lr_fraction}")
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "min_std"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SACConfig.{name} must be > 0, got {getattr(self, name)}")
@@ -148,9 +149,12 @@ class SACConfig:
         conv = (self.cnn_channels, self.cnn_kernels, self.cnn_strides)
         if len({len(c) for c in conv}) != 1 or not self.cnn_channels:
             raise ValueError(
-                "SACConfig.cnn_channels, cnn_kernels and cnn_strides must be non-empty and of "
-                f"equal length, got {conv}"
+                "SACConfig.cnn_channels, SACConfig.cnn_kernels and SACConfig.cnn_strides must be "
+                f"non-empty and of equal length, got {conv}"
             )
+        for name in ("cnn_channels", "cnn_kernels", "cnn_strides"):
+            if any(v < 1 for v in getattr(self, name)):
+                raise ValueError(f"SACConfig.{name} must be positive, got {getattr(self, name)}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""
