@@ -402,8 +402,8 @@ def _drop_late_read_callbacks() -> None:
     the first failure (an unreadable checkpoint); the operations still in flight then finish on
     TensorStore's threads, and each callback into the closed loop would print a traceback
     ("Event loop is closed") over the one-line error, as would asyncio for each abandoned read
-    whose failure nobody retrieved ("Task exception was never retrieved": a TensorStore error
-    of the same step). Those, and only those, are dropped."""
+    whose failure nobody retrieved ("Task ..." or "Future exception was never retrieved": a
+    TensorStore error of the same step). Those, and only those, are dropped."""
     previous = sys.unraisablehook
     if getattr(previous, "drops_late_read_callbacks", False):
         return
@@ -420,7 +420,8 @@ def _drop_late_read_callbacks() -> None:
 
 def _keep_unless_abandoned_read(record: logging.LogRecord) -> bool:
     error = record.exc_info[1] if record.exc_info else None
-    abandoned = (str(record.msg).startswith("Task exception was never retrieved")
+    abandoned = (str(record.msg).startswith(("Task exception was never retrieved",
+                                             "Future exception was never retrieved"))
                  and error is not None and "tensorstore_spec" in str(error))
     return not abandoned
 

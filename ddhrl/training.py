@@ -126,18 +126,10 @@ def override(config, key: str, text: str, _whole: str | None = None):
         except json.JSONDecodeError:
             value = text
         hint = typing.get_type_hints(type(config))[head]
-        try:
+        try:  # strict: the value must be of the field's type (an int for a float is made one)
             value = from_json_value(hint, value, strict=True)
         except (TypeError, ValueError) as error:
-            raise ValueError(f"--set {whole}: {text!r} is not a {hint}: {error}") from None
-        if typing.get_origin(hint) in (tuple, list) and not isinstance(value, (tuple, list)):
-            raise ValueError(f"--set {whole}: expected a JSON list, got {text!r}")
-        wanted = {float: (int, float), int: (int,), str: (str,), bool: (bool,)}.get(hint)
-        bool_for_number = hint is not bool and isinstance(value, bool)
-        if wanted and (not isinstance(value, wanted) or bool_for_number):
-            raise ValueError(f"--set {whole}: expected {hint.__name__}, got {text!r}")
-        if hint is float:
-            value = float(value)
+            raise ValueError(f"--set {whole}: {error}") from None
     try:
         return dataclasses.replace(config, **{head: value})
     except TypeError as error:  # a config's own checks met a value of the wrong kind

@@ -222,7 +222,7 @@ def test_config_rejects_bad_values_and_round_trips():
         SACConfig(batch_size=0)
     with pytest.raises(ValueError, match="encoder must be one of"):
         SACConfig(encoder="rnn")
-    with pytest.raises(ValueError, match="min_replay_size 10 >= num_timesteps 10"):
+    with pytest.raises(ValueError, match="min_replay_size 10 >= SACConfig.num_timesteps 10"):
         SACConfig(num_timesteps=10, min_replay_size=10, replay_size=100, num_envs=1)
     config = SACConfig(hidden=(3, 4), target_entropy=-1.5)
     assert SACConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config

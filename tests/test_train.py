@@ -271,7 +271,7 @@ def test_set_overrides_any_config_field():
     for bad, message in [("sac.nope=1", "--set sac.nope: .*no field 'nope'"),
                          ("seed.x=1", "not a config section"),
                          ("sac.batch_size=big", "--set sac.batch_size: expected int"),
-                         ("sac.hidden=notalist", "--set sac.hidden: expected a JSON list"),
+                         ("sac.hidden=notalist", "--set sac.hidden: expected a list of int"),
                          ("sac.encoder", "KEY=VALUE")]:
         with pytest.raises(ValueError, match=message):
             train_commander.build_config(train_commander.parse_args(["--set", bad]))
