@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from ddhrl import robot
+from ddhrl.precision import at_physics_precision
 
 if TYPE_CHECKING:  # the env imports this module
     from ddhrl.envs.stroker import StrokerConfig
@@ -55,10 +56,12 @@ def wanted(target: jax.Array, config: StrokerConfig) -> jax.Array:
                             jnp.asarray(config.preferred_pen_angles)])
 
 
+@at_physics_precision
 def ik_dq(q: jax.Array, target: jax.Array, config: StrokerConfig,
           iterations: int = ITERATIONS, damping: float = DAMPING) -> jax.Array:
     """The joint change (6,), each within ``+-config.max_joint_delta``, that brings the stroke
-    from joint angles ``q`` closest to the target tip ``target`` (3,, metres)."""
+    from joint angles ``q`` closest to the target tip ``target`` (3,, metres). Its Jacobian
+    products and solves are traced at ``ddhrl.precision.PHYSICS``."""
     want = wanted(target, config)
     box = config.max_joint_delta
     # One forward-kinematics pass per iteration gives both the Jacobian and the value.

@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ddhrl.precision import at_physics_precision
+
 DH_D = np.array([0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996])
 DH_A = np.array([0.0, -0.425, -0.3922, 0.0, 0.0, 0.0])
 DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
@@ -96,9 +98,10 @@ def dh_transform(theta: jax.Array, d: float, a: float, alpha: float) -> jax.Arra
             + fixed.astype(dtype))
 
 
+@at_physics_precision
 def link_frames(q: jax.Array) -> jax.Array:
     """World poses ``(6, 4, 4)`` of DH frames 1..6 for joint angles ``q`` (6,); frame 6 is the
-    flange."""
+    flange. Its chain of products is traced at ``ddhrl.precision.PHYSICS``."""
     frames = []
     pose = jnp.eye(4, dtype=q.dtype)
     for i in range(6):

@@ -83,7 +83,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from ddhrl import canvas, ik, mjx_fixed, robot
+from ddhrl import canvas, ik, mjx_fixed, precision, robot
 from ddhrl.geometry import GEOMETRY, Geometry
 from ddhrl.geometry import check as check_geometry
 from ddhrl.protocol import Env, State
@@ -380,6 +380,7 @@ def goal_position(start_tip: jax.Array, goal: jax.Array, config: StrokerConfig) 
     return jnp.concatenate([xy, z[None]])
 
 
+@precision.at_physics_precision  # the xy cosine feeds an arccos: rounding near 1 is degrees
 def reward_terms(
     goal_tip: jax.Array,
     start_tip: jax.Array,
@@ -550,7 +551,8 @@ class StrokerEnv(Env):
             rest = jnp.zeros(7, q.dtype)
             return NativeState(qpos=jnp.concatenate([q, rest[:1]]), qvel=rest, ctrl=q)
         data = self._data0.replace(qpos=jnp.concatenate([q, jnp.zeros(1, q.dtype)]), ctrl=q)
-        return mjx.kinematics(self.mjx_model, data)
+        with precision.physics_precision():
+            return mjx.kinematics(self.mjx_model, data)
 
     def _kinematic_stroke(self, q0: jax.Array, q1: jax.Array):
         qs = q0 + self._fractions[:, None] * (q1 - q0)
@@ -560,6 +562,7 @@ class StrokerEnv(Env):
         angles = robot.pen_angles(robot.pen_axis(flange))
         return StrokeResult(q1, qs, tips, free_tip, jnp.max(retractions), angles)
 
+    @precision.at_physics_precision
     def _physics_stroke(self, data, q1: jax.Array):
         ctrl0 = data.ctrl
         step = mjx_fixed.step if self.config.physics.solver_loop == "fixed" else mjx.step
