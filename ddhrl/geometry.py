@@ -49,6 +49,13 @@ GEOMETRY = Geometry()
 
 
 def check(geometry: Geometry, owner: str) -> None:
+    """Raises ``ValueError`` naming the first field in which ``geometry`` is not ``GEOMETRY``."""
+    if isinstance(geometry, Geometry):
+        for field in dataclasses.fields(Geometry):
+            ours, built = getattr(geometry, field.name), getattr(GEOMETRY, field.name)
+            if ours != built:
+                raise ValueError(f"{owner}.geometry.{field.name} {ours} is not this build's "
+                                 f"ddhrl.geometry.GEOMETRY.{field.name} {built}")
     if geometry != GEOMETRY:
         raise ValueError(f"{owner}.geometry {geometry} is not this build's "
                          f"ddhrl.geometry.GEOMETRY {GEOMETRY}")

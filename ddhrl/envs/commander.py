@@ -99,12 +99,6 @@ class CommanderConfig:
     features, so that a checkpoint's config rebuilds its actor."""
 
     def __post_init__(self):
-        if isinstance(self.geometry, Geometry):  # name the field that differs
-            for name in (f.name for f in dataclasses.fields(Geometry)):
-                ours, built = getattr(self.geometry, name), getattr(GEOMETRY, name)
-                if ours != built:
-                    raise ValueError(f"CommanderConfig.geometry.{name} {ours} is not this build's "
-                                     f"ddhrl.geometry.GEOMETRY.{name} {built}")
         check_geometry(self.geometry, "CommanderConfig")
         if self.episode_length < 1:
             raise ValueError(

@@ -291,12 +291,6 @@ class StrokerConfig:
             )
         if self.tilt_tolerance_deg < 0:
             raise ValueError(f"tilt_tolerance_deg must be >= 0, got {self.tilt_tolerance_deg}")
-        if isinstance(self.geometry, Geometry):  # name the field that differs
-            for name in (f.name for f in dataclasses.fields(Geometry)):
-                ours, built = getattr(self.geometry, name), getattr(GEOMETRY, name)
-                if ours != built:
-                    raise ValueError(f"StrokerConfig.geometry.{name} {ours} is not this build's "
-                                     f"ddhrl.geometry.GEOMETRY.{name} {built}")
         check_geometry(self.geometry, "StrokerConfig")
         if self.distance_unit_m <= 0:
             raise ValueError("distance_unit_m must be > 0")
