@@ -284,8 +284,30 @@ def main(argv=None) -> int:
         columns = list(dict.fromkeys(k for r in rows.values() for k in r))
         print_table([{"setting": label, **{c: r.get(c, "") for c in columns}}
                      for label, r in rows.items()], ["setting", *columns])
-    print(f"wrote {args.out}")
+    tables = args.out.with_suffix(".md")
+    tables.write_text(markdown(payload))
+    print(f"wrote {args.out} and {tables}")
     return 0
+
+
+def markdown(payload: dict) -> str:
+    """The audit's JSON as one Markdown table a path (a row a setting), with its provenance."""
+    machine = payload["machine"]
+    lines = [f"# Matrix-product precision audit: {payload['device_kind']}", "",
+             f"`{payload['command']}` at commit {machine.get('commit', '?')}, sizes "
+             f"{payload['sizes']}. Generated from the JSON beside this file.", ""]
+    for name, rows in payload["paths"].items():
+        columns = list(dict.fromkeys(k for r in rows.values() for k in r))
+        lines += [f"## {name}", "", "| setting | " + " | ".join(columns) + " |",
+                  "|---|" + "---:|" * len(columns)]
+        lines += [f"| {label} | " + " | ".join(_cell(r.get(c, "")) for c in columns) + " |"
+                  for label, r in rows.items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _cell(value) -> str:
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
 
 
 if __name__ == "__main__":
