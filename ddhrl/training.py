@@ -307,6 +307,14 @@ def cli(name: str, main: Callable[[], int], *,
     except EXPECTED_ERRORS as err:
         print(f"{name}: {err}", file=sys.stderr)
         return 2
+    except jax.errors.JaxRuntimeError as err:
+        first = (str(err).splitlines() or [""])[0]
+        if not first.startswith("RESOURCE_EXHAUSTED"):
+            raise
+        print(f"{name}: the accelerator ran out of memory ({first[:160]}); use fewer --envs or "
+              "a smaller batch, or set XLA_PYTHON_CLIENT_PREALLOCATE=false where several runs "
+              "share it", file=sys.stderr)
+        return 2
     except Terminated as err:
         print(f"{name}: {err or f'SIGTERM: stopped; {interrupted}'}", file=sys.stderr)
         _exit_now(128 + signal.SIGTERM)

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -138,6 +139,22 @@ def test_export_reads_a_negative_canvas_origin_as_a_value():
     args = export.parse_args(["--ckpt", "pretrained", "--targets", "builtin", "--format", "svg",
                               "--out", "x.svg", "--canvas-origin", "-0.1,0.5,0"])
     assert args.canvas_origin == "-0.1,0.5,0"
+
+
+def test_running_out_of_device_memory_is_one_line_and_other_runtime_errors_are_not_hidden(capsys):
+    def exhausted():
+        raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 3.96GiB\n"
+                                         "the allocator's report")
+
+    assert training.cli("train_commander", exhausted) == 2
+    err = capsys.readouterr().err.strip()
+    assert "ran out of memory" in err and "\n" not in err
+
+    def broken():
+        raise jax.errors.JaxRuntimeError("INTERNAL: a bug")
+
+    with pytest.raises(jax.errors.JaxRuntimeError):
+        training.cli("train_commander", broken)
 
 
 def test_a_second_trainer_on_one_run_is_refused_at_once(tmp_path):
