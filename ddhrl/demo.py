@@ -19,6 +19,11 @@ Prints the path of every file it writes. Exits 2 with one line on bad data or ch
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.interrupts import quiet_until_ready
+
+    quiet_until_ready("demo")
+
 import os
 
 # MuJoCo reads MUJOCO_GL when it is first imported (see ddhrl.video).

@@ -27,6 +27,11 @@ A missing, corrupt or mismatched checkpoint, or bad targets, is one line on stde
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.interrupts import quiet_until_ready
+
+    quiet_until_ready("eval")
+
 import os
 
 # MuJoCo reads MUJOCO_GL when it is first imported: EGL renders offscreen on GPUs and, via

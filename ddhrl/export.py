@@ -24,6 +24,11 @@ input is one line on stderr and exit 2.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.interrupts import quiet_until_ready
+
+    quiet_until_ready("export")
+
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")

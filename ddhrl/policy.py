@@ -26,9 +26,15 @@ that is not the robot ``ddhrl.robot`` models, a policy trained on another canvas
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.interrupts import quiet_until_ready
+
+    quiet_until_ready("policy")
+
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -397,6 +403,7 @@ def main(argv=None) -> int:
                         help="replace DEST even if it holds other files")
     args = ap.parse_args(argv)
     single = (Path(args.run) / CONFIG_FILE).is_file()
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # from quiet_until_ready's
     try:
         dest = (export_run if single else export_pair)(args.run, args.dest, args.force)
         size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
@@ -406,6 +413,9 @@ def main(argv=None) -> int:
     except OSError as error:  # e.g. DEST's folder unreadable
         print(f"policy: cannot export to {args.dest}: {error.strerror or error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # each actor is staged and renamed in: none is half written
+        print(f"policy: interrupted; {args.dest} holds no half-written actor", file=sys.stderr)
+        return 130
     print(f"policy: exported {args.run} to {dest} ({size / 1e6:.1f} MB)")
     return 0
 

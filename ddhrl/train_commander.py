@@ -12,6 +12,11 @@ presets and evaluation are ``ddhrl.commander``.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.interrupts import quiet_until_ready
+
+    quiet_until_ready("train_commander")
+
 import argparse
 import dataclasses
 import sys

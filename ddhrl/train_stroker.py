@@ -10,6 +10,11 @@ presets and evaluations are ``ddhrl.stroker``.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.interrupts import quiet_until_ready
+
+    quiet_until_ready("train_stroker")
+
 import argparse
 import dataclasses
 import json

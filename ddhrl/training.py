@@ -293,7 +293,8 @@ def report_early_stop(name: str, result: TrainResult, config) -> None:
 
 
 def cli(name: str, main: Callable[[], int], *,
-        interrupted: str = "resume from the last checkpoint with --resume") -> int:
+        interrupted: str = "continue from its last checkpoint, if it saved one, with --resume"
+        ) -> int:
     """Run ``main``; expected failures become one line on stderr and exit code 2, Ctrl-C exit
     130 and SIGTERM 143, each with one line saying ``interrupted`` (what is left: a trainer's
     checkpoint, or a command's previous output, untouched)."""
@@ -302,6 +303,8 @@ def cli(name: str, main: Callable[[], int], *,
         # A write past `ulimit -f` then fails with EFBIG (one line) instead of killing us.
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # from quiet_until_ready's
+        _redeliver_swallowed_interrupts()
     try:
         return main()
     except EXPECTED_ERRORS as err:
@@ -328,6 +331,27 @@ def cli(name: str, main: Callable[[], int], *,
 
 def _raise_terminated(signum, frame):
     raise Terminated()
+
+
+def _redeliver_swallowed_interrupts() -> None:
+    """An interrupt that lands in a callback Python runs on the side (XLA's garbage-collector
+    hook, a finaliser) is only reported there ("Exception ignored in ..."), and the command
+    would go on as if never interrupted: such an interrupt is sent again, from a thread, so
+    that it reaches the code that runs next."""
+    previous = sys.unraisablehook
+    if getattr(previous, "redelivers_interrupts", False):
+        return
+
+    def hook(unraisable):
+        error = unraisable.exc_value
+        if isinstance(error, KeyboardInterrupt | Terminated):
+            signum = signal.SIGINT if isinstance(error, KeyboardInterrupt) else signal.SIGTERM
+            threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            return
+        previous(unraisable)
+
+    hook.redelivers_interrupts = True
+    sys.unraisablehook = hook
 
 
 def _exit_now(code: int) -> typing.NoReturn:

@@ -157,6 +157,35 @@ def test_running_out_of_device_memory_is_one_line_and_other_runtime_errors_are_n
         training.cli("train_commander", broken)
 
 
+@pytest.mark.parametrize("command", [["ddhrl.eval", "--ckpt", "pretrained", "--targets", "x"],
+                                     ["ddhrl.train_stroker"], ["ddhrl.policy", "export", "a", "b"]])
+def test_an_interrupt_while_a_command_starts_is_one_line(command):
+    proc = subprocess.Popen([sys.executable, "-m", *command], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)  # inside its imports, which take seconds
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    name = command[0].removeprefix("ddhrl.")
+    assert proc.returncode == 130, err
+    assert err == f"{name}: interrupted while starting; nothing was written\n" and out == ""
+
+
+def test_an_interrupt_swallowed_by_a_callback_is_delivered_again():
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    training._redeliver_swallowed_interrupts()
+
+    class Finalised:
+        def __del__(self):
+            raise KeyboardInterrupt  # what Python reports and drops, as in a gc callback
+
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            Finalised()  # dropped at once: its __del__ runs, its interrupt is sent again
+            time.sleep(5)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def test_a_second_trainer_on_one_run_is_refused_at_once(tmp_path):
     with training.run_lock(tmp_path / "run"):
         with pytest.raises(CheckpointError, match="is being trained by another process"):
@@ -235,8 +264,9 @@ def cpu_seconds(pid: int) -> float:
 def test_ctrl_c_during_an_evaluation_exits_130_with_a_true_message(tmp_path):
     out = tmp_path / "eval"
     before = earlier_eval(out)
-    # Interrupts landing while the native physics and XLA's threads run, at spread moments.
-    for cpu in (6.0, 9.0, 12.0):
+    # Interrupts landing while the native physics and XLA's threads (and its garbage-collector
+    # hook, where Python would only report one) run, at spread moments.
+    for cpu in (4.0, 6.0, 7.5, 9.0, 12.0):
         proc = subprocess.Popen(
             [sys.executable, "-m", "ddhrl.eval", "--ckpt", "pretrained", "--targets",
              "builtin:test", "--sim", "mujoco", "--out", str(out)],
