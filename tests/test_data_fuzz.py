@@ -16,10 +16,8 @@ from __future__ import annotations
 import builtins
 import io
 import json
-import os
 import pickle
 import pickletools
-import subprocess
 import zipfile
 
 import numpy as np
@@ -27,6 +25,16 @@ import pytest
 from hypothesis import event, example, given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from npz_members import (
+    FLAG,
+    ROWS,
+    Payload,
+    hostile_calls,
+    npy_bytes,
+    object_header,
+    objects,
+    write_zip,
+)
 from numpy.lib import format as npy_format
 from PIL import Image, ImageDraw
 
@@ -38,8 +46,6 @@ SIZE = 16
 SUFFIXES = (".ndjson", ".npz", ".npy", ".png", ".jpg")
 SQUARE = {"word": "square", "drawing": [[[0, 100, 100, 0, 0], [0, 0, 100, 100, 0]]]}
 RAW = {"word": "zig", "drawing": [[[300, 340, 310, 390], [20, 90, 60, 80], [0, 5, 9, 14]]]}
-ROWS = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [-10, 0, 1]], np.int16)
-FLAG = "_ddhrl_fuzz_payload_ran"
 """Set on ``builtins`` by a payload that ran; no test may ever see it."""
 
 
@@ -63,33 +69,6 @@ def check(path, spec: str | None = None) -> str:
     assert d.images.min() >= 0.0 and d.images.max() <= 1.0
     assert d.labels is None or d.labels.shape == (len(d),)
     return "ok"
-
-
-def objects(*items) -> np.ndarray:
-    """A (N,) object array, as sketch-rnn files hold their drawings."""
-    out = np.empty(len(items), dtype=object)
-    for i, item in enumerate(items):
-        out[i] = item
-    return out
-
-
-def npy_bytes(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, array, allow_pickle=True)
-    return buffer.getvalue()
-
-
-def object_header(shape: tuple[int, ...]) -> bytes:
-    header = io.BytesIO()
-    npy_format.write_array_header_1_0(header, {"descr": "|O", "fortran_order": False,
-                                               "shape": shape})
-    return header.getvalue()
-
-
-def write_zip(path, members: dict[str, bytes], compression=zipfile.ZIP_STORED):
-    with zipfile.ZipFile(path, "w", compression) as archive:
-        for name, data in members.items():
-            archive.writestr(name, data)
 
 
 def valid_bytes(suffix: str, variant: int) -> bytes:
@@ -325,37 +304,6 @@ def test_npz_with_malformed_members(workdir, members, with_drawings, compression
 
 
 # --- pickled payloads ----------------------------------------------------------------------------
-
-
-class Payload:
-    """Unpickling calls ``call(*args)``: what a hostile .npz member would do."""
-
-    def __init__(self, call, *args):
-        self.call, self.args = call, args
-
-    def __reduce__(self):
-        return self.call, self.args
-
-
-def hostile_calls(sentinel) -> list[Payload]:
-    """Payloads that would leave a trace (the sentinel file, or the flag) if they ran."""
-    code = f"import builtins; builtins.{FLAG} = True; open({str(sentinel)!r}, 'w').close()"
-    from numpy._core.multiarray import _reconstruct
-
-    return [
-        Payload(exec, code),
-        Payload(eval, f"exec({code!r})"),
-        Payload(os.system, f"touch {sentinel}"),
-        Payload(open, str(sentinel), "w"),
-        Payload(subprocess.Popen, ["touch", str(sentinel)]),
-        Payload(builtins.__import__, "os"),
-        Payload(np.save, str(sentinel), np.zeros(1)),
-        Payload(pickle.loads, pickle.dumps(Payload(exec, code))),
-        Payload(np.frombuffer, b"\0" * 8),
-        Payload(np.ndarray, (10**12,)),  # an allowed name, called: a huge allocation
-        Payload(_reconstruct, np.ndarray, (10**12,), b"b"),
-        Payload(np.dtype, "i2", False, False),  # NumPy's shared int16, to be changed by a state
-    ]
 
 
 def placed(payload: Payload, placement: str):

@@ -12,20 +12,26 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import pickle
 import struct
 import subprocess
 import sys
 import textwrap
 import tracemalloc
 import urllib.request
-import zipfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from npz_members import (
+    ROWS,
+    Payload,
+    hostile_calls,
+    npy_member,
+    object_header,
+    objects,
+    write_zip,
+)
 from numpy.lib import format as npy_format
 from PIL import Image, ImageDraw
 
@@ -51,68 +57,14 @@ def write_ndjson(path, drawings):
     return path
 
 
-def objects(*items) -> np.ndarray:
-    """A (N,) object array, as sketch-rnn files hold their drawings."""
-    out = np.empty(len(items), dtype=object)
-    for i, item in enumerate(items):
-        out[i] = item
-    return out
-
-
-def object_header(shape: tuple[int, ...]) -> bytes:
-    header = io.BytesIO()
-    npy_format.write_array_header_1_0(
-        header, {"descr": "|O", "fortran_order": False, "shape": shape})
-    return header.getvalue()
-
-
-def npy_member(obj, shape=None, protocol=4) -> bytes:
-    """The bytes of a ``.npy`` of object dtype whose data is ``pickle.dumps(obj)``."""
-    shape = getattr(obj, "shape", (1,)) if shape is None else shape
-    return object_header(shape) + pickle.dumps(obj, protocol=protocol)
-
-
-def write_zip(path, members: dict[str, bytes]):
-    with zipfile.ZipFile(path, "w") as archive:
-        for name, data in members.items():
-            archive.writestr(name, data)
-    return path
-
-
-ROWS = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [-10, 0, 1]], np.int16)
-
-
 # --- pickles in .npz members -------------------------------------------------------------------
-
-
-class Payload:
-    """Unpickling runs ``call(*args)`` (then sets ``state`` on the result, if given): what a
-    hostile .npz member would do."""
-
-    def __init__(self, call, *args, state=None):
-        self.call, self.args, self.state = call, args, state
-
-    def __reduce__(self):
-        return (self.call, self.args) if self.state is None else (self.call, self.args, self.state)
-
-
-def payloads(sentinel: Path) -> list[Payload]:
-    code = f"open({str(sentinel)!r}, 'w').close()"
-    return [
-        Payload(exec, code),
-        Payload(eval, f"__import__('os').system('touch {sentinel}')"),
-        Payload(os.system, f"touch {sentinel}"),
-        Payload(open, str(sentinel), "w"),
-        Payload(subprocess.call, ["touch", str(sentinel)]),
-        Payload(np.save, str(sentinel), np.zeros(1)),
-    ]
 
 
 @pytest.mark.parametrize("k", range(6))
 @pytest.mark.parametrize("where", ["element", "whole member"])
 def test_malicious_pickles_are_refused_and_never_run(tmp_path, k, where):
     sentinel = tmp_path / "pwned"
-    payload = payloads(sentinel)[k]
+    payload = hostile_calls(sentinel)[k]
     data = npy_member(objects(ROWS, payload)) if where == "element" else npy_member(payload)
     path = write_zip(tmp_path / "evil.npz", {"train.npy": data})
     module = payload.call.__module__ or "builtins"
