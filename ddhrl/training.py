@@ -174,8 +174,45 @@ def train_sac(
         raise CheckpointError(f"{run_dir} holds an exported policy, not a training run; choose "
                               "another --out")
     with run_lock(run_dir):
-        return _train_locked(name, config, env, options, run_dir, eval_env=eval_env, show=show,
-                             auxiliary_fn=auxiliary_fn, on_eval=on_eval, select=select)
+        checkpointer = _open_checkpointer(run_dir, config, options)
+        start = checkpointer.latest_step() or 0
+        best = BestActor(run_dir / BEST, config, select) if select else None
+
+        def eval_hooks(sac):
+            evaluate = on_eval(sac)
+
+            def hook(step: int, state) -> Mapping[str, float]:
+                metrics = evaluate(step, state)
+                if best is not None:
+                    best.offer(step, metrics, state.learner.actor_params)
+                return metrics
+
+            return hook
+
+        with MetricsLogger(run_dir, config.sac.num_timesteps, start_step=start, show=show,
+                           progress=options.progress) as logger:
+            def restored(step: int) -> None:
+                print(f"{name}: resuming {run_dir} from step {step}", file=sys.stderr)
+                if step != start:
+                    logger.rewind(step)
+
+            train = make_train(
+                env, config.sac, logger, eval_env=eval_env, checkpointer=checkpointer,
+                save_replay=config.save_replay, auxiliary_fn=auxiliary_fn,
+                on_eval=eval_hooks if on_eval is not None else None, on_restore=restored,
+            )
+            try:
+                with stop_on_sigterm() as stopped:
+                    result = train(jax.random.PRNGKey(config.seed), resume=options.resume,
+                                   time_limit=options.time_limit, stop=stopped)
+            finally:
+                checkpointer.close()
+            if stopped():
+                raise Terminated(
+                    f"SIGTERM: stopped at env step {int(result.state.env_steps)}, checkpointed in "
+                    f"{run_dir}; resume with --resume"
+                )
+            return result
 
 
 @contextlib.contextmanager
@@ -197,8 +234,9 @@ def run_lock(run_dir: Path):
         os.close(descriptor)
 
 
-def _train_locked(name, config, env, options, run_dir, *, eval_env, show, auxiliary_fn,
-                  on_eval, select) -> TrainResult:
+def _open_checkpointer(run_dir: Path, config, options: RunOptions) -> Checkpointer:
+    """The run's checkpointer, after the refusals that need it (resume without a checkpoint, a
+    fresh run over one, a saved config that differs), before anything is written."""
     checkpointer = Checkpointer(
         run_dir, config, save_every=config.save_every, keep=config.keep,
         mutable=("sac.num_timesteps",),
@@ -218,45 +256,7 @@ def _train_locked(name, config, env, options, run_dir, *, eval_env, show, auxili
     except CheckpointError:
         checkpointer.close()
         raise
-    start = latest or 0
-    best = BestActor(run_dir / BEST, config, select) if select else None
-
-    def eval_hooks(sac):
-        evaluate = on_eval(sac)
-
-        def hook(step: int, state) -> Mapping[str, float]:
-            metrics = evaluate(step, state)
-            if best is not None:
-                best.offer(step, metrics, state.learner.actor_params)
-            return metrics
-
-        return hook
-
-    with MetricsLogger(
-        run_dir, config.sac.num_timesteps, start_step=start, show=show, progress=options.progress
-    ) as logger:
-        def restored(step: int) -> None:
-            print(f"{name}: resuming {run_dir} from step {step}", file=sys.stderr)
-            if step != start:
-                logger.rewind(step)
-
-        train = make_train(
-            env, config.sac, logger, eval_env=eval_env, checkpointer=checkpointer,
-            save_replay=config.save_replay, auxiliary_fn=auxiliary_fn,
-            on_eval=eval_hooks if on_eval is not None else None, on_restore=restored,
-        )
-        try:
-            with stop_on_sigterm() as stopped:
-                result = train(jax.random.PRNGKey(config.seed), resume=options.resume,
-                               time_limit=options.time_limit, stop=stopped)
-        finally:
-            checkpointer.close()
-        if stopped():
-            raise Terminated(
-                f"SIGTERM: stopped at env step {int(result.state.env_steps)}, checkpointed in "
-                f"{run_dir}; resume with --resume"
-            )
-        return result
+    return checkpointer
 
 
 BEST = "best"
