@@ -1,7 +1,7 @@
 """Reading NumPy ``.npy`` files and ``.npz`` archives without trusting them.
 
-``np.load(..., allow_pickle=True)`` runs whatever code a pickled member names, and NumPy's own
-array and dtype ``__setstate__`` trust the state they are given (an object array whose state
+NumPy's loader, once told to unpickle, runs whatever code a pickled member names, and NumPy's
+own array and dtype ``__setstate__`` trust the state they are given (an object array whose state
 lists fewer items than its shape has crashes the interpreter). Here a member's NumPy header is
 parsed first and its declared size checked against the bytes actually stored; plain arrays are
 then read as raw data, and object arrays (sketch-rnn's stroke-3 lists, pickled by NumPy) are
