@@ -30,22 +30,22 @@ lint: install
 	$(VENV)/bin/ruff check ddhrl experiments tests $(ARGS)
 
 demo: install
-	$(PY) -m ddhrl.demo $(ARGS)
+	$(PY) -m ddhrl.cli.demo $(ARGS)
 
 train-commander: install
-	$(PY) -m ddhrl.train_commander $(ARGS)
+	$(PY) -m ddhrl.cli.train_commander $(ARGS)
 
 train-stroker: install
-	$(PY) -m ddhrl.train_stroker $(ARGS)
+	$(PY) -m ddhrl.cli.train_stroker $(ARGS)
 
 eval: install
-	$(PY) -m ddhrl.eval --ckpt $(CKPT) --targets $(TARGETS) $(ARGS)
+	$(PY) -m ddhrl.cli.eval --ckpt $(CKPT) --targets $(TARGETS) $(ARGS)
 
 # make export FORMAT=urscript OUT=sketch.script [TARGETS=my_drawing.png] [ARGS="--index 3"]
 FORMAT ?= svg
 OUT    ?= sketch.$(FORMAT)
 export: install
-	$(PY) -m ddhrl.export --ckpt $(CKPT) --targets $(TARGETS) --format $(FORMAT) --out $(OUT) $(ARGS)
+	$(PY) -m ddhrl.cli.export --ckpt $(CKPT) --targets $(TARGETS) --format $(FORMAT) --out $(OUT) $(ARGS)
 
 bench: install
 	$(PY) -m experiments.bench $(ARGS)

@@ -15,7 +15,7 @@ import argparse
 import jax
 import jax.numpy as jnp
 
-from ddhrl import canvas
+from ddhrl.core import canvas
 from experiments.common import machine_info, print_table, time_call, write_json
 
 SHAPE = (42, 42)

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddhrl.envs.commander import CommanderEnv
+from ddhrl.commander.env import CommanderEnv
 from ddhrl.sac.losses import Transition, make_losses
 from ddhrl.sac.networks import init_params, make_networks
 from experiments.common import machine_info, print_table, time_call, write_json

@@ -37,7 +37,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx, rollout
 
-from ddhrl.envs.stroker import PhysicsOptions, StrokerConfig, StrokerEnv, load_mj_model
+from ddhrl.stroker.config import PhysicsOptions, StrokerConfig
+from ddhrl.stroker.env import StrokerEnv, load_mj_model
 from experiments.common import machine_info, print_table, time_call, write_json
 
 FULL = {"envs": "1024,4096,16384", "substeps": "25,100", "repeats": 3}

@@ -1,4 +1,4 @@
-"""Physics without a GPU: native MuJoCo (``ddhrl.native``) against MJX on the same host.
+"""Physics without a GPU: native MuJoCo (``ddhrl.stroker.native``) against MJX on the same host.
 
     python -m experiments.bench_native [--quick] [--out experiments/results/bench_native.json]
 
@@ -32,9 +32,9 @@ MJX_SIZES = {"stroker": (16, 4), "sketch": (4, 5)}
 
 
 def stroker_row(sim: str, arms: int, strokes: int) -> dict:
-    from ddhrl import policy
-    from ddhrl.envs.stroker import StrokerEnv
-    from ddhrl.stroker import deterministic_policy, make_stroke_evaluator
+    from ddhrl.deploy import policy
+    from ddhrl.stroker.env import StrokerEnv
+    from ddhrl.stroker.train import deterministic_policy, make_stroke_evaluator
 
     stroker = policy.load_stroker(policy.PRETRAINED / "stroker")
     start = time.perf_counter()
@@ -49,7 +49,8 @@ def stroker_row(sim: str, arms: int, strokes: int) -> dict:
 
 
 def sketch_row(sim: str, targets: int, strokes: int) -> dict:
-    from ddhrl import data, policy, rollout
+    from ddhrl import data
+    from ddhrl.deploy import policy, rollout
 
     commander, stroker = policy.load_pair("pretrained")
     images = data.load("builtin", size=commander.config.env.size, limit=targets).images

@@ -9,14 +9,14 @@ Each ``--setting`` is ``kinematic`` (forward kinematics: the rollout without its
 ``N[:TIMESTEP[:INTEGRATOR[:LOOP[:UNROLL]]]]``, ``ddhrl.eval``'s ``--substeps``, ``--timestep``,
 ``--integrator`` and ``--solver-loop`` (e.g. ``40:0.005:implicitfast:fixed``; ``100``: the
 Stroker's physics) and the physics steps a turn of the substep loop
-(``ddhrl.rollout.RolloutConfig.substep_unroll``, e.g. ``40:0.005:implicitfast:fixed:4``),
+(``ddhrl.deploy.rollout.RolloutConfig.substep_unroll``, e.g. ``40:0.005:implicitfast:fixed:4``),
 simulated by MJX where JAX has a GPU (native MuJoCo elsewhere, as ``ddhrl.eval``). For each,
 the rollout is compiled once for the whole batch, then run ``--repeats`` times after one untimed
-run (``ddhrl.deploy.Deployer.sketch``: the host copy of the sketches included): sketches/s of
-every repeat, their median, and the sketches' rel-L2 and stops (``ddhrl.deploy``'s measures), so
-that a faster setting is read next to what it costs. ``ddhrl.eval`` times a single run, which on
-a GPU varies from call to call. ``XLA_FLAGS`` is recorded (set it in the environment: it is read
-once, when JAX starts). The JSON is rewritten after every setting, so a run cut short
+run (``ddhrl.deploy.deployer.Deployer.sketch``: the host copy of the sketches included): sketches/s
+of every repeat, their median, and the sketches' rel-L2 and stops (``ddhrl.deploy.deployer``'s
+measures), so that a faster setting is read next to what it costs. ``ddhrl.eval`` times a single
+run, which on a GPU varies from call to call. ``XLA_FLAGS`` is recorded (set it in the environment:
+it is read once, when JAX starts). The JSON is rewritten after every setting, so a run cut short
 keeps what it measured.
 """
 
@@ -31,11 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ddhrl import data, deploy, policy, rollout, training
+from ddhrl import data
+from ddhrl.cli import common
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
 from experiments.common import machine_info, print_table, write_json
 
 DRAWN = ("rel_l2_imaginary", "rel_l2_real", "stopped")
-"""The ``ddhrl.deploy`` measures kept beside each setting's speed."""
+"""The ``ddhrl.deploy.deployer`` measures kept beside each setting's speed."""
 QUICK = {"limit": 4, "repeats": 2, "strokes": 3, "settings": ("2", "kinematic")}
 
 
@@ -98,7 +101,7 @@ def main(argv=None) -> int:
         args.limit, args.repeats, args.strokes = QUICK["limit"], QUICK["repeats"], QUICK["strokes"]
         args.settings = args.settings or list(QUICK["settings"])
     given = sys.argv[1:] if argv is None else argv
-    return training.cli("bench_rollout", lambda: run(args, given),
+    return common.cli("bench_rollout", lambda: run(args, given),
                         interrupted="no result written")
 
 

@@ -1,6 +1,6 @@
 """Benchmark: our SAC against ``brax.training.agents.sac.train`` on the point mass.
 
-Both run in this process, one after the other, on the same env (ddhrl.envs.pointmass) with
+Both run in this process, one after the other, on the same env (ddhrl.sac.pointmass) with
 the same hyperparameters: networks (MLP widths, ReLU, lecun-uniform), batch, learning rates
 (alpha's fixed at Brax's 3e-4), tau, discount, target entropy (Brax's -|A|/2), initial alpha,
 envs, updates per step, warm-up, replay size, episode length, evaluation size and cadence
@@ -51,8 +51,8 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 from tqdm import tqdm
 
-from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_train
+from ddhrl.sac.pointmass import PointMass
 from experiments.common import git_commit, write_json
 
 

@@ -10,7 +10,7 @@ table's rows as evaluated, in its order, a ``--row`` of one of its recipes repla
 in place; ``--add`` appends seeds to a kept row (whose earlier runs may no longer be at hand).
 Every Commander sketches, with its deterministic policy on its imaginary canvas, ``--limit``
 targets of each set in ``SETS`` (the Quick, Draw! valid split is the one to choose a recipe
-on; test and UNIPEN digits are reported); ``ddhrl.quality``'s rel-L2, blurred rel-L2 and
+on; test and UNIPEN digits are reported); ``ddhrl.core.quality``'s rel-L2, blurred rel-L2 and
 chamfer distance per set. The JSON holds a row per run (with its training steps and wall-clock
 from ``metrics.jsonl``) and per recipe the mean and the spread (min, max) over its seeds;
 ``.md`` beside it is the generated table, with a second one from the training logs: each
@@ -29,11 +29,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl import data, policy, quality
-from ddhrl.checkpoint import CheckpointError
-from ddhrl.commander import make_sketcher
-from ddhrl.envs.commander import CommanderEnv
-from ddhrl.metrics import JSONL_FILE, read_metrics
+from ddhrl import data
+from ddhrl.commander.env import CommanderEnv, make_sketcher
+from ddhrl.core import quality
+from ddhrl.core.checkpoint import CheckpointError
+from ddhrl.core.metrics import JSONL_FILE, read_metrics
+from ddhrl.deploy import policy
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
 
 SETS = {

@@ -18,7 +18,7 @@
 # STEPS=N stops the run at N env steps in all (the recipe's otherwise; `recipes train --steps`),
 # so that a later chunk resumes it at a chosen step.
 # PACK=actor packs instead only what evaluating the run needs: the latest step's actor
-# (`python -m ddhrl.policy export`), config, metrics, TensorBoard events, the best-validated
+# (`python -m ddhrl.cli.policy export`), config, metrics, TensorBoard events, the best-validated
 # actor and the last sketch grid, without the critics' and optimisers' state; the run cannot
 # resume from it. For runs that finish within a call, so that many fit in the call's files.
 set -uo pipefail
@@ -51,7 +51,7 @@ if [ -d "$run/$name" ]; then
   rm -f "$pack/$name".tar.gz.??
   if [ "${PACK:-full}" = actor ]; then
     stage=$(mktemp -d)
-    python3 -m ddhrl.policy export "$run/$name" "$stage/$name" >/dev/null || rc=2
+    python3 -m ddhrl.cli.policy export "$run/$name" "$stage/$name" >/dev/null || rc=2
     for f in "$run/$name"/*; do
       case ${f##*/} in [0-9]* | sketches_*.png | config.json) ;; *) cp -r "$f" "$stage/$name/" ;; esac
     done

@@ -6,7 +6,7 @@ canvases, away from the SAC loop.
 
 Fakes: the canvases ``V_t`` (t = 0..50) of a trained Commander's episodes on Quick, Draw! train
 targets, its actions taken as they are and with Gaussian noise (``NOISE``: a worse policy, as a
-learning Commander is); reals ``(I, I)``, exactly as ``ddhrl.discriminator.update`` trains
+learning Commander is); reals ``(I, I)``, exactly as ``ddhrl.commander.discriminator.update`` trains
 during Commander training. After every ``--every`` updates the online network scores the
 episodes of the valid targets, and the probe reports:
 
@@ -36,8 +36,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddhrl import data, discriminator, policy
-from ddhrl.envs.commander import CommanderEnv, relative_l2
+from ddhrl import data
+from ddhrl.commander import discriminator
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.core.quality import relative_l2
+from ddhrl.deploy import policy
 from ddhrl.sac.networks import deterministic_action
 from experiments.common import machine_info, write_json
 

@@ -25,11 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddhrl import data, distill, refine
-from ddhrl.checkpoint import CheckpointError
-from ddhrl.envs.commander import CommanderEnv, relative_l2
-from ddhrl.geometry import GEOMETRY
-from ddhrl.policy import COMMANDER, load_commander, resolve_checkpoint
+from ddhrl import data
+from ddhrl.commander import distill, refine
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.core.checkpoint import CheckpointError
+from ddhrl.core.geometry import GEOMETRY
+from ddhrl.core.quality import relative_l2
+from ddhrl.deploy.policy import COMMANDER, load_commander, resolve_checkpoint
 from ddhrl.sac.networks import deterministic_action
 from experiments.common import machine_info, write_json
 from experiments.improve_commander import QUICKDRAW

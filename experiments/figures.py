@@ -4,7 +4,7 @@
         [--limit N] [--sim mjx|mujoco|kinematic] [--substeps N]
 
 ``RUN`` is a run directory with ``commander/`` and ``stroker/`` (or ``pretrained``, see
-``ddhrl.policy.resolve_checkpoint``). Writes PNGs into ``--out``:
+``ddhrl.cli.policy.resolve_checkpoint``). Writes PNGs into ``--out``:
 
 * ``fig4_training.png``: (a) the Commander's mean L2 to the target on held-out targets over
   training (``eval/l2``; rel-L2 on a second axis), (b) the Stroker's tip error (mean and p99,
@@ -13,7 +13,7 @@
 * ``fig5_sketches_over_training.png``: the Commander's ``sketches_<step>.png`` of up to six
   evaluations, earliest at the top;
 * ``fig8_unseen.png``: target | imaginary | real rows for unseen hand drawings (the data
-  root's ``eval/``: UNIPEN digits and capitals, Omniglot), through ``ddhrl.deploy``;
+  root's ``eval/``: UNIPEN digits and capitals, Omniglot), through ``ddhrl.deploy.deployer``;
 * ``fig9_conditions.png``: the same for one set of targets under each drawing condition (the
   training scene and the paper's three pairings), each with and without sync (the ablation);
 
@@ -38,10 +38,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw  # noqa: E402
 
-from ddhrl import data, deploy, policy, rollout  # noqa: E402
-from ddhrl.checkpoint import CheckpointError  # noqa: E402
-from ddhrl.envs.stroker import SIMS  # noqa: E402
-from ddhrl.metrics import read_metrics  # noqa: E402
+from ddhrl import data  # noqa: E402
+from ddhrl.core.checkpoint import CheckpointError  # noqa: E402
+from ddhrl.core.metrics import read_metrics  # noqa: E402
+from ddhrl.deploy import deployer as deploy  # noqa: E402
+from ddhrl.deploy import policy, rollout
+from ddhrl.stroker.config import SIMS  # noqa: E402
 from experiments.common import git_commit  # noqa: E402
 
 UNSEEN = {

@@ -3,8 +3,8 @@
     python -m experiments.finetune_variants [--seeds 0,1,2] [--steps 600] [--scratch-steps 2000]
         [--only NAME,...] [--out experiments/results/improve_commander/finetune_variants.json]
 
-``ddhrl.finetune`` takes the shipped policy's rel-L2 on Quick, Draw! valid a few percent down
-and then stalls. Each variant changes one thing of it, from the ego pair's Commander
+``ddhrl.commander.finetune`` takes the shipped policy's rel-L2 on Quick, Draw! valid a few percent
+down and then stalls. Each variant changes one thing of it, from the ego pair's Commander
 (``checkpoints/ego``, the MLP policy shipped before the end-point head):
 
 * ``base``: ``FinetuneConfig()`` as shipped;
@@ -19,8 +19,8 @@ and then stalls. Each variant changes one thing of it, from the ego pair's Comma
   ``--scratch-steps`` steps: gradient through the canvas as the training algorithm, no SAC.
 
 Per variant and seed: the best valid rel-L2 (and its blurred rel-L2 and chamfer), as
-``ddhrl.finetune`` keeps it, and the curve; per variant the mean and spread over seeds. Writes
-the JSON and the generated ``.md`` beside it. Training targets: the Quick, Draw! train split;
+``ddhrl.commander.finetune`` keeps it, and the curve; per variant the mean and spread over seeds.
+Writes the JSON and the generated ``.md`` beside it. Training targets: the Quick, Draw! train split;
 selection on its valid split, never on test.
 """
 
@@ -35,11 +35,12 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ddhrl import data, finetune
-from ddhrl.checkpoint import CheckpointError
-from ddhrl.commander import BestOnValidation
-from ddhrl.envs.commander import CommanderEnv
-from ddhrl.policy import (
+from ddhrl import data
+from ddhrl.commander import finetune
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.commander.train import BestOnValidation
+from ddhrl.core.checkpoint import CheckpointError
+from ddhrl.deploy.policy import (
     COMMANDER,
     EGO,
     Policy,

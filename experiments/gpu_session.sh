@@ -49,12 +49,12 @@ throughput() {
     physics=(--substeps "$s" ${dt:+--timestep "$dt"} ${integrator:+--integrator "$integrator"}
       ${loop:+--solver-loop "$loop"})
     suffix=$([ "$setting" = 100 ] || echo "_${setting//:/_}")
-    timeout "${TP_S:-200}" python3 -m ddhrl.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
+    timeout "${TP_S:-200}" python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
       --limit 1024 --batch 1024 "${physics[@]}" --out "$dir/unipen_digits_1024$suffix" 2>&1 |
       tail -n 1
   done
   for s in ${REFINE:-}; do
-    timeout "${TP_S:-200}" python3 -m ddhrl.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
+    timeout "${TP_S:-200}" python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
       --limit 1024 --batch 1024 --refine "$s" --out "$dir/unipen_digits_1024_refine$s" 2>&1 |
       tail -n 1
   done
@@ -111,13 +111,13 @@ eval | figures | throughput)
         --out "$work/eval/stroker_drift_physics.json" 2>&1 | tail -n 2
       # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
       # (the condition and sync are its arguments; the compilation cache is shared).
-      timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
+      timeout 200 python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
         --out "$work/eval/quickdraw_test" 2>&1 | tail -n 3
       SUBSTEPS=100 throughput "$ckpt" "$work/eval"
-      timeout 200 python3 -m ddhrl.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
+      timeout 200 python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
         --no-sync --out "$work/eval/quickdraw_test_nosync" 2>&1 | tail -n 3
       if [ "$ckpt" != pretrained ]; then
-        timeout 60 python3 -m ddhrl.policy export "$ckpt" "$work/export" 2>&1 | tail -n 1
+        timeout 60 python3 -m ddhrl.cli.policy export "$ckpt" "$work/export" 2>&1 | tail -n 1
       fi
       tar -czf "$out/eval/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" eval \
         $([ -d "$work/export" ] && echo export)

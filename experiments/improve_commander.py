@@ -5,12 +5,12 @@
     python -m experiments.commander_ablation --row canvas=runs/canvas_s0,... \
         --row start=checkpoints/ego
 
-``--method clone`` fits the policy to its own refined plans (``ddhrl.distill``); ``--method
-stroke`` fits it to its own episodes with each stroke corrected on the spot (``ddhrl.distill``'s
-``teacher="stroke"``); ``--method canvas`` descends the sketch loss through the canvas in the
-policy's parameters (``ddhrl.finetune``). Each keeps the policy that scores best on the
-validation targets. ``--head`` adds a convolutional end-point head to the Commander's actor
-first (``policy.with_end_point_head``) and fits it alone.
+``--method clone`` fits the policy to its own refined plans (``ddhrl.commander.distill``);
+``--method stroke`` fits it to its own episodes with each stroke corrected on the spot
+(``ddhrl.commander.distill``'s ``teacher="stroke"``); ``--method canvas`` descends the sketch loss
+through the canvas in the policy's parameters (``ddhrl.commander.finetune``). Each keeps the policy
+that scores best on the validation targets. ``--head`` adds a convolutional end-point head to the
+Commander's actor first (``policy.with_end_point_head``) and fits it alone.
 Writes ``OUT/commander`` (that actor, its run's config and ``about.json``: the method, its
 config, its validation measures, command, machine and commit), ``OUT/stroker`` (the
 checkpoint's, so ``OUT`` is a pair ``--ckpt`` takes), the metrics (``metrics.jsonl``,
@@ -29,10 +29,11 @@ from pathlib import Path
 
 import jax
 
-from ddhrl import data, distill, finetune
-from ddhrl.checkpoint import CheckpointError, write_actor
-from ddhrl.metrics import MetricsLogger, read_metrics
-from ddhrl.policy import (
+from ddhrl import data
+from ddhrl.commander import distill, finetune
+from ddhrl.core.checkpoint import CheckpointError, write_actor
+from ddhrl.core.metrics import MetricsLogger, read_metrics
+from ddhrl.deploy.policy import (
     COMMANDER,
     EGO,
     STROKER,

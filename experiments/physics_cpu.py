@@ -7,13 +7,13 @@
 1. The Stroker alone: 256 arms x 40 consecutive random goals (10,240) from random initial
    poses, an unsafe stroke restarting its arm (``experiments.stroker_drift --sim mujoco``), by
    10-stroke window: ``stroker.json``.
-2. The pair deployed (``ddhrl.deploy``, native MuJoCo) on ``--limit`` Quick, Draw! test
+2. The pair deployed (``ddhrl.deploy.deployer``, native MuJoCo) on ``--limit`` Quick, Draw! test
    targets and as many UNIPEN digits, in every drawing condition, with and without sync,
    protective stops on: ``deploy.json``, and ``quickdraw_test_sketches.png`` (the first 16
    Quick, Draw! targets in the training scene, with sync: target | imaginary | real).
    ``--conditions`` keeps some conditions; ``--refine N`` deploys with the Commander's plans
-   refined (``ddhrl.refine``), inking strokes as the arm does in each condition
-   (``ddhrl.deploy.with_ink_timing``).
+   refined (``ddhrl.commander.refine``), inking strokes as the arm does in each condition
+   (``ddhrl.deploy.deployer.with_ink_timing``).
 
 Both tables go into ``results.md``, generated from the JSON. The eval outputs (images, per-target
 CSVs) stay under ``--work``. Needs the data root (``ddhrl.data.root()``).
@@ -27,7 +27,11 @@ import shutil
 import sys
 from pathlib import Path
 
-from ddhrl import conditions, data, deploy, policy, refine, rollout
+from ddhrl import data
+from ddhrl.commander import refine
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
+from ddhrl.stroker import conditions
 from experiments import stroker_drift
 from experiments.common import machine_info, write_json
 

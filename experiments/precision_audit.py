@@ -4,7 +4,7 @@
     python -m experiments.precision_audit --quick --out /tmp/precision_audit.json  # CPU smoke
 
 Settings, each traced and compiled afresh (precision is read at trace time): ``default``
-(``ddhrl.precision.PHYSICS = None``: JAX's default, reduced-precision products on a GPU),
+(``ddhrl.stroker.precision.PHYSICS = None``: JAX's default, reduced-precision products on a GPU),
 ``highest`` (``jax.default_matmul_precision("highest")`` around everything) and ``scoped``
 (``PHYSICS = "highest"``, only around kinematics and physics: the shipped code). Each path is
 measured against a reference computed here on the CPU, whose float32 products are exact: the
@@ -25,10 +25,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddhrl import canvas, data, deploy, discriminator, ik, policy, precision, robot, rollout
-from ddhrl.envs.stroker import goal_position, kinematic_tip
+from ddhrl import data
+from ddhrl.commander import discriminator
+from ddhrl.core import canvas
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
 from ddhrl.sac.losses import Transition, make_losses
 from ddhrl.sac.networks import init_params
+from ddhrl.stroker import ik, precision, robot
+from ddhrl.stroker.env import goal_position, kinematic_tip
 from experiments.common import machine_info, print_table, time_call, write_json
 
 SETTINGS = ("default", "highest", "scoped")

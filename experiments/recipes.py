@@ -5,8 +5,8 @@
     python -m experiments.recipes train NAME --out RUN [--seed S] [--steps N] [--time-limit S]
         [--resume]
 
-``train`` builds the recipe's config (``ddhrl.commander`` / ``ddhrl.stroker`` preset, then
-the overrides, dotted as ``--set`` takes them) and trains it into ``RUN/<trainer>``;
+``train`` builds the recipe's config (``ddhrl.commander.train`` / ``ddhrl.stroker.train`` preset,
+then the overrides, dotted as ``--set`` takes them) and trains it into ``RUN/<trainer>``;
 ``experiments/device_chunk.sh`` runs one recipe for one `device` call and packs the run for the
 next, and ``experiments/gpu_session.sh train SECONDS NAME...`` runs several side by side. Every
 recipe keeps one checkpoint (``keep=1``): the run is carried from call to call. ``--steps`` stops
@@ -23,9 +23,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ddhrl import commander, stroker, training
+from ddhrl.cli import common
+from ddhrl.commander import config as commander_config
+from ddhrl.commander import train as commander
+from ddhrl.sac import driver
+from ddhrl.stroker import config as stroker_config
+from ddhrl.stroker import train as stroker
 
 TRAINERS = {"commander": commander, "stroker": stroker}
+PRESETS = {"commander": commander_config.PRESETS, "stroker": stroker_config.PRESETS}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,9 +43,9 @@ class Recipe:
     why: str
 
     def config(self):
-        config = TRAINERS[self.trainer].PRESETS[self.preset]
+        config = PRESETS[self.trainer][self.preset]
         for key, value in {"keep": 1, **self.overrides}.items():
-            config = training.override(config, key, json.dumps(value))
+            config = driver.override(config, key, json.dumps(value))
         return config
 
 
@@ -166,14 +172,14 @@ def main(argv=None) -> int:
         if args.command == "trainer":
             print(recipe.trainer)
             return 0
-        options = training.RunOptions(out=args.out, resume=args.resume, progress=False,
+        options = driver.RunOptions(out=args.out, resume=args.resume, progress=False,
                                       time_limit=args.time_limit)
         config = recipe_config(args.name, args.seed, args.steps)
         result = TRAINERS[recipe.trainer].run(config, options)
-        training.report_early_stop(args.name, result, config)
+        common.report_early_stop(args.name, result, config)
         return 0
 
-    return training.cli("recipes", go)
+    return common.cli("recipes", go)
 
 
 if __name__ == "__main__":

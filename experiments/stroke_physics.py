@@ -9,8 +9,8 @@ A stroke lasts ``SUBSTEPS x TIMESTEP`` seconds (the Stroker trains on 100 x 2 ms
 Euler). Fewer, longer steps at the same duration cost fewer physics steps a sketch (what bounds
 the deployment's throughput) without asking the arm to move faster; fewer steps at the same
 timestep shorten the stroke. Each setting deploys the pair on ``--limit`` targets (sync, the
-sim condition, ``ddhrl.deploy``) and checks ``--export-limit`` builtin test sketches against
-the UR5e limits as ``experiments.trajectory_limits`` does. Writes the JSON and a generated
+sim condition, ``ddhrl.deploy.deployer``) and checks ``--export-limit`` builtin test sketches
+against the UR5e limits as ``experiments.trajectory_limits`` does. Writes the JSON and a generated
 ``.md`` table beside it.
 """
 
@@ -21,8 +21,10 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from ddhrl import data, deploy, policy, rollout
-from ddhrl.envs.stroker import INTEGRATORS, SIMS
+from ddhrl import data
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
+from ddhrl.stroker.config import INTEGRATORS, SIMS
 from experiments import bench_rollout
 from experiments.common import machine_info, print_table, write_json
 from experiments.trajectory_limits import check_pair

@@ -5,14 +5,14 @@
         [--out experiments/results/stroker_compare.json]
 
 Each RUN is a Stroker run directory (``runs/X/stroker``, or its ``best/``) or a pair
-(``runs/X``, ``pretrained``), or ``ik``: the inverse-kinematics step alone (``ddhrl.ik``) as a
-Stroker, the shipped one's config with the "ik_residual" action, no residual and the residual
+(``runs/X``, ``pretrained``), or ``ik``: the inverse-kinematics step alone (``ddhrl.stroker.ik``) as
+a Stroker, the shipped one's config with the "ik_residual" action, no residual and the residual
 recipe's servo ramp (``PRESETS["residual"]``); a group holds
 the seeds of one recipe. Every Stroker is evaluated exactly alike, simulated by native MuJoCo:
 ``--arms`` arms x ``--strokes`` consecutive random goals of ``--goal-seed``
 (``experiments.stroker_drift``: the
 first and the last 10-stroke window and all goals), then deployed with the ``--commander``'s
-Commander on ``--limit`` targets with sync (``ddhrl.rollout``; protective stops on). The JSON
+Commander on ``--limit`` targets with sync (``ddhrl.deploy.rollout``; protective stops on). The JSON
 holds a row per Stroker and per group the mean and the spread (min, max) over its seeds;
 ``.md`` beside it is the generated table.
 """
@@ -28,9 +28,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl import data, deploy, policy, rollout, training
-from ddhrl import stroker as stroker_presets
-from ddhrl.stroker import deterministic_policy, make_stroke_evaluator
+from ddhrl import data
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
+from ddhrl.sac import driver
+from ddhrl.stroker import train as stroker_presets
+from ddhrl.stroker.train import deterministic_policy, make_stroke_evaluator
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
 from experiments.stroker_drift import evaluation_env, window_rows
 
@@ -64,8 +67,8 @@ def load_stroker(run: str) -> policy.Policy:
 def validation(run: str) -> dict:
     """How the actor was chosen (``best/about.json``: step and validation metric), if it was."""
     path = policy.resolve_checkpoint(run)
-    for about in (path / "about.json", path / training.BEST / "about.json",
-                  path / policy.STROKER / training.BEST / "about.json"):
+    for about in (path / "about.json", path / driver.BEST / "about.json",
+                  path / policy.STROKER / driver.BEST / "about.json"):
         if about.is_file():
             return json.loads(about.read_text())
     return {}

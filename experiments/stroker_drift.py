@@ -25,9 +25,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl.envs.stroker import SIMS, StrokerConfig, StrokerEnv
-from ddhrl.policy import STROKER, load_stroker, resolve_checkpoint
-from ddhrl.stroker import deterministic_policy, make_stroke_evaluator, summarise_strokes
+from ddhrl.deploy.policy import STROKER, load_stroker, resolve_checkpoint
+from ddhrl.stroker.config import SIMS, StrokerConfig
+from ddhrl.stroker.env import StrokerEnv
+from ddhrl.stroker.train import deterministic_policy, make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, write_json
 
 HALF_PIXEL_MM = 2.5

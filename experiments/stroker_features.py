@@ -24,9 +24,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv
 from ddhrl.sac.networks import MLP
 from ddhrl.sac.wrappers import AutoResetWrapper
+from ddhrl.stroker.config import StrokerConfig
+from ddhrl.stroker.env import StrokerEnv
 from experiments.common import git_commit, write_json
 
 BATCH, EVAL_ARMS, EVAL_STROKES = 256, 256, 50

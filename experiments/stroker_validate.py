@@ -2,13 +2,14 @@
 
     python -m experiments.stroker_validate RUN [RUN ...] [--seeds 0,1,2] [--out F]
 
-A run's training validates its actors on goals of its own seed (``ddhrl.stroker.validation_key``),
-so the validation values of two seeds' ``best/about.json`` are over different goals. Here every
-RUN (as ``experiments.stroker_compare`` reads it: a run directory, its ``best/``, or ``ik``) is
-evaluated in native physics on the validation goals of each of ``--seeds`` (the trainer's
-``eval_envs`` arms x ``eval_strokes`` goals of the ``residual`` preset, unless overridden): per
-goal set and over all of them, mean and p99 tip error, angle, Euler, unsafe. The chosen run is
-the one with the lowest mean tip error over all the sets, the trainer's own ``SELECT``.
+A run's training validates its actors on goals of its own seed
+(``ddhrl.stroker.train.validation_key``), so the validation values of two seeds' ``best/about.json``
+are over different goals. Here every RUN (as ``experiments.stroker_compare`` reads it: a run
+directory, its ``best/``, or ``ik``) is evaluated in native physics on the validation goals of each
+of ``--seeds`` (the trainer's ``eval_envs`` arms x ``eval_strokes`` goals of the ``residual``
+preset, unless overridden): per goal set and over all of them, mean and p99 tip error, angle, Euler,
+unsafe. The chosen run is the one with the lowest mean tip error over all the sets, the trainer's
+own ``SELECT``.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl.stroker import (
-    PRESETS,
+from ddhrl.stroker.config import PRESETS
+from ddhrl.stroker.train import (
     deterministic_policy,
     make_stroke_evaluator,
     summarise_strokes,

@@ -10,8 +10,8 @@ pair sketches the first ``--limit`` builtin test targets in native physics (50 s
 sync, the training scene; ``--substeps``, ``--timestep`` and ``--integrator`` change the
 physics as ``ddhrl.eval``'s do: fewer substeps shorten a stroke, a longer timestep with fewer
 substeps keeps its duration); each sketch is made a trajectory and replayed as
-``python -m ddhrl.export`` does (``ddhrl.trajectory``), and checked against the UR5e limits.
-A row per pair: how many sketches breach a limit (the export would refuse them) and which,
+``python -m ddhrl.cli.export`` does (``ddhrl.deploy.trajectory``), and checked against the UR5e
+limits. A row per pair: how many sketches breach a limit (the export would refuse them) and which,
 and per joint the largest acceleration (rad/s^2, per substep) over the sketches, its
 median, and the limit.
 """
@@ -26,8 +26,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl import data, policy, robot, rollout, trajectory
-from ddhrl.envs.stroker import INTEGRATORS, integrator_name
+from ddhrl import data
+from ddhrl.deploy import policy, rollout, trajectory
+from ddhrl.stroker import robot
+from ddhrl.stroker.config import INTEGRATORS, integrator_name
 from experiments import stroker_compare
 from experiments.common import machine_info, print_table, write_json
 

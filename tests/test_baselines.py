@@ -8,8 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import canvas
-from ddhrl.envs.commander import CommanderEnv, relative_l2
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.core import canvas
+from ddhrl.core.quality import relative_l2
 from experiments.baselines import run, sketch_targets
 from experiments.baselines.greedy import greedy_sketch
 from experiments.baselines.random_policy import random_sketch

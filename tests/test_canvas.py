@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import canvas
+from ddhrl.core import canvas
 
 SHAPE = (42, 42)
 SUPERSAMPLE = 16

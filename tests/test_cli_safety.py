@@ -1,6 +1,6 @@
 """The commands never lose a good output, never write where they were not asked to, check their
 options before any work, and end on Ctrl-C, SIGTERM or a full disk with one line: outputs are
-staged and published whole (``ddhrl.outputs``), trainers refuse before writing and lock their
+staged and published whole (``ddhrl.core.outputs``), trainers refuse before writing and lock their
 run, eval and export validate every option up front."""
 
 from __future__ import annotations
@@ -17,10 +17,14 @@ import jax
 import numpy as np
 import pytest
 
-from ddhrl import deploy, export, outputs, policy, rollout, training, viz
-from ddhrl import eval as evaluation
-from ddhrl.checkpoint import CheckpointError
+from ddhrl.cli import common, export
+from ddhrl.cli import eval as evaluation
+from ddhrl.core import outputs, viz
+from ddhrl.core.checkpoint import CheckpointError
 from ddhrl.data import load
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
+from ddhrl.sac import driver
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -65,9 +69,9 @@ def test_a_failed_render_leaves_the_earlier_evaluation_and_no_staging(result, tm
 def test_sigterm_while_saving_leaves_no_staging(result, tmp_path):
     out = tmp_path / "eval"
     before = earlier_eval(out)
-    previous = signal.signal(signal.SIGTERM, training._raise_terminated)
+    previous = signal.signal(signal.SIGTERM, common._raise_terminated)
     try:
-        with pytest.raises(training.Terminated):
+        with pytest.raises(driver.Terminated):
             deploy.save(result, out, render=lambda folder: os.kill(os.getpid(), signal.SIGTERM))
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -146,7 +150,7 @@ def test_running_out_of_device_memory_is_one_line_and_other_runtime_errors_are_n
         raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 3.96GiB\n"
                                          "the allocator's report")
 
-    assert training.cli("train_commander", exhausted) == 2
+    assert common.cli("train_commander", exhausted) == 2
     err = capsys.readouterr().err.strip()
     assert "ran out of memory" in err and "\n" not in err
 
@@ -154,25 +158,26 @@ def test_running_out_of_device_memory_is_one_line_and_other_runtime_errors_are_n
         raise jax.errors.JaxRuntimeError("INTERNAL: a bug")
 
     with pytest.raises(jax.errors.JaxRuntimeError):
-        training.cli("train_commander", broken)
+        common.cli("train_commander", broken)
 
 
 @pytest.mark.parametrize("command", [["ddhrl.eval", "--ckpt", "pretrained", "--targets", "x"],
-                                     ["ddhrl.train_stroker"], ["ddhrl.policy", "export", "a", "b"]])
+                                     ["ddhrl.cli.train_stroker"],
+                                     ["ddhrl.cli.policy", "export", "a", "b"]])
 def test_an_interrupt_while_a_command_starts_is_one_line(command):
     proc = subprocess.Popen([sys.executable, "-m", *command], env=ENV, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     time.sleep(0.5)  # inside its imports, which take seconds
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    name = command[0].removeprefix("ddhrl.")
+    name = command[0].rpartition(".")[2]
     assert proc.returncode == 130, err
     assert err == f"{name}: interrupted while starting; nothing was written\n" and out == ""
 
 
 def test_an_interrupt_swallowed_by_a_callback_is_delivered_again():
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    training._redeliver_swallowed_interrupts()
+    common._redeliver_swallowed_interrupts()
 
     class Finalised:
         def __del__(self):
@@ -187,17 +192,17 @@ def test_an_interrupt_swallowed_by_a_callback_is_delivered_again():
 
 
 def test_a_second_trainer_on_one_run_is_refused_at_once(tmp_path):
-    with training.run_lock(tmp_path / "run"):
+    with driver.run_lock(tmp_path / "run"):
         with pytest.raises(CheckpointError, match="is being trained by another process"):
-            with training.run_lock(tmp_path / "run"):
+            with driver.run_lock(tmp_path / "run"):
                 pass
-    with training.run_lock(tmp_path / "run"):  # released with its holder
+    with driver.run_lock(tmp_path / "run"):  # released with its holder
         pass
 
 
 def train_commander(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "ddhrl.train_commander", "--preset", "tiny", "--no-progress",
+        [sys.executable, "-m", "ddhrl.cli.train_commander", "--preset", "tiny", "--no-progress",
          *args], env=ENV, capture_output=True, text=True, timeout=300)
 
 
@@ -249,7 +254,7 @@ def test_a_full_disk_is_one_line_and_leaves_the_earlier_output(tmp_path):
     svg = tmp_path / "sketch.svg"
     svg.write_text("earlier")
     done = with_file_size_limit(
-        1, sys.executable, "-m", "ddhrl.export", "--ckpt", "pretrained", "--targets",
+        1, sys.executable, "-m", "ddhrl.cli.export", "--ckpt", "pretrained", "--targets",
         "builtin:test", "--format", "svg", "--out", str(svg))
     assert done.returncode == 2 and "File too large" in done.stderr, done.stderr
     assert svg.read_text() == "earlier" and staging_left(tmp_path) == []
@@ -332,7 +337,7 @@ def test_eval_and_export_killed_at_random_moments_keep_a_complete_output(tmp_pat
                 "--seed", str(seed), "--out", str(out)]
 
     def export_run(index):
-        return [sys.executable, "-m", "ddhrl.export", "--ckpt", "pretrained", "--targets",
+        return [sys.executable, "-m", "ddhrl.cli.export", "--ckpt", "pretrained", "--targets",
                 "builtin:test", "--index", str(index % 4), "--format", "svg", "--out", str(svg)]
 
     assert subprocess.run(evaluation_run(0), env=env, timeout=300).returncode == 0

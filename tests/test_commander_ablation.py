@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from ddhrl import policy
 from ddhrl.data import root as data_root
+from ddhrl.deploy import policy
 from experiments import commander_ablation
 
 needs = pytest.mark.skipif(

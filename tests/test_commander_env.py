@@ -7,19 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import canvas
-from ddhrl.envs.commander import (
-    CANVAS,
-    PEN,
-    TARGET,
-    CommanderConfig,
-    CommanderEnv,
-    LearnedSurround,
-    canvas_and_target,
-    egocentric_features,
-    relative_l2,
-)
-from ddhrl.geometry import Geometry
+from ddhrl.commander.config import CANVAS, PEN, TARGET, CommanderConfig
+from ddhrl.commander.encoders import LearnedSurround, canvas_and_target, egocentric_features
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.core import canvas
+from ddhrl.core.geometry import Geometry
+from ddhrl.core.quality import relative_l2
 
 SIZE = 42
 

@@ -27,8 +27,8 @@ from flax import serialization
 from hypothesis import event, given
 from hypothesis import strategies as st
 
-from ddhrl import policy
-from ddhrl.checkpoint import (
+from ddhrl.commander.config import CommanderTrainConfig
+from ddhrl.core.checkpoint import (
     ACTOR_FILE,
     CONFIG_FILE,
     Checkpointer,
@@ -37,9 +37,8 @@ from ddhrl.checkpoint import (
     from_jsonable,
     to_jsonable,
 )
-from ddhrl.commander import CommanderTrainConfig
-from ddhrl.envs.stroker import XML_PATH
-from ddhrl.stroker import StrokerTrainConfig
+from ddhrl.deploy import policy
+from ddhrl.stroker.config import XML_PATH, StrokerTrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = {"commander": (CommanderTrainConfig, policy.load_commander),

@@ -15,7 +15,7 @@ import jax
 import numpy as np
 import pytest
 
-from ddhrl import policy
+from ddhrl.deploy import policy
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("train")]
 
@@ -32,7 +32,7 @@ TINY = ["--preset", "tiny", "--steps", "16384", "--no-progress",
 def trainer(out: Path, resume: bool) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen(
-        [sys.executable, "-m", "ddhrl.train_stroker", "--out", str(out), *TINY,
+        [sys.executable, "-m", "ddhrl.cli.train_stroker", "--out", str(out), *TINY,
          *(["--resume"] if resume else [])],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image, ImageDraw
 
-from ddhrl import canvas, demo, viz
+from ddhrl.cli import demo
+from ddhrl.core import canvas, viz
 from ddhrl.data import DataError, builtin, load, quickdraw, raster, strokes
 
 SIZE = 42

@@ -25,12 +25,23 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from ddhrl import canvas, conditions, data, deploy, policy, refine, robot, rollout, training
-from ddhrl import commander as tc
-from ddhrl import eval as eval_cli
-from ddhrl import stroker as ts
-from ddhrl.checkpoint import CheckpointError, from_jsonable, to_jsonable
-from ddhrl.envs.stroker import XML_PATH, StrokerEnv, default_sim
+from ddhrl import data
+from ddhrl.cli import eval as eval_cli
+from ddhrl.cli import policy as policy_cli
+from ddhrl.commander import config as commander_config
+from ddhrl.commander import env as commander_env
+from ddhrl.commander import refine
+from ddhrl.commander import train as tc
+from ddhrl.core import canvas
+from ddhrl.core.checkpoint import CheckpointError, from_jsonable, to_jsonable
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
+from ddhrl.sac import driver
+from ddhrl.stroker import conditions, robot
+from ddhrl.stroker import config as stroker_config
+from ddhrl.stroker import train as ts
+from ddhrl.stroker.config import XML_PATH, default_sim
+from ddhrl.stroker.env import StrokerEnv
 
 pytestmark = [
     pytest.mark.xdist_group("deploy"),
@@ -44,8 +55,8 @@ STROKES = 4
 SUBSTEPS = 4
 
 
-def _commander_config() -> tc.CommanderTrainConfig:
-    c = tc.PRESETS["tiny"]
+def _commander_config() -> commander_config.CommanderTrainConfig:
+    c = commander_config.PRESETS["tiny"]
     # The L2 reward: deployment loads only the actor, and the discriminator's training is a
     # third of the fixture's compile time (test_train trains a Commander with it).
     return dataclasses.replace(
@@ -59,8 +70,8 @@ def _commander_config() -> tc.CommanderTrainConfig:
     )
 
 
-def _stroker_config() -> ts.StrokerTrainConfig:
-    s = ts.PRESETS["tiny"]
+def _stroker_config() -> stroker_config.StrokerTrainConfig:
+    s = stroker_config.PRESETS["tiny"]
     return dataclasses.replace(
         s, eval_envs=2, eval_strokes=1, save_every=128,
         env=dataclasses.replace(s.env, n_substeps=SUBSTEPS),
@@ -75,7 +86,7 @@ def _stroker_config() -> ts.StrokerTrainConfig:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("deploy") / "run"
-    options = training.RunOptions(out=out, progress=False)
+    options = driver.RunOptions(out=out, progress=False)
     tc.run(_commander_config(), options)
     ts.run(_stroker_config(), options)
     return out
@@ -111,7 +122,8 @@ def _driving(stroker: policy.Policy, joint: int, action: float) -> policy.Policy
 
 
 def test_from_jsonable_inverts_to_jsonable_for_every_preset():
-    kinds = ((tc.CommanderTrainConfig, tc.PRESETS), (ts.StrokerTrainConfig, ts.PRESETS))
+    kinds = ((commander_config.CommanderTrainConfig, commander_config.PRESETS),
+             (stroker_config.StrokerTrainConfig, stroker_config.PRESETS))
     for cls, presets in kinds:
         for config in presets.values():
             restored = from_jsonable(cls, json.loads(json.dumps(to_jsonable(config))))
@@ -121,9 +133,9 @@ def test_from_jsonable_inverts_to_jsonable_for_every_preset():
 
 def test_from_jsonable_rejects_unknown_fields_and_non_objects():
     with pytest.raises(ValueError, match="unknown field.*bogus"):
-        from_jsonable(ts.StrokerTrainConfig, {"bogus": 1})
+        from_jsonable(stroker_config.StrokerTrainConfig, {"bogus": 1})
     with pytest.raises(ValueError, match="expected a JSON object"):
-        from_jsonable(ts.StrokerTrainConfig, {"env": [1, 2]})
+        from_jsonable(stroker_config.StrokerTrainConfig, {"env": [1, 2]})
 
 
 # ----------------------------------------------------------------------------- loading
@@ -167,7 +179,7 @@ def test_exported_actors_load_and_act_alike(runs, pair, tmp_path):
 
 def test_one_trainers_run_exports_on_its_own(runs, pair, tmp_path, capsys):
     commander, _ = pair
-    assert policy.main(["export", str(runs / "commander"), str(tmp_path / "c")]) == 0
+    assert policy_cli.main(["export", str(runs / "commander"), str(tmp_path / "c")]) == 0
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["actor.msgpack",
                                                                   "config.json"]
     exported = policy.load_commander(tmp_path / "c")
@@ -176,7 +188,7 @@ def test_one_trainers_run_exports_on_its_own(runs, pair, tmp_path, capsys):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # A trainer's directory under another name is a one-line error, not a guess of its kind.
     shutil.copytree(runs / "stroker", tmp_path / "renamed")
-    assert policy.main(["export", str(tmp_path / "renamed"), str(tmp_path / "s")]) == 2
+    assert policy_cli.main(["export", str(tmp_path / "renamed"), str(tmp_path / "s")]) == 2
     assert "neither a pair" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
 
@@ -184,14 +196,14 @@ def test_one_trainers_run_exports_on_its_own(runs, pair, tmp_path, capsys):
 def test_a_run_keeps_its_best_validated_actor(pair, tmp_path):
     _, stroker = pair
     scaled = lambda k: jax.tree.map(lambda x: k * x, stroker.actor_params)  # noqa: E731
-    best = training.BestActor(tmp_path / "best", stroker.config, "eval/tip_error_mm")
+    best = driver.BestActor(tmp_path / "best", stroker.config, "eval/tip_error_mm")
     kept = [best.offer(step, {"eval/tip_error_mm": value}, scaled(step))
             for step, value in ((1, 3.0), (2, 2.0), (3, 2.5), (4, float("nan")))]
     assert kept == [True, True, False, False]
     loaded = policy.load_stroker(tmp_path / "best")
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6),
                  loaded.actor_params, scaled(2))
-    again = training.BestActor(tmp_path / "best", stroker.config, "eval/tip_error_mm")
+    again = driver.BestActor(tmp_path / "best", stroker.config, "eval/tip_error_mm")
     assert again.value == 2.0 and not again.offer(5, {"eval/tip_error_mm": 2.1}, scaled(5))
     with pytest.raises(ValueError, match="no metric"):
         again.offer(6, {"eval/other": 1.0}, scaled(6))
@@ -262,7 +274,7 @@ def test_other_canvases_and_robots_are_rejected(runs, tmp_path):
         saved = json.loads(original)
         saved["env"]["geometry"] |= other
         path.write_text(json.dumps(saved))
-        with pytest.raises(CheckpointError, match="not this build's ddhrl.geometry.GEOMETRY"):
+        with pytest.raises(CheckpointError, match="not this build's ddhrl.core.geometry.GEOMETRY"):
             policy.load_pair(run)
         path.write_text(original)
     # A different arm: the forearm 3 cm shorter than the UR5e's.
@@ -271,7 +283,7 @@ def test_other_canvases_and_robots_are_rejected(runs, tmp_path):
     saved = json.loads((run / "stroker" / "config.json").read_text())
     saved["env"]["xml_path"] = str(other)
     (run / "stroker" / "config.json").write_text(json.dumps(saved))
-    with pytest.raises(CheckpointError, match="not the robot ddhrl.robot models"):
+    with pytest.raises(CheckpointError, match="not the robot ddhrl.stroker.robot models"):
         policy.load_pair(run)
 
 
@@ -365,7 +377,7 @@ def test_without_sync_the_commander_draws_as_if_alone(pair, targets):
     config = rollout.RolloutConfig(sim="kinematic", stop_on_unsafe=False)
     deployment = rollout.make_rollout(commander, stroker, config)
     out = deployment.sketch(commander, stroker, targets, sync=False)
-    sketcher = tc.make_sketcher(deployment.commander_env, commander.networks.actor)
+    sketcher = commander_env.make_sketcher(deployment.commander_env, commander.networks.actor)
     alone, scores = sketcher(commander.actor_params, jnp.asarray(targets))
     np.testing.assert_allclose(out.imaginary, alone, atol=1e-6)
     np.testing.assert_allclose(out.rel_l2_imaginary, scores["rel_l2"], atol=1e-6)
@@ -390,8 +402,8 @@ def test_a_refined_plan_is_drawn_as_planned_and_never_worse(pair, targets):
     env = refined.commander_env
     for i, target in enumerate(jnp.asarray(targets)):
         pen = before.pen[i, 0]
-        _, plan = tc.play_episode(env, commander.networks.actor, commander.actor_params, target,
-                                  pen)
+        _, plan = commander_env.play_episode(env, commander.networks.actor,
+                                             commander.actor_params, target, pen)
         planned, ends, _ = refine.draw_plan(cfg, pen, refine.refine_plan(cfg, steps, target, pen,
                                                                          plan))
         np.testing.assert_allclose(after.imaginary[i], planned, atol=1e-4)
@@ -608,7 +620,7 @@ def test_eval_replaces_its_own_earlier_output_whole(runs, tmp_path):
 
 @pytest.mark.slow
 def test_demo_sketches_with_an_existing_checkpoint(runs, tmp_path, capsys):
-    from ddhrl import demo
+    from ddhrl.cli import demo
 
     out = tmp_path / "demo"
     assert demo.main(["--out", str(out), "--ckpt", str(runs), "--sketches", "2", "--kinematic",
@@ -726,7 +738,7 @@ def plan_actions(out: rollout.Sketches, i: int, env) -> jnp.ndarray:
 
 
 def test_the_solver_loop_and_unroll_reach_the_stroker_and_bad_ones_are_refused():
-    from ddhrl.envs.stroker import PhysicsOptions
+    from ddhrl.stroker.config import PhysicsOptions
 
     pair = policy.load_pair("pretrained")
     fixed = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx", solver_loop="fixed"))

@@ -9,10 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import canvas
-from ddhrl import discriminator as D
-from ddhrl.envs.commander import CommanderEnv, canvas_and_target
-from ddhrl.quality import gaussian_blur
+from ddhrl.commander import discriminator as D
+from ddhrl.commander.encoders import canvas_and_target
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.core import canvas
+from ddhrl.core.quality import gaussian_blur
 
 SIZE = 42
 TINY = D.DiscriminatorConfig(channels=(8, 16), learning_rate=1e-3)

@@ -9,7 +9,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from ddhrl import canvas, data, export, policy, quality, robot, rollout, trajectory
+from ddhrl import data
+from ddhrl.cli import export
+from ddhrl.core import canvas, quality
+from ddhrl.deploy import policy, rollout, trajectory
+from ddhrl.stroker import robot
 
 STROKES = 12
 

@@ -1,4 +1,4 @@
-"""The kinematics' and physics' matrix-product precision (``ddhrl.precision``).
+"""The kinematics' and physics' matrix-product precision (``ddhrl.stroker.precision``).
 
 On a GPU (``-m gpu``, on the device machine): the shipped Stroker's strokes in MJX on the GPU
 are native MuJoCo's on the CPU, and deployed under the shipped Commander it reaches its goals
@@ -18,9 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import data, deploy, policy, precision, robot, rollout
-from ddhrl.envs.stroker import StrokerEnv
-from ddhrl.native import NativeStrokerEnv
+from ddhrl import data
+from ddhrl.deploy import deployer as deploy
+from ddhrl.deploy import policy, rollout
+from ddhrl.stroker import precision, robot
+from ddhrl.stroker.env import StrokerEnv
+from ddhrl.stroker.native import NativeStrokerEnv
 
 TIP_TOLERANCE_MM = 0.1
 """``tests/test_native.py``'s bound on MJX against native MuJoCo tip traces."""

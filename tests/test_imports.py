@@ -1,5 +1,6 @@
-"""Imports: quiet (MJX's note about its optional Warp backend included), no CLI module under the
-library, and no MuJoCo before a command line has chosen its OpenGL backend."""
+"""Imports: the packages' rules (deployment never imports a trainer, nothing imports a command
+line, no import loops), quiet imports (MJX's note about its optional Warp backend included), and
+no MuJoCo before a command line has chosen its OpenGL backend."""
 
 import ast
 import os
@@ -9,20 +10,25 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+PACKAGES = ("core", "data", "sac", "commander", "stroker", "deploy", "cli")
+ALLOWED = {
+    "core": set(),
+    "data": {"core"},
+    "sac": {"core"},
+    "commander": {"core", "data", "sac"},
+    "stroker": {"core", "sac"},
+    "deploy": {"core", "data", "sac", "commander", "stroker"},
+    "cli": set(PACKAGES),
+}
+"""Which packages each package may import: a layered order, so no loop between packages."""
+TRAINERS = {"ddhrl.commander.train", "ddhrl.stroker.train", "ddhrl.sac.driver"}
+"""What only training needs: deployment (loading actors, sketching, exporting) never imports it."""
+ENTRY_POINTS = {"ddhrl.eval"}
+"""Thin ``__main__`` modules outside ``ddhrl.cli``, kept for the names the design card uses."""
 
-def test_importing_ddhrl_prints_nothing():
-    done = subprocess.run(
-        [sys.executable, "-c", "import ddhrl.eval, ddhrl.train_stroker, ddhrl.train_commander"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )
-    assert done.returncode == 0, done.stderr
-    assert done.stdout == ""
-    assert "warp" not in done.stderr
 
-
-CLI = {"ddhrl.train_commander", "ddhrl.train_stroker", "ddhrl.eval", "ddhrl.demo",
-       "ddhrl.export"}
-"""The command-line modules: nothing in the library imports them."""
+def module_name(path: Path) -> str:
+    return ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -34,42 +40,115 @@ def imported_modules(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom) and node.module:
             names.add(node.module)
             names |= {f"{node.module}.{alias.name}" for alias in node.names}
-    return {n for n in names if n == "ddhrl" or n.startswith("ddhrl.")}
+    return {n for n in names if n.startswith("ddhrl.")}
 
 
-def library_files():
-    for path in sorted((ROOT / "ddhrl").rglob("*.py")):
-        module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
-        if module not in CLI:
-            yield module.removesuffix(".__init__"), path
+MODULES = {module_name(p): p for p in sorted((ROOT / "ddhrl").rglob("*.py"))}
+IMPORTS = {m: {n for n in imported_modules(p) if n in MODULES} for m, p in MODULES.items()}
 
 
-def test_the_library_imports_no_command_line_module():
-    """Deployment and training are library modules: none of them pulls in a CLI."""
-    offenders = {module: sorted(imported_modules(path) & CLI) for module, path in library_files()}
-    assert {m: cli for m, cli in offenders.items() if cli} == {}
+def package_of(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 or parts[-1] in PACKAGES else None
 
 
-def test_sac_imports_no_env():
-    """SAC is generic: the env hands it what it needs (e.g. its feature function)."""
-    offenders = {
-        module: sorted(n for n in imported_modules(path) if n.startswith("ddhrl.envs"))
-        for module, path in library_files() if module.startswith("ddhrl.sac")
-    }
-    assert {m: envs for m, envs in offenders.items() if envs} == {}
+def test_every_module_lives_in_a_package():
+    loose = {m for m in MODULES if package_of(m) is None} - ENTRY_POINTS - {"ddhrl"}
+    assert loose == set()
+
+
+def test_packages_import_only_the_layers_below():
+    offenders = {}
+    for module, imported in IMPORTS.items():
+        package = package_of(module)
+        if package is None:
+            continue
+        bad = {n for n in imported if package_of(n) not in ALLOWED[package] | {package}}
+        if bad:
+            offenders[module] = sorted(bad)
+    assert offenders == {}
+
+
+def test_deployment_imports_no_trainer():
+    """Loading an actor and sketching with it pull in no discriminator, run driver or replay."""
+    offenders = {m: sorted(i & TRAINERS) for m, i in IMPORTS.items()
+                 if package_of(m) == "deploy" and i & TRAINERS}
+    assert offenders == {}
     done = subprocess.run(
-        [sys.executable, "-c", "import sys, ddhrl.sac; print(sorted(m for m in sys.modules "
-         "if m.startswith('ddhrl.envs')))"],
+        [sys.executable, "-c", "import sys, ddhrl.deploy.rollout, ddhrl.deploy.deployer, "
+         "ddhrl.deploy.policy; print(sorted(m for m in sys.modules if m in "
+         f"{sorted(TRAINERS | {'ddhrl.commander.discriminator'})}))"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
 
 
+def test_nothing_outside_the_commands_imports_a_command():
+    commands = {m for m in MODULES if package_of(m) == "cli"} - {"ddhrl.cli", "ddhrl.cli.common",
+                                                                 "ddhrl.cli.interrupts"}
+    offenders = {m: sorted(i & commands) for m, i in IMPORTS.items()
+                 if m not in ENTRY_POINTS and i & commands and package_of(m) != "cli"}
+    assert offenders == {}
+    for path in sorted((ROOT / "experiments").rglob("*.py")) + sorted(ROOT.glob("tests/*.py")):
+        used = imported_modules(path) & commands
+        assert path.parent.name == "tests" or not used, (path, used)
+
+
+def test_no_import_loop_between_modules():
+    """Top-level imports only (a function's own import runs after its module has loaded)."""
+    top = {}
+    for module, path in MODULES.items():
+        names = set()
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+            elif isinstance(node, ast.Import):
+                names |= {a.name for a in node.names}
+        top[module] = {n for n in names if n in MODULES and n != module}
+    state: dict[str, int] = {}
+
+    def visit(module, trail):
+        if state.get(module) == 1:
+            raise AssertionError(" -> ".join(trail[trail.index(module):] + [module]))
+        if state.get(module) == 2:
+            return
+        state[module] = 1
+        for n in sorted(top[module]):
+            if n != package_of(n) and not module.startswith(n + "."):
+                visit(n, trail + [module])
+        state[module] = 2
+
+    for module in MODULES:
+        visit(module, [])
+
+
+def test_sac_imports_no_env():
+    """SAC is generic: the env hands it what it needs (e.g. its feature function)."""
+    done = subprocess.run(
+        [sys.executable, "-c", "import sys, ddhrl.sac.train, ddhrl.sac.driver; print(sorted(m "
+         "for m in sys.modules if m.startswith(('ddhrl.commander', 'ddhrl.stroker'))))"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+def test_importing_ddhrl_prints_nothing():
+    done = subprocess.run(
+        [sys.executable, "-c", "import ddhrl.eval, ddhrl.cli.eval, ddhrl.cli.train_stroker, "
+         "ddhrl.cli.train_commander"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == ""
+    assert "warp" not in done.stderr
+
+
 def test_the_package_leaves_mujoco_unimported_until_a_cli_sets_mujoco_gl():
-    """MuJoCo reads MUJOCO_GL once, when first imported: ``python -m ddhrl.demo`` imports the
+    """MuJoCo reads MUJOCO_GL once, when first imported: ``python -m ddhrl.cli.demo`` imports the
     package ``ddhrl`` before its own module sets MUJOCO_GL, so the package must not import it."""
-    code = "import os, sys, ddhrl; print('mujoco' in sys.modules)"
+    code = "import os, sys, ddhrl, ddhrl.cli; print('mujoco' in sys.modules)"
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=300)

@@ -12,10 +12,11 @@ import numpy as np
 import optax
 import pytest
 
-from ddhrl import data, distill, finetune, policy, refine
-from ddhrl.commander import make_sketcher
-from ddhrl.envs.commander import CommanderEnv
-from ddhrl.policy import load_pair, with_end_point_head
+from ddhrl import data
+from ddhrl.commander import distill, finetune, refine
+from ddhrl.commander.env import CommanderEnv, make_sketcher
+from ddhrl.deploy import policy
+from ddhrl.deploy.policy import load_pair, with_end_point_head
 from ddhrl.sac.networks import deterministic_action
 from experiments import endpoint_precision, finetune_variants, improve_commander
 

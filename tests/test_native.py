@@ -1,11 +1,12 @@
-"""Native MuJoCo (ddhrl.native) against MJX: the same strokes, flags, evaluations and sketches.
+"""Native MuJoCo (ddhrl.stroker.native) against MJX: the same strokes, flags, evaluations and
+sketches.
 
 The tolerances: MJX runs in float32 and carries its solver's warm start from stroke to stroke,
 native MuJoCo runs in float64 and does not; over a few strokes the two tip traces stay within
 a few hundredths of a millimetre, well inside ``TIP_TOLERANCE_MM``. The shipped pair's
 sketches are held to ``SKETCH_TIP_TOLERANCE_MM`` instead: its Stroker's command includes the
-inverse-kinematics step (``ddhrl.ik``), whose backtracking and active set are branches, and joint
-angles a float32 rounding apart can take different ones, so the same goal is reached by a
+inverse-kinematics step (``ddhrl.stroker.ik``), whose backtracking and active set are branches, and
+joint angles a float32 rounding apart can take different ones, so the same goal is reached by a
 slightly different stroke (both within the Stroker's accuracy, not within a hundredth of a
 millimetre).
 """
@@ -20,10 +21,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from ddhrl import conditions, data, policy, robot, rollout
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, scene_tip
-from ddhrl.native import NativeStrokerEnv, NativeStrokes
-from ddhrl.stroker import make_stroke_evaluator
+from ddhrl import data
+from ddhrl.deploy import policy, rollout
+from ddhrl.stroker import conditions, robot
+from ddhrl.stroker.config import StrokerConfig
+from ddhrl.stroker.env import StrokerEnv, scene_tip
+from ddhrl.stroker.native import NativeStrokerEnv, NativeStrokes
+from ddhrl.stroker.train import make_stroke_evaluator
 
 pytestmark = pytest.mark.xdist_group("native")
 
@@ -187,7 +191,7 @@ def test_a_smooth_ramp_moves_the_arm_as_far_with_a_fraction_of_the_acceleration(
 
 
 def test_the_ramp_profiles_start_at_the_old_targets_and_end_at_the_new():
-    from ddhrl.envs.stroker import _ramp_fractions
+    from ddhrl.stroker.env import _ramp_fractions
 
     for profile in ("linear", "smooth"):
         f = np.asarray(_ramp_fractions(dataclasses.replace(CONFIG, target_profile=profile)))

@@ -10,8 +10,13 @@ import jax
 import numpy as np
 import pytest
 
-from ddhrl import commander, data, policy, robot, rollout, stroker
-from ddhrl.metrics import read_metrics
+from ddhrl import data
+from ddhrl.commander import config as commander_config
+from ddhrl.commander import train as commander
+from ddhrl.core.metrics import read_metrics
+from ddhrl.deploy import policy, rollout
+from ddhrl.stroker import config as stroker_config
+from ddhrl.stroker import robot
 from experiments.baselines.random_policy import random_rel_l2
 
 PAPER = policy.PAPER
@@ -26,9 +31,9 @@ def test_paper_pair_is_the_paper_presets_trained_to_the_paper_s_step_counts():
     assert policy.resolve_checkpoint("paper") == PAPER
     # Bookkeeping (how many checkpoints a run keeps, where the scene file was), and the
     # Stroker's CPU layout of its SAC passes aside, each config is its trainer's paper preset.
-    assert dataclasses.replace(sketcher.config, keep=commander.PRESETS["paper"].keep) == \
-        commander.PRESETS["paper"]
-    paper_stroker = stroker.PRESETS["paper"]
+    assert dataclasses.replace(sketcher.config, keep=commander_config.PRESETS["paper"].keep) == \
+        commander_config.PRESETS["paper"]
+    paper_stroker = stroker_config.PRESETS["paper"]
     assert dataclasses.replace(
         arm.config,
         env=dataclasses.replace(arm.config.env, xml_path=paper_stroker.env.xml_path),

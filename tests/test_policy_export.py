@@ -1,4 +1,4 @@
-"""``python -m ddhrl.policy export RUN DEST``: an export replaces DEST whole, so it writes only
+"""``python -m ddhrl.cli.policy export RUN DEST``: an export replaces DEST whole, so it writes only
 where nothing but an earlier export is lost.
 
 Every test exports copies of the shipped pair (exported actors: loading them is cheap), set
@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddhrl import checkpoint, policy
-from ddhrl.checkpoint import CheckpointError
+from ddhrl.cli import policy as policy_cli
+from ddhrl.core import checkpoint
+from ddhrl.core.checkpoint import CheckpointError
+from ddhrl.deploy import policy
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_FILES = ("metrics.jsonl", "events.out.tfevents.1.host")
@@ -43,7 +45,7 @@ def run(tmp_path) -> Path:
 
 
 def _export(capsys, *args) -> tuple[int, str]:
-    code = policy.main(["export", *map(str, args)])
+    code = policy_cli.main(["export", *map(str, args)])
     return code, capsys.readouterr().err
 
 
@@ -178,7 +180,7 @@ def test_write_actor_replaces_only_an_earlier_actor(tmp_path):
 def test_the_command_line_refuses_in_one_line(run):
     before = _tree(run)
     result = subprocess.run(
-        [sys.executable, "-m", "ddhrl.policy", "export", str(run / "commander"),
+        [sys.executable, "-m", "ddhrl.cli.policy", "export", str(run / "commander"),
          str(run / "commander")], capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
     assert _tree(run) == before

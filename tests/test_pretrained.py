@@ -9,10 +9,11 @@ import jax
 import numpy as np
 import pytest
 
-from ddhrl import data, demo, policy, rollout
-from ddhrl.commander import make_sketcher
-from ddhrl.envs.commander import CommanderEnv
-from ddhrl.envs.stroker import default_sim
+from ddhrl import data
+from ddhrl.cli import demo
+from ddhrl.commander.env import CommanderEnv, make_sketcher
+from ddhrl.deploy import policy, rollout
+from ddhrl.stroker.config import default_sim
 from experiments.baselines.random_policy import random_rel_l2
 
 pytestmark = [

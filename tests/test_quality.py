@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import canvas, quality
-from ddhrl.envs.commander import relative_l2
+from ddhrl.core import canvas, quality
+from ddhrl.core.quality import relative_l2
 
 
 def line(shape=(42, 42), y=10.5, x0=5.0, x1=30.0):

@@ -9,8 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import canvas, data, refine
-from ddhrl.envs.commander import CommanderEnv, default_config, paper_action, relative_l2
+from ddhrl import data
+from ddhrl.commander import refine
+from ddhrl.commander.config import default_config
+from ddhrl.commander.env import CommanderEnv, paper_action
+from ddhrl.core import canvas
+from ddhrl.core.quality import relative_l2
 from experiments.baselines import sketch_targets
 from experiments.baselines.floor import floor_sketch, play_actions
 from experiments.baselines.greedy import greedy_sketch
@@ -169,8 +173,9 @@ def test_a_plan_inks_as_the_arm_lands_and_lifts_its_pen():
 
 
 def test_ink_timing_reads_where_the_tip_lands_and_lifts_off_the_paper():
-    from ddhrl import robot, rollout
-    from ddhrl.envs.stroker import StrokerConfig
+    from ddhrl.deploy import rollout
+    from ddhrl.stroker import robot
+    from ddhrl.stroker.config import StrokerConfig
 
     cfg, substeps = StrokerConfig(), 10
     downs = np.array([0.0, 1.0, 1.0, 0.0, 1.0])  # up; down after up; down; up after down; down

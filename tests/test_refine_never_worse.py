@@ -9,7 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import data, policy, refine, rollout
+from ddhrl import data
+from ddhrl.commander import refine
+from ddhrl.deploy import policy, rollout
 
 FEW = refine.RefineConfig(steps=1)
 

@@ -6,10 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl.checkpoint import Checkpointer
-from ddhrl.envs import probes
-from ddhrl.envs.pointmass import PointMass
-from ddhrl.sac import Auxiliary, SACConfig, make_train
+from ddhrl.core.checkpoint import Checkpointer
+from ddhrl.sac import Auxiliary, SACConfig, make_train, probes
+from ddhrl.sac.pointmass import PointMass
 
 CONFIG = SACConfig(
     num_timesteps=8 * 800, num_envs=8, episode_length=5, replay_size=4000, min_replay_size=256,

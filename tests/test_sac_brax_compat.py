@@ -9,8 +9,8 @@ from brax import envs as brax_envs
 from brax.training.agents.sac import networks as brax_networks
 from brax.training.agents.sac import train as brax_sac
 
-from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_train
+from ddhrl.sac.pointmass import PointMass
 from experiments.bench_sac import brax_compat
 
 pytestmark = pytest.mark.slow  # compatibility, not SAC itself (test_sac_pointmass)

@@ -14,9 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl.checkpoint import Checkpointer, CheckpointError
-from ddhrl.envs.pointmass import PointMass
+from ddhrl.core.checkpoint import Checkpointer, CheckpointError
 from ddhrl.sac import NonFiniteError, SACConfig, make_train
+from ddhrl.sac.pointmass import PointMass
 
 FULL = SACConfig(
     num_timesteps=2000, num_envs=8, episode_length=20, replay_size=2000, min_replay_size=200,
@@ -164,7 +164,7 @@ def test_restore_rejects_corrupt_files(tmp_path):
 FALLBACK = textwrap.dedent("""
     import sys
     import jax.numpy as jnp
-    from ddhrl.checkpoint import Checkpointer
+    from ddhrl.core.checkpoint import Checkpointer
     saver = Checkpointer(sys.argv[1], {"run": 1}, items=("state",), keep=3)
     tree = {f"w{i}": jnp.full(64, i) for i in range(48)}  # many reads in flight at once
     saver.save(1, {"state": tree})
@@ -230,7 +230,7 @@ def test_zero_size_leaves_round_trip(tmp_path):
 
 
 def test_only_abandoned_checkpoint_reads_are_kept_out_of_asyncio_logs():
-    from ddhrl.checkpoint import _keep_unless_abandoned_read
+    from ddhrl.core.checkpoint import _keep_unless_abandoned_read
 
     def record(message, error):
         info = (type(error), error, None) if error else None

@@ -10,7 +10,7 @@ import pytest
 
 SCRIPT = r"""
 import jax, numpy as np
-from ddhrl.envs.pointmass import PointMass
+from ddhrl.sac.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_train
 
 assert jax.device_count() == 2, jax.devices()

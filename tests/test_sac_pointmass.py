@@ -7,8 +7,8 @@ import numpy as np
 import optax
 import pytest
 
-from ddhrl.envs.pointmass import PointMass
 from ddhrl.sac import SACConfig, make_pure_train, make_train
+from ddhrl.sac.pointmass import PointMass
 
 # Standing still scores about -52 (50 steps at the mean start distance 1.04); moving
 # straight to the goal at full speed scores about -7.

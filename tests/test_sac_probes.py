@@ -1,4 +1,4 @@
-"""Probe MDPs: the learned soft Q values match their closed forms (ddhrl.envs.probes).
+"""Probe MDPs: the learned soft Q values match their closed forms (ddhrl.sac.probes).
 
 Tolerance: |Q - analytic| < 0.05 on a grid of actions, for both critics; the soft values
 use the learned alpha and a Monte-Carlo entropy of the learned policy (4096 samples).
@@ -9,8 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl.envs import probes
-from ddhrl.sac import SACConfig, make_pure_train, make_sac
+from ddhrl.sac import SACConfig, make_pure_train, make_sac, probes
 from ddhrl.sac.networks import deterministic_action, sample_action
 
 TOLERANCE = 0.05

@@ -11,14 +11,13 @@ import pytest
 from brax.training.distribution import NormalTanhDistribution
 from jax.scipy.stats import norm
 
-from ddhrl.envs import probes
-from ddhrl.envs.commander import LearnedSurround
-from ddhrl.envs.pointmass import PointMass, PointMassConfig
-from ddhrl.metrics import MetricsLogger, read_metrics
-from ddhrl.sac import SACConfig, make_policy
+from ddhrl.commander.encoders import LearnedSurround
+from ddhrl.core.metrics import MetricsLogger, read_metrics
+from ddhrl.sac import SACConfig, make_policy, probes
 from ddhrl.sac import buffer as buffer_lib
 from ddhrl.sac.losses import Transition, make_losses
 from ddhrl.sac.networks import init_params, make_networks, sample_action, squash
+from ddhrl.sac.pointmass import PointMass, PointMassConfig
 from ddhrl.sac.wrappers import AutoResetWrapper
 
 

@@ -1,4 +1,5 @@
-"""The Stroker scene (xml/ur5e_pen.xml) against the UR5e's published numbers and ddhrl.robot."""
+"""The Stroker scene (xml/ur5e_pen.xml) against the UR5e's published numbers and
+ddhrl.stroker.robot."""
 
 import itertools
 
@@ -9,8 +10,10 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from ddhrl import mjx_fixed, robot
-from ddhrl.envs.stroker import XML_PATH, StrokerConfig, _ramp_fractions
+from ddhrl.core.geometry import DRAWING_HALF_SIZE
+from ddhrl.stroker import mjx_fixed, robot
+from ddhrl.stroker.config import XML_PATH, StrokerConfig
+from ddhrl.stroker.env import _ramp_fractions
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +96,7 @@ def test_only_the_pen_tip_collides_with_the_surface(model):
 def test_paper_is_the_drawing_area(model):
     paper = model.geom("paper")
     np.testing.assert_allclose(paper.pos[:2], robot.DRAWING_CENTRE)
-    np.testing.assert_allclose(paper.size[:2], robot.DRAWING_HALF_SIZE)
+    np.testing.assert_allclose(paper.size[:2], DRAWING_HALF_SIZE)
     np.testing.assert_allclose(paper.pos[2] + paper.size[2], robot.SURFACE_Z)
 
 
@@ -171,9 +174,9 @@ def test_the_solver_settings_simulate_what_more_iterations_would(model):
 
 @pytest.mark.slow  # MJX physics on a CPU: minutes at the fast tests' compile level
 def test_the_fixed_solver_loop_simulates_what_mjx_s_while_loop_does(model):
-    """``ddhrl.mjx_fixed.step`` (the scene's Newton iterations as straight-line code) against
-    ``mjx.step`` at the pinned MJX: the same tips while the pen presses on the paper, also past
-    its travel; one iteration alone is measurably off, so the test can tell them apart."""
+    """``ddhrl.stroker.mjx_fixed.step`` (the scene's Newton iterations as straight-line code)
+    against ``mjx.step`` at the pinned MJX: the same tips while the pen presses on the paper, also
+    past its travel; one iteration alone is measurably off, so the test can tell them apart."""
     mx = mjx.put_model(model)
     q = jnp.asarray(robot.INITIAL_POSES[4], jnp.float32)
     grad = jax.grad(lambda q: robot.nominal_tip(robot.flange_pose(q))[2])(q)

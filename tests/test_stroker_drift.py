@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from ddhrl import policy
-from ddhrl.envs.stroker import StrokerConfig
+from ddhrl.deploy import policy
+from ddhrl.stroker.config import StrokerConfig
 from experiments import stroker_drift
 
 

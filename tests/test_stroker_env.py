@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from brax.envs.wrappers.training import AutoResetWrapper
 
-from ddhrl import ik, robot
-from ddhrl.checkpoint import from_jsonable, to_jsonable
-from ddhrl.envs.stroker import (
-    PhysicsOptions,
-    StrokerConfig,
+from ddhrl.core.checkpoint import from_jsonable, to_jsonable
+from ddhrl.core.geometry import DRAWING_HALF_SIZE, Geometry
+from ddhrl.stroker import ik, robot
+from ddhrl.stroker.config import PRESETS, PhysicsOptions, StrokerConfig, StrokerTrainConfig
+from ddhrl.stroker.env import (
     StrokerEnv,
     combine_reward,
     goal_position,
@@ -23,8 +23,6 @@ from ddhrl.envs.stroker import (
     reward_terms,
     stroke_both_modes,
 )
-from ddhrl.geometry import Geometry
-from ddhrl.stroker import PRESETS, StrokerTrainConfig
 
 N_SUBSTEPS = 8
 CONFIG = StrokerConfig(n_substeps=N_SUBSTEPS)
@@ -81,7 +79,7 @@ def test_goal_position_follows_the_commander_square():
     top_lifted = goal_position(start, jnp.array([0.0, 0.5, 1.0]), CONFIG)
     np.testing.assert_allclose(top_lifted, start + jnp.array([0, step_m, 0]), atol=1e-6)
     # Like the Commander's stroke, the target is clipped to the drawing area.
-    edge = start.at[0].set(robot.DRAWING_CENTRE[0] + robot.DRAWING_HALF_SIZE)
+    edge = start.at[0].set(robot.DRAWING_CENTRE[0] + DRAWING_HALF_SIZE)
     clipped = goal_position(edge, jnp.array([1.0, 1.0, 0.0]), CONFIG)
     np.testing.assert_allclose(clipped[0], edge[0], atol=1e-6)
     np.testing.assert_allclose(clipped[1], edge[1] - step_m, atol=1e-6)
@@ -180,7 +178,7 @@ def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     q, goal, features = state.obs[:, :6], state.obs[:, 6:9], np.asarray(state.obs[:, 9:])
     # The initial poses hover over the drawing area.
     centre = np.array([*robot.DRAWING_CENTRE, robot.SURFACE_Z])
-    tip = centre + robot.DRAWING_HALF_SIZE * features[:, :3]
+    tip = centre + DRAWING_HALF_SIZE * features[:, :3]
     pen = jax.vmap(env.pen_tip)(state.pipeline_state)
     flanges = jax.vmap(robot.flange_pose)(q)
     free = jax.vmap(robot.nominal_tip)(flanges)
@@ -198,13 +196,13 @@ def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     plain = step(state.replace(obs=state.obs[:, :9]), jnp.full((4, 6), 0.3))
     np.testing.assert_allclose(nxt.obs[:, :9], plain.obs, atol=1e-6)
     np.testing.assert_allclose(nxt.reward, plain.reward, atol=1e-5)
-    reached_tip = nxt.obs[:, 9:12] * robot.DRAWING_HALF_SIZE + centre
+    reached_tip = nxt.obs[:, 9:12] * DRAWING_HALF_SIZE + centre
     np.testing.assert_allclose(reached_tip[:, :2], plain.info["tip_trace"][:, -1, :2], atol=1e-6)
     # A pen pushed into the paper shows how deep: the pressed tip rests on the surface, the
     # observed height is the free tip's, ~5 mm below it here.
     q_pressed = jnp.asarray(robot.INITIAL_POSES[0]).at[1].add(0.05)
     pressed = env.init_pipeline(q_pressed)
-    height = env.observe(pressed, goal[0])[11] * robot.DRAWING_HALF_SIZE
+    height = env.observe(pressed, goal[0])[11] * DRAWING_HALF_SIZE
     assert abs(float(env.pen_tip(pressed)[2]) - robot.SURFACE_Z) < 1e-6
     assert -0.007 < float(height) < -0.004
 

@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl import ik, robot
-from ddhrl.envs.stroker import StrokerConfig, StrokerEnv, goal_position
+from ddhrl.stroker import ik, robot
+from ddhrl.stroker.config import StrokerConfig
+from ddhrl.stroker.env import StrokerEnv, goal_position
 from experiments import stroker_compare
 from experiments.baselines import stroker_ik
 

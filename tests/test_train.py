@@ -14,9 +14,16 @@ import jax
 import numpy as np
 import pytest
 
-from ddhrl import commander, metrics, policy, stroker, train_commander, train_stroker, training
-from ddhrl.checkpoint import CheckpointError
+from ddhrl.cli import train_commander, train_stroker
+from ddhrl.commander import config as commander_config
+from ddhrl.commander import train as commander
+from ddhrl.core import metrics
+from ddhrl.core.checkpoint import CheckpointError
+from ddhrl.deploy import policy
+from ddhrl.sac import driver
 from ddhrl.sac.networks import init_params
+from ddhrl.stroker import config as stroker_config
+from ddhrl.stroker import train as stroker
 from experiments import recipes
 from experiments.baselines.random_policy import random_rel_l2
 
@@ -26,12 +33,12 @@ pytestmark = pytest.mark.xdist_group("train")
 @pytest.fixture(scope="module")
 def commander_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("commander")
-    tiny = commander.PRESETS["tiny"]
+    tiny = commander_config.PRESETS["tiny"]
     # A third of the tiny preset keeps the suite short; the comparison holds from here on.
     config = dataclasses.replace(
         tiny, sac=dataclasses.replace(tiny.sac, num_timesteps=4_800, eval_every=4_800)
     )
-    result = commander.run(config, training.RunOptions(out=out, progress=False))
+    result = commander.run(config, driver.RunOptions(out=out, progress=False))
     return config, out, result
 
 
@@ -61,7 +68,7 @@ def test_commander_resume_extends_the_run(commander_run):
     longer = dataclasses.replace(
         config, sac=dataclasses.replace(config.sac, num_timesteps=config.sac.num_timesteps + 1600)
     )
-    resumed = commander.run(longer, training.RunOptions(out=out, resume=True, progress=False))
+    resumed = commander.run(longer, driver.RunOptions(out=out, resume=True, progress=False))
     assert int(resumed.state.env_steps) > int(result.state.env_steps)
 
 
@@ -107,12 +114,12 @@ def _pointwise_kernels(params) -> list[np.ndarray]:
 def test_a_commander_with_a_learned_surround_trains_and_reloads_its_pointwise_maps(tmp_path):
     """The "learned" surround's pointwise maps are parameters of the actor and the critics:
     gradient steps move them, and the saved run and its export load them back as trained."""
-    tiny = commander.PRESETS["tiny"]
+    tiny = commander_config.PRESETS["tiny"]
     config = dataclasses.replace(
         tiny, env=dataclasses.replace(tiny.env, ego_surround="learned"),
         sac=dataclasses.replace(tiny.sac, encoder="ego", hidden=(64, 64), num_timesteps=1_600,
                                 min_replay_size=800, eval_every=1_600, log_every=1_600))
-    result = commander.run(config, training.RunOptions(out=tmp_path / "run", progress=False))
+    result = commander.run(config, driver.RunOptions(out=tmp_path / "run", progress=False))
     learner = result.state.learner
     [trained] = _pointwise_kernels(learner.actor_params)
     # The trainer initialises from the first of five keys split from PRNGKey(seed).
@@ -133,8 +140,8 @@ def test_a_commander_with_a_learned_surround_trains_and_reloads_its_pointwise_ma
 
 @pytest.mark.slow
 def test_tiny_stroker_improves_tip_error(tmp_path):
-    config = stroker.PRESETS["tiny"]
-    result = stroker.run(config, training.RunOptions(out=tmp_path, progress=False))
+    config = stroker_config.PRESETS["tiny"]
+    result = stroker.run(config, driver.RunOptions(out=tmp_path, progress=False))
     physics = stroker.physics_env(config)
     evaluate = stroker.make_stroke_evaluator(
         physics, stroker.deterministic_policy(result.sac.networks.actor),
@@ -152,13 +159,13 @@ def test_tiny_stroker_improves_tip_error(tmp_path):
     assert after["eval/tip_error_mm"] < 0.5 * before["eval/tip_error_mm"], (before, after)
     assert np.isfinite(after["eval/angle_error_deg"]) and np.isfinite(after["eval/euler_error_deg"])
     assert (tmp_path / "stroker" / "config.json").is_file()
-    about = json.loads((tmp_path / "stroker" / training.BEST / "about.json").read_text())
-    assert about == {"step": int(result.state.env_steps), "metric": stroker.SELECT,
+    about = json.loads((tmp_path / "stroker" / driver.BEST / "about.json").read_text())
+    assert about == {"step": int(result.state.env_steps), "metric": stroker_config.SELECT,
                      "value": pytest.approx(after["eval/tip_error_mm"])}
 
 
 def test_stroke_summary_measures_safe_strokes_only_and_none_when_all_are_unsafe():
-    per_stroke = {k: np.array([1.0, 3.0, 100.0]) for k in stroker.ERROR_KEYS}
+    per_stroke = {k: np.array([1.0, 3.0, 100.0]) for k in stroker_config.ERROR_KEYS}
     summary = stroker.summarise_strokes({**per_stroke, "unsafe": np.array([0.0, 0.0, 1.0])})
     assert summary["eval/tip_error_mm"] == 2.0 and summary["eval/unsafe"] == pytest.approx(1 / 3)
     assert 2.9 < summary["eval/tip_error_mm_p99"] <= 3.0
@@ -197,7 +204,7 @@ def test_device_chunks_continue_one_run(tmp_path):
         walltimes.append(last["training/walltime"])
         assert f"stopped at step {last['step']} of " in done.stdout
         assert ("resuming" in done.stderr) == (call == 1)
-    assert 0 < steps[0] < steps[1] < stroker.PRESETS["tiny"].sac.num_timesteps
+    assert 0 < steps[0] < steps[1] < stroker_config.PRESETS["tiny"].sac.num_timesteps
     assert walltimes[1] > walltimes[0]  # the clock runs on across calls
     # A machine kept warm between calls: the parts went to $OUT, the run itself stayed.
     for part in (tmp_path / "runs" / "smoke").glob("stroker.tar.gz.??"):
@@ -253,7 +260,7 @@ def test_device_chunk_stopped_by_sigterm_still_saves_and_packs(tmp_path):
     assert "SIGTERM: stopped at env step" in stderr
     assert (tmp_path / "runs" / "smoke" / "stroker.tar.gz.aa").is_file()
     last = json.loads(rows.read_text().splitlines()[-1])["step"]
-    assert last < stroker.PRESETS["tiny"].sac.num_timesteps
+    assert last < stroker_config.PRESETS["tiny"].sac.num_timesteps
     saved = [int(d.name) for d in rows.parent.iterdir() if d.name.isdigit()]
     assert max(saved) == last
 
@@ -267,7 +274,7 @@ def test_set_overrides_any_config_field():
     assert config.sac.encoder == "ego" and config.sac.hidden == (64, 32)
     assert config.sac.reward_scale == 50.0 and isinstance(config.sac.reward_scale, float)
     assert config.env.pen_start == "ink" and config.save_replay is False
-    assert config.sac.num_envs == commander.PRESETS["tiny"].sac.num_envs
+    assert config.sac.num_envs == commander_config.PRESETS["tiny"].sac.num_envs
     for bad, message in [("sac.nope=1", "--set sac.nope: .*no field 'nope'"),
                          ("seed.x=1", "not a config section"),
                          ("sac.batch_size=big", "--set sac.batch_size: expected int"),
@@ -285,16 +292,16 @@ def test_the_trainers_default_to_the_paper_as_written_and_name_the_shipped_recip
     paper_s = train_stroker.build_config(train_stroker.parse_args([]))
     assert paper_s.env.observation_size == 6 + 3 and paper_s.env.action == "joint_delta"
     assert paper_s.env.mode == "physics" and paper_s.sac.num_timesteps == 5_000_000
-    ego = commander.PRESETS["ego"]
+    ego = commander_config.PRESETS["ego"]
     assert (ego.reward, ego.sac.encoder, ego.env.pen_start) == ("l2", "ego", "ink")
     as_paper = dataclasses.replace(ego.sac, encoder="cnn", reward_scale=1.0, init_alpha=1.0)
     assert dataclasses.replace(ego, reward="discriminator", env=paper_c.env,
                                sac=as_paper) == paper_c
-    assert stroker.PRESETS["residual"].env.action == "ik_residual"
+    assert stroker_config.PRESETS["residual"].env.action == "ik_residual"
 
 
-def _small_stroker(steps: int) -> stroker.StrokerTrainConfig:
-    s = stroker.PRESETS["tiny"]
+def _small_stroker(steps: int) -> stroker_config.StrokerTrainConfig:
+    s = stroker_config.PRESETS["tiny"]
     return dataclasses.replace(
         s, eval_envs=2, eval_strokes=1, save_every=64, keep=3,
         env=dataclasses.replace(s.env, n_substeps=4),
@@ -314,7 +321,7 @@ def _corrupt(step_dir: Path) -> None:
 
 @pytest.mark.slow
 def test_resume_falls_back_past_an_unreadable_checkpoint(tmp_path, capsys):
-    options = training.RunOptions(out=tmp_path, progress=False)
+    options = driver.RunOptions(out=tmp_path, progress=False)
     stroker.run(_small_stroker(192), options)
     run = tmp_path / "stroker"
     steps = sorted(int(p.name) for p in run.iterdir() if p.name.isdigit())

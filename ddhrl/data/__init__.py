@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ddhrl.core.geometry import GEOMETRY
 from ddhrl.data import builtin, images, quickdraw, raster, strokes
 from ddhrl.data.base import DataError, Drawing, Drawings
-from ddhrl.geometry import GEOMETRY
 
 __all__ = ["DataError", "Drawings", "load", "root"]
 
@@ -70,7 +70,7 @@ def load(spec: str, size: int = GEOMETRY.canvas_px, *, limit: int | None = None,
 
     Args:
       spec: what to load (see the module docstring).
-      size: canvas side in pixels (default: the envs', ``ddhrl.geometry.GEOMETRY``).
+      size: canvas side in pixels (default: the envs', ``ddhrl.core.geometry.GEOMETRY``).
       limit: keep at most this many drawings, evenly spaced through the source's order (so a
         file sorted by category still yields a spread of categories); only these are rendered.
       seed: seed of the builtin set (files ignore it).

@@ -1,4 +1,5 @@
-"""Fitting drawings to the canvas and rasterising them with :func:`ddhrl.canvas.render_segments`.
+"""Fitting drawings to the canvas and rasterising them with
+:func:`ddhrl.core.canvas.render_segments`.
 
 Fitting (the choice for every stroke source): a drawing's bounding box is scaled uniformly,
 aspect kept, so that its longer side spans ``size - 2 * MARGIN`` pixels, and centred on the
@@ -20,7 +21,7 @@ from collections.abc import Sequence
 import jax
 import numpy as np
 
-from ddhrl import canvas
+from ddhrl.core import canvas
 from ddhrl.data.base import DataError, Drawing
 
 MARGIN = 2.0

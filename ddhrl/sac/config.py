@@ -69,7 +69,7 @@ class SACConfig:
     """Observation encoder: "mlp" (flatten; for joint angles etc.) or "cnn" (conv stack on
     (H, W, C) images, e.g. the Commander's 42x42 canvas) or "ego" (the env's own feature
     function ``env.features``, then the MLP head: the Commander's pen-centred fovea + pooled
-    surround, ``ddhrl.envs.commander.egocentric_features``).
+    surround, ``ddhrl.commander.encoders.egocentric_features``).
     Each network owns its encoder (but see ``share_critic_encoder``)."""
     share_critic_encoder: bool = False
     """The twin critics read one encoder, trained by both critics' losses, in place of one

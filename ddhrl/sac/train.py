@@ -39,8 +39,8 @@ import optax
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from ddhrl.checkpoint import Checkpointer, CheckpointError
-from ddhrl.protocol import Env, State
+from ddhrl.core.checkpoint import Checkpointer, CheckpointError
+from ddhrl.core.protocol import Env, State
 from ddhrl.sac import buffer as buffer_lib
 from ddhrl.sac.config import SACConfig
 from ddhrl.sac.losses import Transition, make_losses

@@ -12,7 +12,7 @@ forever. Here instead:
     where done, which costs one ``reset`` per step; cheap for our envs, and the Stroker's
     episodes are one step long anyway.
 
-Conventions (ddhrl.protocol): ``done`` = termination OR truncation, ``info["truncation"]`` =
+Conventions (ddhrl.core.protocol): ``done`` = termination OR truncation, ``info["truncation"]`` =
 truncation only. An inner env may truncate by itself (``info["truncation"] = 1``); the time
 limit ``episode_length`` truncates too. ``info["episode_return"]``/``["episode_length"]`` are
 the running sums of the episode in progress (zero right after a reset).
@@ -23,7 +23,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ddhrl.protocol import Env, State, Wrapper
+from ddhrl.core.protocol import Env, State, Wrapper
 
 _OWN_KEYS = ("steps", "reset_key", "final_obs", "episode_return", "episode_length")
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import jax
 
-from ddhrl.protocol import State
+from ddhrl.core.protocol import State
 
 SketchFn = Callable[[jax.Array, jax.Array], State]
 """``(target (H, W), key) -> final State`` of one episode."""

@@ -2,7 +2,7 @@
 
 Several starting plans of ``T`` strokes (greedy search with ``num_candidates`` candidates
 from ``greedy_starts`` seeds and, given one, the trained Commander's own plan) are each
-refined through the differentiable canvas (``ddhrl.refine.refine_plan``: end points kept
+refined through the differentiable canvas (``ddhrl.commander.refine.refine_plan``: end points kept
 inside the stroke square, pen-down relaxed and then read hard), and the best by the env's
 rel-L2 is replayed through ``CommanderEnv.step``. It sees the target's pixels, which no
 policy does: it is the reference scale of every Commander number, not a rival policy.
@@ -13,10 +13,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ddhrl import refine
-from ddhrl.commander import play_episode
-from ddhrl.envs.commander import CommanderEnv
-from ddhrl.protocol import State
+from ddhrl.commander import refine
+from ddhrl.commander.env import CommanderEnv, play_episode
+from ddhrl.core.protocol import State
 from experiments.baselines.greedy import greedy_episode
 
 FLOOR_REFINE = refine.RefineConfig(steps=600)
@@ -34,7 +33,7 @@ def floor_sketch(
     greedy_starts: int = 1, commander=None, config: refine.RefineConfig = FLOOR_REFINE,
 ) -> State:
     """Final state of the best refined start on ``target`` (see the module doc); ``commander``
-    is a ``ddhrl.policy.Policy`` or None."""
+    is a ``ddhrl.cli.policy.Policy`` or None."""
     # The first greedy start is the greedy baseline's sketch under the same key.
     keys = [key, *jax.random.split(key, greedy_starts - 1)]
     starts = [greedy_episode(env, target, k, num_candidates)[1] for k in keys]

@@ -11,8 +11,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ddhrl.envs.commander import CommanderEnv, l2_distance
-from ddhrl.protocol import State
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.core.protocol import State
+from ddhrl.core.quality import l2_distance
 
 
 def greedy_episode(

@@ -11,8 +11,8 @@ import functools
 import jax
 import numpy as np
 
-from ddhrl.envs.commander import CommanderEnv
-from ddhrl.protocol import State
+from ddhrl.commander.env import CommanderEnv
+from ddhrl.core.protocol import State
 from experiments.baselines import sketch_targets
 
 

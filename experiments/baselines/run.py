@@ -1,4 +1,4 @@
-"""Commander baselines table: rel-L2, blurred rel-L2, chamfer distance (``ddhrl.quality``) and
+"""Commander baselines table: rel-L2, blurred rel-L2, chamfer distance (``ddhrl.core.quality``) and
 time per sketch of random and greedy search.
 
     python -m experiments.baselines.run --targets builtin --limit 100 --out results.json
@@ -8,8 +8,8 @@ Each method sketches every target once (jitted, vmapped ``--batch-size`` targets
 the time per sketch is one compiled call over all targets divided by their number. With
 ``--ckpt`` a trained Commander (deterministic policy, imaginary canvas) is a row too, and every
 method plays that Commander's env settings (e.g. its pen start); ``--refine N`` adds the
-Commander's plans refined by N gradient steps (``ddhrl.refine``, as ``ddhrl.eval --refine``);
-``--floor`` adds the floor (``experiments.baselines.floor``).
+Commander's plans refined by N gradient steps (``ddhrl.commander.refine``, as ``ddhrl.eval
+--refine``); ``--floor`` adds the floor (``experiments.baselines.floor``).
 """
 
 from __future__ import annotations
@@ -22,10 +22,13 @@ import time
 import jax
 import numpy as np
 
-from ddhrl import data, policy, quality, refine
-from ddhrl.checkpoint import CheckpointError
-from ddhrl.commander import play_episode
-from ddhrl.envs.commander import CommanderEnv, default_config
+from ddhrl import data
+from ddhrl.commander import refine
+from ddhrl.commander.config import default_config
+from ddhrl.commander.env import CommanderEnv, play_episode
+from ddhrl.core import quality
+from ddhrl.core.checkpoint import CheckpointError
+from ddhrl.deploy import policy
 from experiments.baselines import SketchFn, sketch_targets
 from experiments.baselines.floor import floor_sketch, play_actions
 from experiments.baselines.greedy import greedy_sketch

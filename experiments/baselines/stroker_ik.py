@@ -5,7 +5,7 @@
 
 Each stroke solves, by forward kinematics from the joint angles, for the joint change that puts
 what Eq. 2 scores (the pressed tip's xy, the free tip's height, the pen's Euler angles) on the
-goal's: ``ddhrl.ik.ik_dq``, the same step the "ik_residual" Stroker adds its residual to. It
+goal's: ``ddhrl.stroker.ik.ik_dq``, the same step the "ik_residual" Stroker adds its residual to. It
 sees only the observation, so it aims from the tip that forward kinematics puts at the joint
 angles (the env aims from the simulated one). It is evaluated exactly as the trained Stroker
 is (``stroker.make_stroke_evaluator``: arms from random initial poses, consecutive random
@@ -25,15 +25,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl import ik
-from ddhrl.envs.stroker import (
-    StrokerConfig,
-    StrokerEnv,
-    default_sim,
-    goal_position,
-    kinematic_tip,
-)
-from ddhrl.stroker import make_stroke_evaluator, summarise_strokes
+from ddhrl.stroker import ik
+from ddhrl.stroker.config import StrokerConfig, default_sim
+from ddhrl.stroker.env import StrokerEnv, goal_position, kinematic_tip
+from ddhrl.stroker.train import make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, print_table, write_json
 
 
@@ -56,7 +51,7 @@ def ik_policy(config: StrokerConfig, iterations: int = ik.ITERATIONS):
 
 def evaluate(sim: str, arms: int, strokes: int, seed: int = 0, iterations: int = ik.ITERATIONS,
              max_joint_delta: float = StrokerConfig.max_joint_delta) -> dict:
-    """The IK Stroker's evaluation row, simulated by ``sim`` (``ddhrl.envs.stroker.SIMS``);
+    """The IK Stroker's evaluation row, simulated by ``sim`` (``ddhrl.stroker.config.SIMS``);
     ``over_half_px`` is the fraction of safe strokes that miss by more than half a pixel
     (2.5 mm): goals the action box cannot reach."""
     mode = "kinematic" if sim == "kinematic" else "physics"

@@ -1,5 +1,5 @@
 """The Commander quality table: every method of ``experiments.baselines.run`` on each target
-set, every measure of ``ddhrl.quality``, and each rel-L2 as a multiple of the floor's.
+set, every measure of ``ddhrl.core.quality``, and each rel-L2 as a multiple of the floor's.
 
     python -m experiments.baselines.table RESULTS.json... --out TABLE.md
 """

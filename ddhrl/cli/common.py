@@ -1,0 +1,135 @@
+"""TODO docstring."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import signal
+import sys
+import threading
+import typing
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from ddhrl.core.checkpoint import (
+    CheckpointError,
+)
+from ddhrl.data import DataError
+from ddhrl.sac import NonFiniteError, SACConfig, TrainResult
+from ddhrl.sac.driver import RunOptions, Terminated, override
+
+EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, OSError)
+
+def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any]):
+    ap.add_argument("--preset", choices=sorted(presets), default="paper")
+    ap.add_argument("--steps", type=int, help="env steps in all, warm-up included")
+    ap.add_argument("--envs", type=int, help="parallel envs")
+    ap.add_argument("--seed", type=int, default=None, help="default: the preset's (0)")
+    ap.add_argument("--out", type=Path, help="run directory (default runs/<preset>)")
+    ap.add_argument("--resume", action="store_true", help="continue the run in --out")
+    ap.add_argument("--no-progress", dest="progress", action="store_false")
+    ap.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS",
+                    help="stop (checkpointed) after about this long; continue with --resume")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="set any config field, dotted, value as JSON or a bare word "
+                         "(e.g. --set sac.encoder=ego --set sac.hidden=[256,256]); repeatable")
+
+def apply_common_arguments(config, args: argparse.Namespace):
+    """The preset with ``--set`` overrides, then ``--steps/--envs/--seed``, applied."""
+    for item in args.overrides:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        config = override(config, key, text)
+    sac: SACConfig = config.sac
+    if args.steps is not None:
+        sac = dataclasses.replace(sac, num_timesteps=args.steps)
+    if args.envs is not None:
+        sac = dataclasses.replace(sac, num_envs=args.envs)
+    seed = config.seed if args.seed is None else args.seed
+    return dataclasses.replace(config, sac=sac, seed=seed)
+
+def run_options(args: argparse.Namespace) -> RunOptions:
+    if args.time_limit is not None and args.time_limit < 0:
+        raise ValueError(f"--time-limit must be >= 0, got {args.time_limit}")
+    out = args.out if args.out is not None else Path("runs") / args.preset
+    return RunOptions(out=out, resume=args.resume, progress=args.progress,
+                      time_limit=args.time_limit)
+
+def report_early_stop(name: str, result: TrainResult, config) -> None:
+    """One line when a run stopped before its last step (``--time-limit``)."""
+    step, total = int(result.state.env_steps), config.sac.num_timesteps
+    if step < total:
+        print(f"{name}: stopped at step {step} of {total} (time limit), checkpointed; "
+              "continue with --resume")
+
+def cli(name: str, main: Callable[[], int], *,
+        interrupted: str = "continue from its last checkpoint, if it saved one, with --resume"
+        ) -> int:
+    """Run ``main``; expected failures become one line on stderr and exit code 2, Ctrl-C exit
+    130 and SIGTERM 143, each with one line saying ``interrupted`` (what is left: a trainer's
+    checkpoint, or a command's previous output, untouched)."""
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    if on_main_thread:
+        # A write past `ulimit -f` then fails with EFBIG (one line) instead of killing us.
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # from quiet_until_ready's
+        _redeliver_swallowed_interrupts()
+    try:
+        return main()
+    except EXPECTED_ERRORS as err:
+        print(f"{name}: {err}", file=sys.stderr)
+        return 2
+    except jax.errors.JaxRuntimeError as err:
+        first = (str(err).splitlines() or [""])[0]
+        if not first.startswith("RESOURCE_EXHAUSTED"):
+            raise
+        print(f"{name}: the accelerator ran out of memory ({first[:160]}); use fewer --envs or "
+              "a smaller batch, or set XLA_PYTHON_CLIENT_PREALLOCATE=false where several runs "
+              "share it", file=sys.stderr)
+        return 2
+    except Terminated as err:
+        print(f"{name}: {err or f'SIGTERM: stopped; {interrupted}'}", file=sys.stderr)
+        _exit_now(128 + signal.SIGTERM)
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted; {interrupted}", file=sys.stderr)
+        _exit_now(130)
+    finally:
+        if on_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+def _redeliver_swallowed_interrupts() -> None:
+    """An interrupt that lands in a callback Python runs on the side (XLA's garbage-collector
+    hook, a finaliser) is only reported there ("Exception ignored in ..."), and the command
+    would go on as if never interrupted: such an interrupt is sent again, from a thread, so
+    that it reaches the code that runs next."""
+    previous = sys.unraisablehook
+    if getattr(previous, "redelivers_interrupts", False):
+        return
+
+    def hook(unraisable):
+        error = unraisable.exc_value
+        if isinstance(error, KeyboardInterrupt | Terminated):
+            signum = signal.SIGINT if isinstance(error, KeyboardInterrupt) else signal.SIGTERM
+            threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            return
+        previous(unraisable)
+
+    hook.redelivers_interrupts = True
+    sys.unraisablehook = hook
+
+def _exit_now(code: int) -> typing.NoReturn:
+    """Exit without the interpreter's shutdown: after an interrupt, XLA's and MuJoCo's worker
+    threads may still run, and finalising Python under them crashes (SIGSEGV). Every
+    ``finally`` and context manager on the way here has run already."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

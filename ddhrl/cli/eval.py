@@ -1,0 +1,178 @@
+"""Deploy a trained Commander + Stroker on target drawings (paper §III-E, §IV-B).
+
+    python -m ddhrl.eval --ckpt DIR --targets SPEC [--out DIR] [--no-sync]
+        [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
+        [--timestep S] [--integrator NAME] [--solver-loop while|fixed] [--batch N]
+        [--sim mjx|mujoco|kinematic] [--no-stop] [--refine N]
+
+``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
+shipped in ``checkpoints/pretrained``); ``SPEC`` is any
+``ddhrl.data.load`` spec (``--seed`` seeds the builtin set, ``--limit`` keeps that many
+targets). Every target is sketched by ``ddhrl.deploy.deployer`` (the composed rollout of
+``ddhrl.deploy.rollout``) under a drawing condition of ``ddhrl.stroker.conditions``, simulated by
+``--sim``: MJX (the default where JAX has a GPU), native MuJoCo on the host's cores (the default
+elsewhere) or forward kinematics (``--kinematic`` is ``--sim kinematic``). Writes into
+``--out`` (default ``runs/eval/<DIR's name>/<condition>[_nosync]``):
+
+* ``metrics.json``: the measures of ``ddhrl.deploy.deployer`` (rel-L2 of the imaginary and real
+  canvases, the pixel-forgiving ones, the Stroker's errors, protective stops by cause,
+  ``sketches_per_s``, ``device``, the run settings) and ``ckpt``, ``targets``;
+* ``per_target.csv``: those quantities per target;
+* ``sketches.png`` (rows: target | imaginary | real, the first 16 targets) and
+  ``targets/NNNN.png`` (the same three tiles for every target);
+* with ``--video``: ``video.gif``, the arm drawing the first target (``ddhrl.deploy.video``).
+
+A missing, corrupt or mismatched checkpoint, or bad targets, is one line on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.cli.interrupts import quiet_until_ready
+
+    quiet_until_ready("eval")
+
+import os
+
+# MuJoCo reads MUJOCO_GL when it is first imported: EGL renders offscreen on GPUs and, via
+# Mesa, on CPU machines.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from ddhrl import data  # noqa: E402
+from ddhrl.cli import common  # noqa: E402
+from ddhrl.commander import refine  # noqa: E402
+from ddhrl.deploy import deployer as deploy  # noqa: E402
+from ddhrl.deploy import policy, rollout, video
+from ddhrl.stroker import conditions  # noqa: E402
+from ddhrl.stroker.config import INTEGRATORS, SIMS, SOLVER_LOOPS  # noqa: E402
+
+EVAL_ROOT = Path("runs") / "eval"
+"""Default outputs: ``EVAL_ROOT/<checkpoint's name>/<condition>[_nosync]``, never inside the
+checkpoint (the shipped models stay as shipped)."""
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m ddhrl.eval", description=__doc__.splitlines()[0])
+    ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
+    ap.add_argument("--targets", required=True, help="ddhrl.data.load spec, e.g. builtin:test")
+    ap.add_argument("--out", type=Path,
+                    help="output dir (default runs/eval/<DIR name>/<condition>), replaced "
+                         "whole when it holds an earlier evaluation; any other non-empty "
+                         "folder is refused")
+    ap.add_argument("--no-sync", dest="sync", action="store_false",
+                    help="ablation: no pen-tip synchronisation")
+    ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
+    ap.add_argument("--limit", type=int, help="at most this many targets")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
+    ap.add_argument("--video", action="store_true", help="GIF of the arm drawing target 0")
+    ap.add_argument("--strokes", type=int, help="Commander steps (default: its episode length)")
+    ap.add_argument("--substeps", type=int, help="physics steps per stroke (default: Stroker's)")
+    ap.add_argument("--timestep", type=float, help="physics timestep in s (default: the scene's)")
+    ap.add_argument("--integrator", choices=INTEGRATORS,
+                    help="physics integrator (default: the scene's, explicit Euler)")
+    ap.add_argument("--solver-loop", dest="solver_loop", choices=SOLVER_LOOPS,
+                    help="MJX's Newton iterations as its while loop or as fixed straight-line "
+                         "code (the same physics; default: the Stroker's, while)")
+    ap.add_argument("--batch", type=int, default=256, help="targets per jitted call")
+    ap.add_argument("--sim", choices=SIMS, help="simulator (default: mjx on a GPU, else mujoco)")
+    ap.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
+                    help="the same as --sim kinematic")
+    ap.add_argument("--no-stop", dest="stop", action="store_false",
+                    help="keep simulating after an unsafe stroke (no protective stop)")
+    ap.add_argument("--refine", type=int, default=0, metavar="N",
+                    help="refine the Commander's plan by N gradient steps through the canvas "
+                         "before the arm draws it, inking strokes as the arm's pen lands and "
+                         "lifts, measured first on builtin targets; the policy's own sketch is "
+                         "kept where the refined one is not better in simulation "
+                         "(ddhrl.commander.refine, ddhrl.deploy.rollout; default 0: no refinement)")
+    return ap.parse_args(argv)
+
+
+def load_targets(spec: str, size: int, limit: int | None, seed: int) -> data.Drawings:
+    drawings = data.load(spec, size=size, limit=limit, seed=seed)
+    if drawings.dropped:
+        print(f"eval: dropped {drawings.dropped} empty drawings of {spec}", file=sys.stderr)
+    if drawings.skipped:
+        names = ", ".join(drawings.skipped[:3]) + (", ..." if len(drawings.skipped) > 3 else "")
+        print(f"eval: skipped {len(drawings.skipped)} files of {spec} that are not "
+              f"drawings ({names})", file=sys.stderr)
+    return drawings
+
+
+BOUNDS = {"batch": (1, 65_536), "limit": (1, 10_000_000), "strokes": (1, 10_000),
+          "substeps": (1, 10_000), "refine": (0, 100_000)}
+"""Inclusive ranges of the integer options: past them a run would only exhaust the machine."""
+MAX_TIMESTEP = 0.1
+"""s: the longest physics timestep accepted (the scene's is 2 ms)."""
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Every option checked before any work, so that no run fails after its evaluation."""
+    for name, (low, high) in BOUNDS.items():
+        value = getattr(args, name)
+        if value is not None and not low <= value <= high:
+            raise ValueError(f"--{name} must be in {low}..{high:,}, got {value}")
+    if args.timestep is not None and not (math.isfinite(args.timestep)
+                                          and 0 < args.timestep <= MAX_TIMESTEP):
+        raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        return evaluate(args)
+    except video.VideoError as error:
+        print(f"eval: {error}; nothing written (without --video it would run)", file=sys.stderr)
+        return 2
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    check_args(args)
+    ckpt = policy.resolve_checkpoint(args.ckpt)
+    out = args.out or EVAL_ROOT / ckpt.name / (args.condition + ("" if args.sync else "_nosync"))
+    out = deploy.check_out(out)
+    pair = policy.load_pair(ckpt)
+    if args.video:
+        video.check_renderer(pair.stroker.config.env)
+    drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)
+    config = rollout.RolloutConfig(
+        strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
+        integrator=args.integrator, solver_loop=args.solver_loop,
+        sim=args.sim, stop_on_unsafe=args.stop,
+        refine=refine.RefineConfig(steps=args.refine) if args.refine else None,
+    )
+    if config.refine is not None:
+        config = deploy.with_ink_timing(pair, config, args.condition)
+        print(f"eval: the arm's pen lands {config.refine.landing:.0%} of the way along a "
+              f"pen-down stroke after a pen-up one and lifts {config.refine.lifting:.0%} along "
+              f"a pen-up one; the refinement inks strokes so", file=sys.stderr)
+    deployer = deploy.Deployer(pair, config)
+    result = deployer.evaluate(drawings, condition=args.condition, sync=args.sync,
+                               batch=args.batch)
+    metrics = result.metrics
+    render = (lambda folder: deployer.video(result, folder / "video.gif", args.condition)
+              ) if args.video else None
+    deploy.save(result, out, extra={
+        "ckpt": str(ckpt), "targets": args.targets, "targets_dropped": drawings.dropped,
+        "targets_skipped_files": len(drawings.skipped)}, render=render)
+    print(
+        f"eval: {metrics['n_targets']} targets, rel_l2 imaginary "
+        f"{metrics['rel_l2_imaginary']:.4f} real {metrics['rel_l2_real']:.4f}, "
+        f"{metrics['sketches_per_s']:.3g} sketches/s; wrote {out}"
+        + (" with video.gif" if args.video else "")
+    )
+    return 0
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    return common.cli("eval", lambda: run(args),
+                        interrupted="the output folder is as it was")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""Export one deployed sketch for a real UR5e, a pen plotter or a page, checked first.
+
+    python -m ddhrl.cli.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
+        [--source commander|robot] [--condition NAME] [--canvas-origin X,Y,Z]
+
+The pair in ``DIR`` (``pretrained``: the shipped one) sketches target ``I`` of ``SPEC`` (any
+``ddhrl.data.load`` spec, e.g. an image file of your own drawing) in native MuJoCo physics,
+with sync, under ``--condition``. Formats (``ddhrl.deploy.trajectory``):
+
+* ``trajectory``: JSON, one entry per executed stroke: time, servo targets and joints
+  reached (rad), pen-down, the planned and the simulated tip (sheet mm); ``csv``: the same;
+* ``urscript``: a UR5e program (movej to the start pose, one servoj per stroke, stopj, movej
+  back) whose header states every assumption;
+* ``svg`` and ``gcode``: the strokes at the sheet's size (210 x 210 mm): the Commander's
+  (``--source commander``, the default) or what the simulated pen drew (``robot``).
+
+Before anything is written the servo targets are replayed in native MuJoCo and checked against
+``ddhrl.deploy.trajectory.UR5E`` (joint range, 180 deg/s, acceleration, TCP 1 m/s, table clearance,
+spring travel, ink on the sheet): any breach writes nothing, exits 2 and names the stroke,
+the joint and the limit. ``--canvas-origin`` moves the sheet on the table: the joints are
+solved again (inverse kinematics of every flange pose moved with it) and replayed there. Bad
+input is one line on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+if __name__ == "__main__":  # before the heavy imports: an interrupt while they load is one line
+    from ddhrl.cli.interrupts import quiet_until_ready
+
+    quiet_until_ready("export")
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from ddhrl import data
+from ddhrl.cli import common
+from ddhrl.core import outputs
+from ddhrl.deploy import policy, rollout, trajectory
+from ddhrl.stroker import conditions, robot
+
+FORMATS = ("trajectory", "csv", "urscript", "svg", "gcode")
+SCENE_ORIGIN = (float(robot.DRAWING_CENTRE[0]), float(robot.DRAWING_CENTRE[1]),
+                float(robot.SURFACE_Z))
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m ddhrl.cli.export",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
+    ap.add_argument("--targets", required=True, help="ddhrl.data.load spec or an image file")
+    ap.add_argument("--index", type=int, default=0, help="which target (default 0)")
+    ap.add_argument("--format", required=True, choices=FORMATS)
+    ap.add_argument("--out", type=Path, required=True, help="the file to write")
+    ap.add_argument("--source", choices=("commander", "robot"), default="commander",
+                    help="svg/gcode: the Commander's strokes or the simulated pen's ink")
+    ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
+    ap.add_argument("--canvas-origin", default=",".join(f"{x:g}" for x in SCENE_ORIGIN),
+                    help="the sheet's centre in the robot's base frame, x,y,z in m, its edges "
+                         "along the base axes (default: the scene's; another x,y moves the "
+                         "joints by inverse kinematics, z must be the table's)")
+    ap.add_argument("--pen-up", default="G0 Z5", help="gcode: the line that lifts the pen")
+    ap.add_argument("--pen-down", default="G1 Z0 F500", help="gcode: the line that lowers it")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
+    return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
+                                      ("--canvas-origin", "--pen-up", "--pen-down")))
+
+
+def joined_values(argv: list[str], options: tuple[str, ...]) -> list[str]:
+    """``--opt VALUE`` as ``--opt=VALUE`` for options whose value may start with a dash (a
+    negative coordinate such as ``-0.1,0.5,0``, which argparse would read as an option)."""
+    out, items = [], iter(argv)
+    for item in items:
+        if item in options:
+            value = next(items, None)
+            out.append(item if value is None else f"{item}={value}")
+        else:
+            out.append(item)
+    return out
+
+
+def parse_origin(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise ValueError(f"--canvas-origin must be x,y,z in metres, got {text!r}")
+    if abs(values[2] - SCENE_ORIGIN[2]) > 1e-6:
+        raise ValueError(f"--canvas-origin {text}: the sheet must lie on the table the arm "
+                         f"stands on (z = {SCENE_ORIGIN[2]:g}); the simulation has no other")
+    return values
+
+
+MAX_RETARGET_ERROR = 1e-4
+"""m or rad: the flange pose a moved sheet's joints may miss by (else: out of reach)."""
+
+
+def export(args: argparse.Namespace) -> int:
+    origin = parse_origin(args.canvas_origin)
+    if args.index < 0:
+        raise ValueError(f"--index must be >= 0, got {args.index}")
+    out = outputs.destination(args.out)
+    if out.is_dir():
+        raise ValueError(f"--out {args.out} is a directory, not a file")
+    args.ckpt = policy.resolve_checkpoint(args.ckpt)
+    commander, stroker = policy.load_pair(args.ckpt)
+    drawings = data.load(args.targets, size=commander.config.env.size, limit=args.index + 1,
+                         seed=args.seed)
+    if args.index >= len(drawings.images):
+        raise ValueError(f"--index {args.index}: {args.targets} holds "
+                         f"{len(drawings.images)} drawing(s)")
+    target = drawings.images[args.index:args.index + 1]
+    deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
+    condition = conditions.get(args.condition)
+    sketches = deployment.sketch(commander, stroker, target, condition)
+    path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
+    offset = np.subtract(origin[:2], SCENE_ORIGIN[:2])
+    if np.any(np.abs(offset) > 1e-6):
+        path, error = trajectory.retarget(path, offset)
+        if error > MAX_RETARGET_ERROR:
+            raise ValueError(f"--canvas-origin {args.canvas_origin}: the arm cannot hold the pen "
+                             f"as it did there (pose error {error:.2g}); move the sheet nearer "
+                             f"{','.join(f'{x:g}' for x in SCENE_ORIGIN)}")
+    scene = {k: np.asarray(v) for k, v in deployment.setting(condition).scene.items()}
+    replayed = trajectory.replay(path, deployment.stroker_env, scene)
+    breaches = trajectory.violations(path, replayed, sheet_centre=origin[:2])
+    if breaches:
+        for breach in breaches[:10]:
+            print(f"export: unsafe, nothing written: {breach}", file=sys.stderr)
+        return 2
+    if args.format == "trajectory":
+        text = trajectory.to_json(path)
+    elif args.format == "csv":
+        text = trajectory.to_csv(path)
+    elif args.format == "urscript":
+        text = trajectory.to_urscript(path, sheet_centre=origin)
+    else:
+        lines = trajectory.strokes_mm(path, args.source)
+        text = (trajectory.to_svg(lines) if args.format == "svg" else
+                trajectory.to_gcode(lines, pen_up=args.pen_up, pen_down=args.pen_down))
+    try:
+        outputs.write_file(out, text)
+    except OSError as error:
+        raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
+                                  "it was") from None
+    print(f"export: {len(path.servo_targets)} strokes, {args.format}, checked against the "
+          f"UR5e limits; wrote {out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    return common.cli("export", lambda: export(args),
+                        interrupted="--out is as it was")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

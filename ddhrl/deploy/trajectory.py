@@ -1,0 +1,386 @@
+"""A deployed sketch as a robot program or a plot, checked in simulation before it is written.
+
+``from_sketches`` takes one sketch of a ``rollout.Sketches`` batch: the joint servo targets of
+its executed strokes (what the arm is told, one every ``stroke_s`` seconds: the Stroker's
+control rate), the joints the simulated arm reached, the pen-down flags, and the planned
+(Commander) and simulated (pen tip) end points. ``replay`` plays the servo targets again in
+native MuJoCo from the start pose (the deployment's scene, every substep) and ``violations``
+checks the replayed motion against ``UR5E`` limits. The writers make a JSON or CSV
+trajectory, a URScript program, and SVG or G-code of the strokes at the sheet's size.
+
+Frames and units: joints in rad; the robot's base frame is the scene's world frame (the base
+at the origin, z up, the table top and sheet at ``robot.SURFACE_Z``); sheet coordinates are
+millimetres from the sheet's top-left corner, x right, y down (the canvas's image axes), the
+sheet 210 x 210 mm centred at ``robot.DRAWING_CENTRE``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddhrl.core.geometry import DRAWING_HALF_SIZE
+from ddhrl.stroker import robot
+from ddhrl.stroker.env import StrokerEnv, scene_tip
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """What the exported motion must respect. Sources: Universal Robots, *UR5e technical
+    specifications* (e-Series): joint working range +-360 deg (the scene's elbow +-180 deg:
+    ``robot.JOINT_LIMITS``), maximum joint speed 180 deg/s on every joint, typical TCP speed
+    1 m/s. UR publishes no joint acceleration limit: ``joint_acceleration`` is ours, with room
+    above what the Stroker's servo ramps ask where a stroke starts. The
+    clearances are the scene's: ``robot.SAFETY_RADII`` above the table for the links and
+    fingertips, the pen's ``robot.PEN_TRAVEL``; ink only on the sheet."""
+
+    joint_position: tuple[float, ...] = tuple(float(x) for x in robot.JOINT_LIMITS)
+    joint_speed: float = float(np.deg2rad(180.0))
+    joint_acceleration: float = 80.0
+    tcp_speed: float = 1.0
+    sheet_margin_m: float = 0.0
+
+
+UR5E = Limits()
+
+
+class Trajectory(NamedTuple):
+    """One sketch's executed strokes (``K`` of them)."""
+
+    stroke_s: float  # seconds per stroke (the control period)
+    substep_s: float  # the simulation's timestep
+    start: np.ndarray  # (6,) joints before the first stroke (rad)
+    servo_targets: np.ndarray  # (K, 6) each stroke's joint targets (rad)
+    joints: np.ndarray  # (K, 6) joints the simulated arm reached at each stroke's end
+    pen_down: np.ndarray  # (K,) the Commander's pen-down flag
+    planned_mm: np.ndarray  # (K, 2) the Commander's end points on the sheet
+    tip_mm: np.ndarray  # (K, 2) the simulated tip at each stroke's end on the sheet
+    trace_m: np.ndarray  # (K, S, 3) the simulated tip after each substep (base frame)
+    contact: np.ndarray  # (K, S) 1 where that tip touches the sheet
+    pen_mm: np.ndarray  # (K, 2) the Commander's pen at each stroke's start (the synced tip)
+
+
+SHEET_MM = 2000.0 * DRAWING_HALF_SIZE
+"""The sheet's side in millimetres."""
+
+
+def sheet_mm(xy_m: np.ndarray) -> np.ndarray:
+    """Base-frame (x, y) in metres -> sheet millimetres (top-left origin, y down): the
+    canvas's image coordinates with millimetre pixels."""
+    return np.asarray(robot.world_to_canvas(jnp.asarray(xy_m), SHEET_MM, 1e-3))
+
+
+def from_sketches(sketches, index: int, env: StrokerEnv) -> Trajectory:
+    """The ``index``-th sketch of a ``rollout.Sketches`` batch deployed with ``env`` (the
+    deployment's ``stroker_env``; physics)."""
+    one = jax.tree.map(lambda x: np.asarray(x[index]), sketches)
+    keep = one.executed > 0.5
+    mpp = env.config.metres_per_px
+    to_mm = 1000.0 * mpp
+    return Trajectory(
+        stroke_s=float(env.config.n_substeps * env.mj_model.opt.timestep),
+        substep_s=float(env.mj_model.opt.timestep),
+        start=one.joints[0],
+        servo_targets=one.servo_targets[keep],
+        joints=one.joints[1:][keep],
+        pen_down=one.pen_down[keep],
+        planned_mm=one.commanded[keep] * to_mm,
+        tip_mm=sheet_mm(one.tip_trace[keep][:, -1, :2]),
+        trace_m=one.tip_trace[keep],
+        contact=one.tip_contact[keep],
+        pen_mm=one.pen[:-1][keep] * to_mm,
+    )
+
+
+def _pose_error(q: jax.Array, target: jax.Array) -> jax.Array:
+    """(6,) flange position error (m) and orientation error (rad, small-angle) of ``q``."""
+    pose = robot.flange_pose(q)
+    rotation = 0.5 * jnp.sum(jnp.cross(pose[:3, :3].T, target[:3, :3].T), axis=0)
+    return jnp.concatenate([target[:3, 3] - pose[:3, 3], rotation])
+
+
+@jax.jit
+def _solve(seed: jax.Array, target: jax.Array) -> jax.Array:
+    """Damped least squares from ``seed`` to the flange pose ``target``."""
+
+    def step(q, _):
+        error = _pose_error(q, target)
+        jac = -jax.jacfwd(_pose_error)(q, target)
+        dq = jac.T @ jnp.linalg.solve(jac @ jac.T + 1e-6 * jnp.eye(6), error)
+        return q + dq, None
+
+    q, _ = jax.lax.scan(step, seed, length=12)
+    return q
+
+
+def retarget(trajectory: Trajectory, offset_xy) -> tuple[Trajectory, float]:
+    """The trajectory for the sheet moved by ``offset_xy`` (m, base frame; same height and
+    orientation): every joint configuration's flange pose moved by the offset, solved by
+    damped least squares from the previous solution. Returns it and the largest flange pose
+    error left (m or rad). The tip trace and the sheet coordinates stay the original sheet's
+    (what is drawn on the sheet does not change); ``replay`` simulates the moved joints."""
+    shift = jnp.asarray([*np.asarray(offset_xy, np.float32), 0.0])
+
+    def moved(q):
+        pose = robot.flange_pose(jnp.asarray(q, jnp.float32))
+        return pose.at[:3, 3].add(shift)
+
+    seed = jnp.asarray(trajectory.start, jnp.float32)
+    solved, worst = [], 0.0
+    for q in (trajectory.start, *trajectory.servo_targets, *trajectory.joints):
+        target = moved(q)
+        seed = _solve(seed, target)
+        worst = max(worst, float(jnp.max(jnp.abs(_pose_error(seed, target)))))
+        solved.append(np.asarray(seed, np.float64))
+    k = len(trajectory.servo_targets)
+    out = trajectory._replace(start=solved[0], servo_targets=np.array(solved[1:1 + k]),
+                              joints=np.array(solved[1 + k:]))
+    return out, worst
+
+
+class Replay(NamedTuple):
+    qpos: np.ndarray  # (K, S, 7) joints and the pen's slide after each substep
+    tips: np.ndarray  # (K, S, 3) the pen tip
+
+
+def replay(trajectory: Trajectory, env: StrokerEnv, scene=None) -> Replay:
+    """The servo targets played again in native MuJoCo from ``trajectory.start`` at rest."""
+    from ddhrl.stroker.native import NativeStrokes
+
+    physics = NativeStrokes(env, scene, threads=1)
+    qpos = np.concatenate([trajectory.start, [0.0]])[None]
+    qvel = np.zeros((1, 7))
+    ctrl = trajectory.start[None]
+    traces = []
+    for target in trajectory.servo_targets:
+        trace, qvel, ctrl = physics.simulate(qpos, qvel, ctrl, target[None])
+        qpos = trace[:, -1]
+        traces.append(trace[0])
+    qpos_all = np.stack(traces) if traces else np.zeros((0, env.config.n_substeps, 7))
+    tips = (np.asarray(jax.vmap(jax.vmap(scene_tip))(jnp.asarray(qpos_all, jnp.float32)))
+            if traces else qpos_all[..., :3])
+    return Replay(qpos=qpos_all, tips=tips)
+
+
+class Violation(NamedTuple):
+    stroke: int
+    what: str  # e.g. "joint speed"
+    joint: str | None  # a joint name, or None for the tool or a link
+    value: float
+    limit: float
+
+    def __str__(self) -> str:
+        where = f" of {self.joint}" if self.joint else ""
+        return (f"stroke {self.stroke}: {self.what}{where} {self.value:.4g} exceeds the limit "
+                f"{self.limit:.4g}")
+
+
+def joint_motion(trajectory: Trajectory, replayed: Replay
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, velocity, acceleration)`` of the replay, per substep: ``q`` (1 + K*S, 7) from the
+    start pose, the six arm joints' finite-difference velocity and acceleration (K*S, 6)."""
+    dt = trajectory.substep_s
+    q = np.concatenate([np.broadcast_to(np.concatenate([trajectory.start, [0.0]]), (1, 7)),
+                        replayed.qpos.reshape(-1, 7)])
+    velocity = np.diff(q[:, :6], axis=0) / dt
+    acceleration = np.diff(np.concatenate([np.zeros((1, 6)), velocity]), axis=0) / dt
+    return q, velocity, acceleration
+
+
+def violations(trajectory: Trajectory, replayed: Replay, limits: Limits | None = None,
+               contact_tolerance: float = 5e-4, sheet_centre=robot.DRAWING_CENTRE
+               ) -> list[Violation]:
+    """The first breach of each limit (``limits``, default ``UR5E``), in stroke order; ink
+    must land on the sheet centred at ``sheet_centre`` (base-frame xy, m)."""
+    limits = limits or UR5E
+    dt = trajectory.substep_s
+    q, velocity, acceleration = joint_motion(trajectory, replayed)
+    start_tip = np.asarray(scene_tip(jnp.asarray(q[0], jnp.float32)))
+    tips = np.concatenate([start_tip[None], replayed.tips.reshape(-1, 3)])
+    tcp_speed = np.linalg.norm(np.diff(tips, axis=0), axis=-1) / dt
+    frames = jax.vmap(robot.link_frames)(jnp.asarray(q[1:, :6], jnp.float32))
+    heights = np.asarray(jax.vmap(robot.safety_points)(frames))[..., 2] - robot.SURFACE_Z
+    slide = q[1:, 6]
+    on_sheet = tips[1:, 2] - robot.SURFACE_Z < contact_tolerance
+    outside = np.abs(tips[1:, :2] - np.asarray(sheet_centre)).max(-1) - DRAWING_HALF_SIZE
+    substeps = replayed.qpos.shape[1] if replayed.qpos.size else 1
+    found: list[Violation] = []
+
+    def check(name, values, limit, joint=None):
+        over = np.flatnonzero(values > limit)
+        if over.size:
+            found.append(Violation(int(over[0] // substeps), name, joint,
+                                   float(values[over[0]]), float(limit)))
+
+    for j, joint in enumerate(robot.JOINT_NAMES):
+        check("joint position", np.abs(q[1:, j]), limits.joint_position[j], joint)
+        check("joint speed", np.abs(velocity[:, j]), limits.joint_speed, joint)
+        check("joint acceleration", np.abs(acceleration[:, j]), limits.joint_acceleration, joint)
+    check("TCP speed", tcp_speed, limits.tcp_speed)
+    check("pen spring travel", slide, robot.PEN_TRAVEL)
+    lowest = np.min(heights - robot.SAFETY_RADII, axis=-1)
+    check("table clearance shortfall (m)", -lowest, 0.0)
+    check("ink outside the sheet (m)", np.where(on_sheet, outside, -1.0), limits.sheet_margin_m)
+    return sorted(found, key=lambda v: v.stroke)
+
+
+# ---- writers -------------------------------------------------------------------------------
+
+def to_json(trajectory: Trajectory) -> str:
+    k = len(trajectory.servo_targets)
+    strokes = [{
+        "t_s": round((i + 1) * trajectory.stroke_s, 6),
+        "servo_target_rad": trajectory.servo_targets[i].round(6).tolist(),
+        "joints_reached_rad": trajectory.joints[i].round(6).tolist(),
+        "pen_down": bool(trajectory.pen_down[i] > 0.5),
+        "planned_mm": trajectory.planned_mm[i].round(3).tolist(),
+        "simulated_tip_mm": trajectory.tip_mm[i].round(3).tolist(),
+    } for i in range(k)]
+    return json.dumps({
+        "joint_names": list(robot.JOINT_NAMES),
+        "stroke_s": trajectory.stroke_s,
+        "start_rad": trajectory.start.round(6).tolist(),
+        "sheet_mm": [SHEET_MM] * 2,
+        "sheet_centre_base_m": [*robot.DRAWING_CENTRE.tolist(), robot.SURFACE_Z],
+        "strokes": strokes,
+    }, indent=1) + "\n"
+
+
+def to_csv(trajectory: Trajectory) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(["stroke", "t_s", *(f"{j}_target_rad" for j in robot.JOINT_NAMES),
+                     *(f"{j}_reached_rad" for j in robot.JOINT_NAMES), "pen_down",
+                     "planned_x_mm", "planned_y_mm", "tip_x_mm", "tip_y_mm"])
+    for i in range(len(trajectory.servo_targets)):
+        writer.writerow([i, f"{(i + 1) * trajectory.stroke_s:.6g}",
+                         *(f"{x:.6f}" for x in trajectory.servo_targets[i]),
+                         *(f"{x:.6f}" for x in trajectory.joints[i]),
+                         int(trajectory.pen_down[i] > 0.5),
+                         *(f"{x:.3f}" for x in trajectory.planned_mm[i]),
+                         *(f"{x:.3f}" for x in trajectory.tip_mm[i])])
+    return out.getvalue()
+
+
+APPROACH = dict(a=0.5, v=0.25)
+"""movej to and from the approach pose: joint acceleration (rad/s^2) and speed (rad/s)."""
+APPROACH_LIFT = 0.05
+"""m: the approach and retreat pose is the start pose with the flange this much higher."""
+
+
+def lifted(q, height: float = APPROACH_LIFT) -> np.ndarray:
+    """Joint angles with the flange ``height`` above its pose at ``q``, the pen as it was."""
+    q = jnp.asarray(q, jnp.float32)
+    return np.asarray(_solve(q, robot.flange_pose(q).at[2, 3].add(height)), np.float64)
+SERVO = dict(lookahead_time=0.1, gain=300)
+"""servoj's smoothing (s) and proportional gain, URScript's defaults."""
+
+
+def _joints(q) -> str:
+    return "[" + ", ".join(f"{x:.6f}" for x in q) + "]"
+
+
+def to_urscript(trajectory: Trajectory, name: str = "ddhrl_sketch",
+                sheet_centre=(*robot.DRAWING_CENTRE, robot.SURFACE_Z)) -> str:
+    """A URScript program: movej to the approach pose (``APPROACH_LIFT`` above the start
+    pose), down to the start pose (the pen lifted above the sheet), one ``servoj`` per stroke
+    to its servo target over ``stroke_s`` (the Stroker's control rate), ``stopj``, and back up
+    to the approach pose."""
+    k = len(trajectory.servo_targets)
+    header = [
+        f"# {name}: {k} strokes exported by ddhrl (python -m ddhrl.cli.export).",
+        "# Assumptions, all the scene's (xml/ur5e_pen.xml); check them against your cell:",
+        "# - robot: UR5e, joint angles in rad in the order base, shoulder, elbow, wrist 1-3;",
+        "# - tool: Robotiq 2F-85 closed on a spring-mounted pen, tip "
+        f"{robot.TIP_OFFSET * 1000:.0f} mm along the flange z axis,",
+        f"#   spring travel {robot.PEN_TRAVEL * 1000:.0f} mm (the pen presses into the sheet "
+        "by design);",
+        f"# - sheet: 210 x 210 mm, edges along the base axes, centre at x={sheet_centre[0]:.3f} "
+        f"y={sheet_centre[1]:.3f} z={sheet_centre[2]:.3f} m",
+        "#   in the base frame (the DH base frame, base on the table top); the joints below "
+        "hold only there;",
+        f"# - timing: one servoj per stroke, t={trajectory.stroke_s:g} s, lookahead "
+        f"{SERVO['lookahead_time']} s, gain {SERVO['gain']};",
+        f"# - approach and retreat: movej a={APPROACH['a']} rad/s^2 v={APPROACH['v']} rad/s "
+        f"to the pose {APPROACH_LIFT * 1000:.0f} mm above the start pose,",
+        "#   then to the start pose (pen lifted above the sheet), and back up at the end.",
+        "# Simulated before writing: joint limits, 180 deg/s, TCP 1 m/s, table clearance, "
+        "ink on the sheet.",
+    ]
+    body = [f"def {name}():",
+            f"  approach = {_joints(lifted(trajectory.start))}",
+            f"  start = {_joints(trajectory.start)}",
+            f"  movej(approach, a={APPROACH['a']}, v={APPROACH['v']})",
+            f"  movej(start, a={APPROACH['a']}, v={APPROACH['v']})"]
+    for i, target in enumerate(trajectory.servo_targets):
+        pen = "down" if trajectory.pen_down[i] > 0.5 else "up"
+        body.append(f"  servoj({_joints(target)}, t={trajectory.stroke_s:g}, "
+                    f"lookahead_time={SERVO['lookahead_time']}, gain={SERVO['gain']})"
+                    f"  # stroke {i}, pen {pen}")
+    body += ["  stopj(2.0)", f"  movej(approach, a={APPROACH['a']}, v={APPROACH['v']})", "end",
+             f"{name}()"]
+    return "\n".join(header + body) + "\n"
+
+
+def strokes_mm(trajectory: Trajectory, source: str) -> list[np.ndarray]:
+    """Polylines (each ``(P, 2)`` sheet mm) of ink: ``commander`` (its pen-down strokes, each
+    from where its pen was, the synced tip, to its planned end; joined where they meet) or
+    ``robot`` (the simulated tip's trace where it touched the sheet)."""
+    lines: list[list[np.ndarray]] = []
+    if source == "commander":
+        for at, end, down in zip(trajectory.pen_mm, trajectory.planned_mm, trajectory.pen_down,
+                                 strict=True):
+            if down > 0.5:
+                if not lines or not np.allclose(lines[-1][-1], at, atol=1e-6):
+                    lines.append([at])
+                lines[-1].append(end)
+    elif source == "robot":
+        points = sheet_mm(trajectory.trace_m.reshape(-1, 3)[:, :2])
+        touching = trajectory.contact.reshape(-1) > 0.5
+        current: list[np.ndarray] = []
+        for point, touch in zip(points, touching, strict=True):
+            if touch:
+                current.append(point)
+            elif current:
+                lines.append(current)
+                current = []
+        if current:
+            lines.append(current)
+    else:
+        raise ValueError(f"source must be 'commander' or 'robot', got {source!r}")
+    return [np.asarray(line) for line in lines if len(line) >= 2]
+
+
+def to_svg(lines: list[np.ndarray], pen_mm: float = 0.75) -> str:
+    """The polylines on a white 210 x 210 mm page (viewBox in mm)."""
+    paths = "\n".join(
+        '  <polyline points="' + " ".join(f"{x:.2f},{y:.2f}" for x, y in line)
+        + f'" fill="none" stroke="black" stroke-width="{pen_mm}" stroke-linecap="round" '
+        'stroke-linejoin="round"/>' for line in lines)
+    side = f"{SHEET_MM:g}"
+    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{side}mm" height="{side}mm" '
+            f'viewBox="0 0 {side} {side}">\n  <rect width="{side}" height="{side}" '
+            f'fill="white"/>\n{paths}\n</svg>\n')
+
+
+def to_gcode(lines: list[np.ndarray], pen_up: str = "G0 Z5", pen_down: str = "G1 Z0 F500",
+             feed_mm_min: float = 3000.0) -> str:
+    """Plotter G-code in mm (G21, absolute G90), y flipped to a plotter's y-up origin at the
+    sheet's bottom-left corner; ``pen_up`` / ``pen_down`` are the lines that lift and lower."""
+    out = [f"; ddhrl sketch, {SHEET_MM:g} x {SHEET_MM:g} mm, origin bottom-left", "G21", "G90",
+           pen_up]
+    for line in lines:
+        x0, y0 = line[0]
+        out.append(f"G0 X{x0:.2f} Y{SHEET_MM - y0:.2f}")
+        out.append(pen_down)
+        out += [f"G1 X{x:.2f} Y{SHEET_MM - y:.2f} F{feed_mm_min:g}" for x, y in line[1:]]
+        out.append(pen_up)
+    out.append("G0 X0 Y0")
+    return "\n".join(out) + "\n"

@@ -1,0 +1,315 @@
+"""TODO docstring."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import mujoco
+
+from ddhrl.core.geometry import GEOMETRY, Geometry
+from ddhrl.core.geometry import check as check_geometry
+from ddhrl.sac import SACConfig
+from ddhrl.stroker import robot
+
+XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
+
+MODES = ("kinematic", "physics")
+
+ACTIONS = ("joint_delta", "ik_residual")
+
+RAMP_PROFILES = ("linear", "smooth")
+
+SIMS = ("mjx", "mujoco", "kinematic")
+"""Who executes a stroke: MJX (jitted, vmapped; any device), native MuJoCo
+(``ddhrl.stroker.native``: the host's cores, a host loop over strokes) or forward kinematics (no
+dynamics)."""
+
+def default_sim() -> str:
+    """The physics simulator for this process: MJX where JAX has a GPU, native MuJoCo
+    otherwise (MJX on a CPU is about a thousand times slower than MuJoCo's C engine)."""
+    return "mjx" if jax.default_backend() == "gpu" else "mujoco"
+
+_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+
+_INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+}
+
+INTEGRATORS = tuple(_INTEGRATORS)
+
+def integrator_name(model: mujoco.MjModel) -> str:
+    """``model``'s integrator as ``PhysicsOptions.integrator`` names it."""
+    names = {int(v): k for k, v in _INTEGRATORS.items()}
+    return names.get(int(model.opt.integrator), mujoco.mjtIntegrator(model.opt.integrator).name)
+
+OBS_SIZE = 9
+
+FEATURES_SIZE = 15
+
+ACTION_SIZE = 6
+
+@dataclass(frozen=True)
+class RewardScales:
+    """Eq. 2's weights: ``reward = sum(scale * term)`` over the terms of ``reward_terms``."""
+
+    distance: float = -10.0
+    direction: float = 5.0
+    orientation: float = -1.0
+    tilt_excess: float = 0.0
+    """Not in Eq. 2 (0: off): the pen's Euler error beyond ``StrokerConfig.tilt_tolerance_deg``
+    (rad). Eq. 2's weak orientation term lets the tilt drift over a sketch until the flange
+    nears the table; a band costs nothing inside, the paper's "slight amount of flexibility",
+    and much outside."""
+
+SOLVER_LOOPS = ("while", "fixed")
+
+@dataclass(frozen=True)
+class PhysicsOptions:
+    """Overrides of the scene XML's solver settings; ``None`` keeps the XML's value.
+
+    The XML holds the defaults and says why; these exist so that ``experiments/bench_mjx.py``
+    can measure what each setting costs without editing the scene.
+    """
+
+    impl: str = "jax"
+    """MJX implementation: "jax" (pure JAX, any device) or "warp" (needs warp-lang and
+    mujoco-warp on a CUDA GPU)."""
+    solver: str | None = None
+    iterations: int | None = None
+    ls_iterations: int | None = None
+    integrator: str | None = None
+    timestep: float | None = None
+    contact: bool = True
+    """False disables contacts altogether (the pen then passes through the paper: bench only)."""
+    joint_limits: bool = True
+    """False drops the arm's 6 joint-limit constraint rows (the env still flags limits)."""
+    tip_condim: int | None = None
+    """Contact dimensionality of the pen tip: 3 (with friction, the XML's) or 1 (frictionless)."""
+    solver_loop: str = "while"
+    """How MJX runs the Newton iterations (``SOLVER_LOOPS``): "while", ``mjx.step``'s loop that
+    stops once converged, or "fixed", all ``iterations`` as straight-line code
+    (``ddhrl.stroker.mjx_fixed``): the same physics, without the loop's wait on the host at each
+    turn on a GPU. Native MuJoCo always loops (on the CPU the loop costs nothing)."""
+    substep_unroll: int = 1
+    """Physics steps a turn of the loop over a stroke's substeps (``lax.scan``'s ``unroll``):
+    the same physics up to float rounding; on a GPU each turn of the loop waits on the host, so
+    fewer turns wait less, at the cost of a longer compile."""
+
+    def __post_init__(self):
+        if self.substep_unroll < 1:
+            raise ValueError(f"substep_unroll must be >= 1, got {self.substep_unroll}")
+        if self.impl not in ("jax", "warp"):
+            raise ValueError(f"impl must be 'jax' or 'warp', got {self.impl!r}")
+        if self.solver_loop not in SOLVER_LOOPS:
+            raise ValueError(f"solver_loop must be one of {SOLVER_LOOPS}, got "
+                             f"{self.solver_loop!r}")
+        if self.solver is not None and self.solver not in _SOLVERS:
+            raise ValueError(f"solver must be one of {sorted(_SOLVERS)}, got {self.solver!r}")
+        if self.integrator is not None and self.integrator not in _INTEGRATORS:
+            raise ValueError(
+                f"integrator must be one of {sorted(_INTEGRATORS)}, got {self.integrator!r}"
+            )
+        if self.tip_condim not in (None, 1, 3):
+            raise ValueError(f"tip_condim must be 1 or 3, got {self.tip_condim}")
+        for name in ("iterations", "ls_iterations"):  # MuJoCo holds them as C ints
+            if getattr(self, name) is not None and not 1 <= getattr(self, name) < 2**31:
+                raise ValueError(f"{name} must be in [1, 2**31) or None, got "
+                                 f"{getattr(self, name)}")
+        if self.timestep is not None and not self.timestep > 0:
+            raise ValueError(f"timestep must be > 0 or None, got {self.timestep}")
+
+@dataclass(frozen=True)
+class StrokerConfig:
+    """The Stroker env's settings (defaults: the paper's, or ours where it is silent)."""
+
+    mode: str = "kinematic"
+    """"kinematic" (forward kinematics, no dynamics) or "physics" (MJX)."""
+    n_substeps: int = 100
+    """Physics steps per stroke (2 ms each: 0.2 s, about 12 cm/s for a 5 px stroke). Fewer
+    leave the torque-limited joints short of a 0.1 rad target (``kinematic_physics_disagreement``
+    measures by how much)."""
+    target_ramp: float = 0.5
+    """Fraction of the substeps over which the position targets ramp from the previous
+    targets to ``q + dq`` (a servo's trajectory interpolation); the rest lets the arm settle.
+    0 steps the targets at once."""
+    target_profile: str = "linear"
+    """How the targets move over the ramp (``RAMP_PROFILES``): "linear", at constant speed, so
+    each joint's velocity jumps where a stroke starts and ends and the servo turns the jump
+    into an acceleration spike; or "smooth", a smoothstep (velocity zero at both ends, the
+    acceleration bounded by 6 * dq / ramp time^2), at 1.5 times the linear peak speed."""
+    max_joint_delta: float = 0.1
+    """Largest joint change per stroke (rad): ``dq = max_joint_delta * action``."""
+    action: str = "joint_delta"
+    """What the policy's action is (``ACTIONS``): "joint_delta", the paper's joint changes, or
+    "ik_residual", a correction of ``residual_scale * max_joint_delta * action`` added to the
+    analytic inverse-kinematics step ``ddhrl.stroker.ik.ik_dq`` towards the goal, the sum clipped to
+    the box: forward kinematics cannot know the servos' lag and sag, the policy can learn them."""
+    residual_scale: float = 0.1
+    """Largest residual of "ik_residual" as a fraction of the box (0: the IK step alone)."""
+    ik_iterations: int = 4
+    """Gauss-Newton iterations of the "ik_residual" IK step."""
+    geometry: Geometry = GEOMETRY
+    """The canvas on the table and the Commander's stroke square (``ddhrl.core.geometry``)."""
+    lift_height: float = robot.LIFT
+    """Target tip height above the surface for a pen-up goal (m)."""
+    press_depth: float = 0.002
+    """Target free tip height below the surface for a pen-down goal (m): 2 mm of spring
+    compression, so a millimetre of height error still leaves the pen on the paper."""
+    goals_per_block: int = 100
+    """Goals between re-initialisations to a random initial pose (paper §III-D)."""
+    distance_unit_m: float = 0.01
+    """Unit of Eq. 2's distance term (m): centimetres, see the module docstring."""
+    z_weight: float = 5.0
+    """Weight of dz^2 inside Eq. 2's distance."""
+    reward_scales: RewardScales = field(default_factory=RewardScales)
+    tilt_tolerance_deg: float = 10.0
+    """Half-width of the tilt band of ``RewardScales.tilt_excess`` (degrees of Euler error)."""
+    preferred_pen_angles: tuple[float, float] = tuple(float(a) for a in robot.PREFERRED_PEN_ANGLES)
+    contact_tolerance: float = 5e-4
+    """A tip within this height of the surface (m) marks the paper (``tip_contact``)."""
+    nonfinite_reward: float = -100.0
+    """Reward of a stroke whose reached state is not finite (as bad as missing by 10 cm)."""
+    kinematic_features: bool = False
+    """Append ``FEATURES_SIZE`` features of the state to the observation (``observe``).
+    False: the paper's observation."""
+    physics: PhysicsOptions = field(default_factory=PhysicsOptions)
+    xml_path: str = str(XML_PATH)
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE + (FEATURES_SIZE if self.kinematic_features else 0)
+
+    @property
+    def canvas_px(self) -> int:
+        return self.geometry.canvas_px
+
+    @property
+    def metres_per_px(self) -> float:
+        return self.geometry.metres_per_px
+
+    @property
+    def half_size_px(self) -> float:
+        return self.geometry.half_size_px
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.n_substeps < 1:
+            raise ValueError(f"n_substeps must be >= 1, got {self.n_substeps}")
+        if not 0.0 <= self.target_ramp <= 1.0:
+            raise ValueError(f"target_ramp must be in [0, 1], got {self.target_ramp}")
+        if self.target_profile not in RAMP_PROFILES:
+            raise ValueError(f"target_profile must be one of {RAMP_PROFILES}, got "
+                             f"{self.target_profile!r}")
+        if self.max_joint_delta <= 0:
+            raise ValueError(f"max_joint_delta must be > 0, got {self.max_joint_delta}")
+        if self.action not in ACTIONS:
+            raise ValueError(f"action must be one of {ACTIONS}, got {self.action!r}")
+        if not 0.0 <= self.residual_scale <= 1.0:
+            raise ValueError(f"residual_scale must be in [0, 1], got {self.residual_scale}")
+        if self.ik_iterations < 1:
+            raise ValueError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
+        if self.goals_per_block < 1:
+            raise ValueError(f"goals_per_block must be >= 1, got {self.goals_per_block}")
+        if not 0.0 <= self.press_depth < robot.PEN_TRAVEL:
+            raise ValueError(
+                f"press_depth must be in [0, PEN_TRAVEL={robot.PEN_TRAVEL}), got {self.press_depth}"
+            )
+        if self.tilt_tolerance_deg < 0:
+            raise ValueError(f"tilt_tolerance_deg must be >= 0, got {self.tilt_tolerance_deg}")
+        check_geometry(self.geometry, "StrokerConfig")
+        if self.distance_unit_m <= 0:
+            raise ValueError("distance_unit_m must be > 0")
+
+def default_config() -> StrokerConfig:
+    return StrokerConfig()
+
+
+ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg")
+
+
+SELECT = "eval/tip_error_mm"
+"""The validation metric whose best actor a run keeps in ``<run>/best/``: the mean tip error
+on the evaluation's goals (their own seed: not the goals of ``experiments.stroker_drift``)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StrokerTrainConfig:
+    """One Stroker run; saved as ``config.json`` beside its checkpoints."""
+
+    seed: int = 0
+    eval_envs: int = 256
+    """Arms in each physics evaluation."""
+    eval_strokes: int = 8
+    """Consecutive random goals per arm in each physics evaluation."""
+    save_every: int = 250_000
+    """Env steps between checkpoints (the last one is always saved)."""
+    keep: int = 3
+    save_replay: bool = True
+    """Save the replay buffer too (72 bytes a transition: exact resume is cheap here)."""
+    env: StrokerConfig = StrokerConfig(mode="physics")
+    sac: SACConfig = SACConfig()
+    sim: str | None = None
+    """Who simulates physics, in training and in its evaluations: "mjx" or "mujoco" (native,
+    on the host's cores); None: ``default_sim()``, MJX on a GPU, native MuJoCo elsewhere."""
+
+    def __post_init__(self):
+        if self.sim not in (None, "mjx", "mujoco"):
+            raise ValueError(f"StrokerTrainConfig.sim must be 'mjx', 'mujoco' or None, got "
+                             f"{self.sim!r}")
+        for name in ("eval_envs", "eval_strokes", "save_every", "keep"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"StrokerTrainConfig.{name} must be >= 1, got "
+                                 f"{getattr(self, name)}")
+        # The observation is a vector: no image for a CNN, no env features for "ego".
+        if self.sac.encoder != "mlp":
+            raise ValueError(f"StrokerTrainConfig.sac.encoder must be 'mlp' for the Stroker, got "
+                             f"{self.sac.encoder!r}")
+
+
+def _sac(**overrides) -> SACConfig:
+    # gamma 0: one-step episodes (paper); a block of 100 goals is the env's episode.
+    base = dict(episode_length=100, encoder="mlp", gamma=0.0)
+    return SACConfig(**(base | overrides))
+
+
+PRESETS: dict[str, StrokerTrainConfig] = {
+    # The paper: SAC, 5M steps, physics. Sizes are ours (the paper is silent): 4,096 arms
+    # (fewer leave the GPU waiting on each MJX substep's launches), 1 update per 16 strokes,
+    # batch 512, hidden 256x256, 1M replay, initial temperature 0.1. The evaluation draws 50
+    # consecutive goals per arm, a sketch's worth, and the drift that fewer would hide. The
+    # observation is the paper's, joint angles and goal; ``env.kinematic_features`` adds the
+    # forward-kinematics features (``StrokerEnv.observe``), which every shipped Stroker sees
+    # (what they buy: ``experiments/results/stroker_observation_tiny300k.md``).
+    "paper": StrokerTrainConfig(
+        eval_strokes=50,
+        env=StrokerConfig(mode="physics"),
+        sac=_sac(
+            num_timesteps=5_000_000, num_envs=4096, updates_per_step=256, batch_size=512,
+            hidden=(256, 256), replay_size=1_000_000, min_replay_size=20_000,
+            log_every=204_800, eval_every=500_000, num_eval_envs=64, init_alpha=0.1,
+        ),
+    ),
+    # ~90 s on 2 CPU cores: kinematic training, evaluated in physics on 1,024 validation goals
+    # (64 arms x 16), about a second natively.
+    "tiny": StrokerTrainConfig(
+        eval_envs=64,
+        eval_strokes=16,
+        save_every=20_000,
+        env=StrokerConfig(mode="kinematic", kinematic_features=True),
+        sac=_sac(
+            num_timesteps=60_000, num_envs=64, updates_per_step=8, batch_size=128,
+            hidden=(128, 128), replay_size=60_000, min_replay_size=2_000, log_every=2_560,
+            eval_every=60_000, num_eval_envs=16, fused_passes=False,
+            # Faster learning rates and a small initial temperature: the defaults (3e-4, 1)
+            # left the tip error at ~28 mm after 20k steps; these reach ~12 mm after 60k
+            # (~3 mm with the kinematic features).
+            actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, init_alpha=0.1,
+        ),
+    ),
+}
