@@ -8,7 +8,8 @@ ARGS   ?=
 CKPT   ?= pretrained
 TARGETS ?= builtin:test
 
-.PHONY: install test test-slow lint demo train-commander train-stroker eval export bench clean
+.PHONY: install test test-slow lint demo notebook train-commander train-stroker eval export bench \
+	clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -32,6 +33,11 @@ lint: install
 demo: install
 	$(PY) -m ddhrl.cli.demo $(ARGS)
 
+# The design card's notebook, run headless without Jupyter; its figures go to runs/notebook/.
+# Its settings are environment variables: make notebook DDHRL_SIM=kinematic DDHRL_TARGETS=2
+notebook: install
+	$(PY) -m ddhrl.cli.notebook experiments/sketch_demo.ipynb --out runs/notebook $(ARGS)
+
 train-commander: install
 	$(PY) -m ddhrl.cli.train_commander $(ARGS)
 
@@ -39,11 +45,12 @@ train-stroker: install
 	$(PY) -m ddhrl.cli.train_stroker $(ARGS)
 
 eval: install
-	$(PY) -m ddhrl.cli.eval --ckpt $(CKPT) --targets $(TARGETS) $(ARGS)
+	$(PY) -m ddhrl.eval --ckpt $(CKPT) --targets $(TARGETS) $(ARGS)
 
-# make export FORMAT=urscript OUT=sketch.script [TARGETS=my_drawing.png] [ARGS="--index 3"]
+# make export FORMAT=urscript [OUT=runs/export/mine.script] [TARGETS=my_drawing.png]
+#   [ARGS="--index 3"]; by default the file goes to runs/export/, never the repository's root.
 FORMAT ?= svg
-OUT    ?= sketch.$(FORMAT)
+OUT    ?= runs/export/sketch.$(FORMAT)
 export: install
 	$(PY) -m ddhrl.cli.export --ckpt $(CKPT) --targets $(TARGETS) --format $(FORMAT) --out $(OUT) $(ARGS)
 

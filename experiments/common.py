@@ -1,4 +1,5 @@
-"""Shared helpers for benchmarks: timing jitted calls and describing the machine and commit."""
+"""Helpers shared by the experiments scripts: timing jitted calls, describing the machine and
+commit, writing JSON, and tables of seeds' mean and spread."""
 
 from __future__ import annotations
 

@@ -4,16 +4,17 @@ import json
 
 import pytest
 
-from experiments import bench_rollout
+from experiments.bench import rollout as bench_rollout
 
 
 def test_settings_parse_as_the_eval_options():
     config = bench_rollout.parse_setting("40:0.005:implicitfast:fixed")
-    assert (config.n_substeps, config.timestep, config.integrator, config.solver_loop) == (
-        40, 0.005, "implicitfast", "fixed")
-    assert bench_rollout.parse_setting("100").timestep is None
-    assert bench_rollout.parse_setting("40:0.005:implicitfast:fixed:4").substep_unroll == 4
-    assert bench_rollout.parse_setting("40").substep_unroll is None
+    assert config.n_substeps == 40 and dict(config.physics) == {
+        "timestep": 0.005, "integrator": "implicitfast", "solver_loop": "fixed"}
+    assert dict(bench_rollout.parse_setting("100").physics) == {}
+    assert bench_rollout.parse_setting("40:0.005:implicitfast:fixed:4").physics[
+        "substep_unroll"] == 4
+    assert "substep_unroll" not in bench_rollout.parse_setting("40").physics
     assert bench_rollout.parse_setting("kinematic").sim == "kinematic"
     for bad in ("", "fast", "40:x", "40:0.005:euler:fixed:more", "40:0.005:rk9",
                 "40:0.005:euler:fixed:0", "40:0.005:euler:fixed:4:1"):

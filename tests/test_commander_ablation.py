@@ -5,9 +5,11 @@ from pathlib import Path
 
 import pytest
 
+from ddhrl import recipes
+from ddhrl.commander.config import CommanderTrainConfig
 from ddhrl.data import root as data_root
 from ddhrl.deploy import policy
-from experiments import commander_ablation
+from experiments.paper import commander_ablation
 
 needs = pytest.mark.skipif(
     not (data_root() / "quickdraw").is_dir() or not policy.PRETRAINED.is_dir(),
@@ -123,18 +125,16 @@ def test_an_unreadable_kept_table_is_one_line(tmp_path, capsys):
     assert line.startswith("commander_ablation: --keep") and not out.exists()
 
 
-def test_the_kept_runs_load_as_the_recipes_they_are_named_for():
-    """Every run kept beside the table (RECIPE_sSEED/commander) still loads, so its row can be
-    re-evaluated, and was trained by that recipe at that seed (stopped early by ``--steps``
-    where its config says so, never past the recipe's steps)."""
-    from experiments import recipes
-
+def test_the_kept_runs_are_the_recipes_they_are_named_for():
+    """Every run kept beside the table (RECIPE_sSEED/commander: its config and training log) was
+    trained by that recipe at that seed (stopped early by ``--steps`` where its config says so,
+    never past the recipe's steps), so ``ddhrl.cli.recipes train`` makes its row again."""
     results = Path(__file__).parents[1] / "experiments" / "results"
     kept = sorted((results / "commander_ablation" / "runs").glob("*_s*/commander"))
     assert kept, "no runs kept beside the ablation table"
     for run_dir in kept:
         recipe, _, seed = run_dir.parent.name.rpartition("_s")
-        config = policy.load_commander(run_dir).config
+        config = policy.read_config(run_dir, CommanderTrainConfig, "commander")
         steps = config.sac.num_timesteps
         assert steps <= recipes.get(recipe).config().sac.num_timesteps, run_dir
         assert config == recipes.recipe_config(recipe, int(seed), steps), run_dir

@@ -38,7 +38,7 @@ from ddhrl.core.checkpoint import (
     to_jsonable,
 )
 from ddhrl.deploy import policy
-from ddhrl.stroker.config import XML_PATH, StrokerTrainConfig
+from ddhrl.stroker.config import XML_PATH, StrokerTrainConfig, scene_file
 
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = {"commander": (CommanderTrainConfig, policy.load_commander),
@@ -330,7 +330,7 @@ def _check_edit(kind: str, folder: Path, dotted: str, annotation: Any, edit: tup
     got = _get(loaded.config, dotted)
     assert _conforms(annotation, got), (dotted, got)
     if dotted == "env.xml_path" and got != value:  # a scene of this checkout's, by name
-        assert Path(got) == XML_PATH and Path(value).name == XML_PATH.name
+        assert scene_file(got) == XML_PATH and Path(value).name == XML_PATH.name
     else:
         assert to_jsonable(got) == value, (dotted, got, value)
 

@@ -9,7 +9,6 @@ the ones that test physics, which keep to a few strokes and substeps.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -40,7 +39,7 @@ from ddhrl.sac import driver
 from ddhrl.stroker import conditions, robot
 from ddhrl.stroker import config as stroker_config
 from ddhrl.stroker import train as ts
-from ddhrl.stroker.config import XML_PATH, default_sim
+from ddhrl.stroker.config import SCENE, XML_PATH, default_sim
 from ddhrl.stroker.env import StrokerEnv
 
 pytestmark = [
@@ -294,7 +293,7 @@ def test_a_run_copied_from_another_checkout_finds_its_scene_here(runs, tmp_path)
     saved["env"]["xml_path"] = "/elsewhere/xml/ur5e_pen.xml"
     (run / "stroker" / "config.json").write_text(json.dumps(saved))
     _, stroker = policy.load_pair(run)
-    assert Path(stroker.config.env.xml_path) == XML_PATH
+    assert stroker.config.env.xml_path == SCENE  # this checkout's, relative: exports load anywhere
 
 
 # ----------------------------------------------------------------------------- rollout
@@ -449,14 +448,17 @@ def test_physics_rollout_draws_on_a_raised_compliant_surface(pair, targets, sim)
     # A stroke's 0.2 s in fewer, longer physics steps: the scene's timestep is overridden.
     assert deployment.stroker_env.mj_model.opt.timestep == pytest.approx(0.002)
     coarse = rollout.make_rollout(commander, pressing, dataclasses.replace(
-        config, timestep=0.004, integrator="implicitfast"))
+        config, physics={"timestep": 0.004, "integrator": "implicitfast"}))
     assert coarse.stroker_env.mj_model.opt.timestep == pytest.approx(0.004)
     assert coarse.stroker_env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     assert deployment.stroker_env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
-    with pytest.raises(ValueError, match="timestep"):
-        rollout.RolloutConfig(timestep=0.0)
-    with pytest.raises(ValueError, match="integrator"):
-        rollout.RolloutConfig(integrator="verlet")
+    assert coarse.stroker_env.config.physics.solver_loop == pressing.config.env.physics.solver_loop
+    with pytest.raises(ValueError, match="RolloutConfig.physics: timestep"):
+        rollout.RolloutConfig(physics={"timestep": 0.0})
+    with pytest.raises(ValueError, match="RolloutConfig.physics: integrator"):
+        rollout.RolloutConfig(physics={"integrator": "verlet"})
+    with pytest.raises(ValueError, match="no PhysicsOptions field substeps"):
+        rollout.RolloutConfig(physics={"substeps": 50})
 
 
 def test_conditions_presets_and_validation(pair):
@@ -536,8 +538,9 @@ def test_eval_cli_writes_metrics_images_and_video(runs, tmp_path):
     checkpoint = sorted(runs.rglob("*"))
     done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    # By default under runs/eval/<checkpoint's name>/<condition>, never inside the checkpoint.
-    out = tmp_path / "runs" / "eval" / runs.name / "ballpoint_a4"
+    # By default under runs/eval/<checkpoint's name>/<settings>, never inside the checkpoint.
+    settings = f"builtin-test_ballpoint_a4_sync_{default_sim()}_substeps{SUBSTEPS}_limit2"
+    out = tmp_path / "runs" / "eval" / runs.name / settings
     assert sorted(runs.rglob("*")) == checkpoint
     metrics = json.loads((out / "metrics.json").read_text())
     for key in ("n_targets", "l2_blank", "l2_imaginary", "l2_real", "rel_l2_imaginary",
@@ -632,7 +635,7 @@ def test_demo_sketches_with_an_existing_checkpoint(runs, tmp_path, capsys):
 
 
 def test_figures_from_a_run(runs, tmp_path, monkeypatch):
-    from experiments import figures
+    from experiments.paper import figures
 
     out = tmp_path / "figures"
     assert figures.main(["--ckpt", str(runs), "--out", str(out), "--only", "4,5"]) == 0
@@ -653,55 +656,6 @@ def test_figures_from_a_run(runs, tmp_path, monkeypatch):
     assert (out / "fig9_conditions.png").is_file()
     assert "no sync" in (out / "results.md").read_text()
     assert figures.main(["--ckpt", str(tmp_path / "none"), "--out", str(out)]) == 2
-
-
-@pytest.mark.slow
-def test_notebook_runs_headless(runs, tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    notebook = nbformat.read(ROOT / "experiments" / "sketch_demo.ipynb", as_version=4)
-    env = {"DDHRL_CKPT": str(runs), "DDHRL_TARGETS": "2", "DDHRL_SIM": "kinematic"}
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
-                                         resources={"metadata": {"path": str(ROOT)}})
-        client.execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.outputs]
-    assert any(o.get("output_type") == "display_data" and "image/png" in o.get("data", {})
-               for o in outputs)
-    assert not any(o.get("output_type") == "error" for o in outputs)
-
-
-def test_a_physics_setting_reads_as_substeps_timestep_integrator_and_bad_ones_are_refused():
-    from experiments.stroke_physics import parse_setting
-
-    setting = parse_setting("40:0.005:implicitfast")
-    assert (setting.n_substeps, setting.timestep, setting.integrator) == (40, 0.005, "implicitfast")
-    for bad in ("40:0.005", "40:0.005:verlet", "forty:0.005:euler", "40:0:euler"):
-        with pytest.raises(argparse.ArgumentTypeError, match="SUBSTEPS:TIMESTEP:INTEGRATOR"):
-            parse_setting(bad)
-
-
-def test_stroke_physics_writes_a_row_per_setting_with_its_export_checks(tmp_path):
-    from experiments import stroke_physics
-
-    out = tmp_path / "physics.json"
-    assert stroke_physics.main(["--setting", "10:0.005:implicitfast:fixed", "--targets",
-                                "builtin:test", "--limit", "2", "--export-limit", "1",
-                                "--out", str(out)]) == 0
-    (row,) = json.loads(out.read_text())["rows"]
-    assert row["setting"] == "10 x 5 ms implicitfast (fixed loop)" and row["stroke_ms"] == 50
-    assert (row["substeps"], row["timestep"], row["integrator"]) == (10, 0.005, "implicitfast")
-    assert row["export_sketches"] == 1 and 0 <= row["export_refused"] <= 1
-    assert 0.0 < row["rel_l2_real"] < 2.0 and row["worst_joint_acceleration"] > 0.0
-    assert "| 10 x 5 ms implicitfast (fixed loop) | 50 |" in out.with_suffix(".md").read_text()
 
 
 @pytest.mark.slow
@@ -741,18 +695,20 @@ def test_the_solver_loop_and_unroll_reach_the_stroker_and_bad_ones_are_refused()
     from ddhrl.stroker.config import PhysicsOptions
 
     pair = policy.load_pair("pretrained")
-    fixed = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx", solver_loop="fixed"))
+    fixed = rollout.make_rollout(*pair, rollout.RolloutConfig(
+        sim="mjx", physics={"solver_loop": "fixed"}))
     assert fixed.stroker_env.config.physics.solver_loop == "fixed"
     default = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx"))
     assert default.stroker_env.config.physics.solver_loop == "while"
     assert default.stroker_env.config.physics.substep_unroll == 1
-    unrolled = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="mjx", substep_unroll=4))
+    unrolled = rollout.make_rollout(*pair, rollout.RolloutConfig(
+        sim="mjx", physics={"substep_unroll": 4}))
     assert unrolled.stroker_env.config.physics.substep_unroll == 4
     with pytest.raises(ValueError, match="solver_loop"):
-        rollout.RolloutConfig(solver_loop="for")
+        rollout.RolloutConfig(physics={"solver_loop": "for"})
     with pytest.raises(ValueError, match="solver_loop"):
         PhysicsOptions(solver_loop="for")
     with pytest.raises(ValueError, match="substep_unroll"):
-        rollout.RolloutConfig(substep_unroll=0)
+        rollout.RolloutConfig(physics={"substep_unroll": 0})
     with pytest.raises(ValueError, match="substep_unroll"):
         PhysicsOptions(substep_unroll=0)

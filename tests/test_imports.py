@@ -10,7 +10,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-PACKAGES = ("core", "data", "sac", "commander", "stroker", "deploy", "cli")
+PACKAGES = ("core", "data", "sac", "commander", "stroker", "deploy", "recipes", "cli")
 ALLOWED = {
     "core": set(),
     "data": {"core"},
@@ -18,6 +18,7 @@ ALLOWED = {
     "commander": {"core", "data", "sac"},
     "stroker": {"core", "sac"},
     "deploy": {"core", "data", "sac", "commander", "stroker"},
+    "recipes": {"core", "data", "sac", "commander", "stroker", "deploy"},
     "cli": set(PACKAGES),
 }
 """Which packages each package may import: a layered order, so no loop between packages."""

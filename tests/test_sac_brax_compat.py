@@ -11,7 +11,7 @@ from brax.training.agents.sac import train as brax_sac
 
 from ddhrl.sac import SACConfig, make_train
 from ddhrl.sac.pointmass import PointMass
-from experiments.bench_sac import brax_compat
+from experiments.bench.sac import brax_compat
 
 pytestmark = pytest.mark.slow  # compatibility, not SAC itself (test_sac_pointmass)
 

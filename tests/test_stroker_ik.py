@@ -10,8 +10,8 @@ import pytest
 from ddhrl.stroker import ik, robot
 from ddhrl.stroker.config import StrokerConfig
 from ddhrl.stroker.env import StrokerEnv, goal_position
-from experiments import stroker_compare
 from experiments.baselines import stroker_ik
+from experiments.paper import strokers
 
 
 def test_ik_reaches_kinematic_goals():
@@ -68,8 +68,8 @@ def test_ik_moves_the_other_joints_when_the_box_stops_one():
 
 
 @pytest.mark.slow  # a minute of native physics and deployment: an experiment's plumbing
-def test_stroker_compare_runs_the_ik_step_alone_as_a_stroker():
-    ik_stroker = stroker_compare.load_stroker(stroker_compare.IK)
+def test_the_ik_step_alone_loads_as_a_stroker():
+    ik_stroker = strokers.load_stroker(strokers.IK)
     env = StrokerEnv(dataclasses.replace(ik_stroker.config.env, n_substeps=2))
     assert env.config.action == "ik_residual" and env.config.residual_scale == 0.0
     state = env.reset(jax.random.PRNGKey(0))

@@ -1,8 +1,8 @@
-"""experiments.throughput_table: a row per evaluation's metrics JSON, nothing else."""
+"""experiments.paper.throughput_table: a row per evaluation's metrics JSON, nothing else."""
 
 import json
 
-from experiments import throughput_table
+from experiments.paper import throughput_table
 
 
 def test_rows_are_the_evaluations_and_the_table_reads_them(tmp_path):
@@ -23,7 +23,7 @@ def test_rows_are_the_evaluations_and_the_table_reads_them(tmp_path):
 
 
 def test_a_benchmark_run_is_a_row_per_setting_with_its_gap(tmp_path):
-    bench = {"command": "python -m experiments.bench_rollout --setting 35",
+    bench = {"command": "python -m experiments.bench.rollout --setting 35",
              "machine": {"device": "gpu:Y"}, "xla_flags": "", "ckpt": "pretrained",
              "n_targets": 1024, "repeats": 3, "results": [
                  {"setting": "35", "sketches_per_s": [1190.2, 1201.7, 1202.1],
@@ -38,7 +38,7 @@ def test_a_benchmark_run_is_a_row_per_setting_with_its_gap(tmp_path):
     assert len(rows) == 2
     assert "| `35` |" in rows[0] and "| 1202 | 1190-1202 |" in rows[0] and "| +5.0% |" in rows[0]
     assert "| `kinematic` |" in rows[1] and "| +0.0% |" in rows[1] and "gpu:Y" in rows[1]
-    assert "python -m experiments.bench_rollout --setting 35" in text
+    assert "python -m experiments.bench.rollout --setting 35" in text
 
 
 def test_a_folder_without_evaluations_is_an_error(tmp_path, capsys):

@@ -14,6 +14,7 @@ import jax
 import numpy as np
 import pytest
 
+from ddhrl import recipes
 from ddhrl.cli import train_commander, train_stroker
 from ddhrl.commander import config as commander_config
 from ddhrl.commander import train as commander
@@ -24,7 +25,6 @@ from ddhrl.sac import driver
 from ddhrl.sac.networks import init_params
 from ddhrl.stroker import config as stroker_config
 from ddhrl.stroker import train as stroker
-from experiments import recipes
 from experiments.baselines.random_policy import random_rel_l2
 
 pytestmark = pytest.mark.xdist_group("train")
@@ -175,7 +175,7 @@ def test_stroke_summary_measures_safe_strokes_only_and_none_when_all_are_unsafe(
 
 
 ROOT = Path(__file__).resolve().parents[1]
-DEVICE_CHUNK = ROOT / "experiments" / "device_chunk.sh"
+DEVICE_CHUNK = ROOT / "experiments" / "device" / "device_chunk.sh"
 
 
 def device_chunk_env() -> dict[str, str]:
@@ -189,8 +189,8 @@ def device_chunk_env() -> dict[str, str]:
 
 @pytest.mark.slow
 def test_device_chunks_continue_one_run(tmp_path):
-    """experiments/device_chunk.sh: each call trains one time-limited chunk and packs the run;
-    the next call unpacks it and resumes, so the run advances from call to call."""
+    """experiments/device/device_chunk.sh: each call trains one time-limited chunk and packs the
+    run; the next call unpacks it and resumes, so the run advances from call to call."""
     env = device_chunk_env()
     command = [str(DEVICE_CHUNK), "smoke", "0"]
     steps, walltimes = [], []

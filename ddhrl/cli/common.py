@@ -1,4 +1,11 @@
-"""TODO docstring."""
+"""What the command lines share: the trainers' common flags, and ``cli``, which runs a command.
+
+``add_common_arguments`` / ``apply_common_arguments`` / ``run_options`` turn ``--preset``,
+``--set``, ``--steps``, ``--envs``, ``--seed``, ``--out``, ``--resume`` and ``--time-limit`` into
+a trainer's config and ``RunOptions`` (``ddhrl.sac.driver``). ``cli(name, main)`` runs a command
+so that every expected failure is one line on stderr and exit 2, and an interrupt one line and
+exit 130 (Ctrl-C) or 143 (SIGTERM).
+"""
 
 from __future__ import annotations
 

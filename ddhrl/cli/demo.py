@@ -7,10 +7,11 @@ there.
 
 Stage 2 (sketching; ``--no-sketch`` skips it): without ``--ckpt``, uses the models shipped in
 ``checkpoints/pretrained`` (``--train-tiny``, or no shipped models: trains the ``tiny``
-Commander and Stroker presets into ``<out>/run`` instead, ~20 minutes on 2 CPU cores; a run
+Commander and Stroker presets into ``<out>/run`` instead, a while on a CPU; a run
 already there is reused, never overwritten), then deploys them on ``--sketches`` builtin test
-targets through the composed rollout (``ddhrl.deploy.deployer``, in physics: MJX on a GPU, native
-MuJoCo on a CPU; ``--sim`` chooses): ``<out>/sketch/`` gets ``metrics.json``,
+targets through the composed rollout (``ddhrl.deploy.deployer``, in physics: MJX on a GPU,
+native MuJoCo on a CPU; ``--sim`` chooses, and ``--sim mjx`` on a CPU says on stderr that it
+will be slow): ``<out>/sketch/`` gets ``metrics.json``,
 ``sketches.png`` (target | imaginary | real), one PNG per target and ``video.gif`` of the arm
 drawing the first one.
 
@@ -36,10 +37,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ddhrl import data  # noqa: E402
-from ddhrl.cli import common
+from ddhrl.cli import common  # noqa: E402
 from ddhrl.core import viz  # noqa: E402
 from ddhrl.sac import driver  # noqa: E402
-from ddhrl.stroker.config import SIMS  # noqa: E402
+from ddhrl.stroker.config import DEFAULT_SIM, SIMS, slow_sim_note  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 SHARED_ROWS = (
@@ -91,6 +92,7 @@ def has_checkpoint(run_dir: Path) -> bool:
 
 def train_tiny(run: Path) -> None:
     """Train the ``tiny`` Commander and Stroker presets into ``run`` unless already there."""
+    from ddhrl.cli.train_commander import PRESET_NOTES
     from ddhrl.commander import train as commander
     from ddhrl.stroker import train as stroker
 
@@ -99,7 +101,8 @@ def train_tiny(run: Path) -> None:
         if has_checkpoint(run / name):
             print(f"using the {name} in {run / name}")
             continue
-        print(f"training the tiny {name} preset into {run / name}")
+        print(f"training the tiny {name} preset into {run / name}"
+              + (f" ({PRESET_NOTES['tiny']})" if name == "commander" else ""))
         trainer.run(trainer.PRESETS["tiny"], options)
 
 
@@ -117,7 +120,11 @@ def sketch_stage(args: argparse.Namespace) -> int:
         train_tiny(ckpt)
     out = args.out / "sketch"
     deploy.check_out(out)
-    deployer = deploy.Deployer(policy.load_pair(ckpt), rollout.RolloutConfig(sim=args.sim))
+    config = rollout.RolloutConfig(sim=args.sim)
+    note = slow_sim_note(config.sim)
+    if note:
+        print(f"demo: {note}", file=sys.stderr)
+    deployer = deploy.Deployer(policy.load_pair(ckpt), config)
     targets = data.load("builtin:test", limit=args.sketches, seed=args.seed)
     result = deployer.evaluate(targets)
     deploy.save(result, out, extra={"ckpt": str(ckpt), "targets": "builtin:test"})
@@ -142,10 +149,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="shared data folder")
     parser.add_argument("--ckpt", type=Path, help="trained run (commander/, stroker/) to use")
     parser.add_argument("--train-tiny", action="store_true",
-                        help="train the tiny presets even where shipped models exist")
+                        help="train the tiny presets even where shipped models exist (a check "
+                             "that training runs: the tiny Commander sketches worse than a "
+                             "blank page)")
     parser.add_argument("--sketches", type=int, default=4, help="targets to sketch")
     parser.add_argument("--sim", choices=SIMS,
-                        help="simulator (default: mjx on a GPU, native mujoco elsewhere)")
+                        help=f"simulator (default: {DEFAULT_SIM}); mjx on a CPU runs, with a "
+                             f"line on stderr saying it is many times slower than mujoco")
     parser.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
                         help="the same as --sim kinematic")
     parser.add_argument("--no-video", dest="video", action="store_false")

@@ -11,8 +11,10 @@ shipped in ``checkpoints/pretrained``); ``SPEC`` is any
 targets). Every target is sketched by ``ddhrl.deploy.deployer`` (the composed rollout of
 ``ddhrl.deploy.rollout``) under a drawing condition of ``ddhrl.stroker.conditions``, simulated by
 ``--sim``: MJX (the default where JAX has a GPU), native MuJoCo on the host's cores (the default
-elsewhere) or forward kinematics (``--kinematic`` is ``--sim kinematic``). Writes into
-``--out`` (default ``runs/eval/<DIR's name>/<condition>[_nosync]``):
+elsewhere) or forward kinematics (``--kinematic`` is ``--sim kinematic``); ``--sim mjx`` on a
+CPU runs, with one line on stderr saying it will be slow. Writes into ``--out`` (default
+``runs/eval/<DIR's name>/<settings>``, ``default_out``: one folder per set of results, named by
+every option that changes them):
 
 * ``metrics.json``: the measures of ``ddhrl.deploy.deployer`` (rel-L2 of the imaginary and real
   canvases, the pixel-forgiving ones, the Stroker's errors, protective stops by cause,
@@ -39,7 +41,9 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
+import hashlib  # noqa: E402
 import math  # noqa: E402
+import re  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -47,13 +51,19 @@ from ddhrl import data  # noqa: E402
 from ddhrl.cli import common  # noqa: E402
 from ddhrl.commander import refine  # noqa: E402
 from ddhrl.deploy import deployer as deploy  # noqa: E402
-from ddhrl.deploy import policy, rollout, video
+from ddhrl.deploy import policy, rollout, video  # noqa: E402
 from ddhrl.stroker import conditions  # noqa: E402
-from ddhrl.stroker.config import INTEGRATORS, SIMS, SOLVER_LOOPS  # noqa: E402
+from ddhrl.stroker.config import (  # noqa: E402
+    DEFAULT_SIM,
+    INTEGRATORS,
+    SIMS,
+    SOLVER_LOOPS,
+    slow_sim_note,
+)
 
 EVAL_ROOT = Path("runs") / "eval"
-"""Default outputs: ``EVAL_ROOT/<checkpoint's name>/<condition>[_nosync]``, never inside the
-checkpoint (the shipped models stay as shipped)."""
+"""Default outputs: ``EVAL_ROOT/<checkpoint's name>/<settings>`` (``default_out``), never
+inside the checkpoint (the shipped models stay as shipped)."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -61,9 +71,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
     ap.add_argument("--targets", required=True, help="ddhrl.data.load spec, e.g. builtin:test")
     ap.add_argument("--out", type=Path,
-                    help="output dir (default runs/eval/<DIR name>/<condition>), replaced "
-                         "whole when it holds an earlier evaluation; any other non-empty "
-                         "folder is refused")
+                    help="output dir (default runs/eval/<DIR name>/<settings>, e.g. "
+                         "builtin-test_sim_sync_mujoco: named by every option that changes the "
+                         "results), replaced whole when it holds an earlier evaluation; any "
+                         "other non-empty folder is refused")
     ap.add_argument("--no-sync", dest="sync", action="store_false",
                     help="ablation: no pen-tip synchronisation")
     ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
@@ -79,7 +90,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="MJX's Newton iterations as its while loop or as fixed straight-line "
                          "code (the same physics; default: the Stroker's, while)")
     ap.add_argument("--batch", type=int, default=256, help="targets per jitted call")
-    ap.add_argument("--sim", choices=SIMS, help="simulator (default: mjx on a GPU, else mujoco)")
+    ap.add_argument("--sim", choices=SIMS,
+                    help=f"simulator (default: {DEFAULT_SIM}); mjx on a CPU runs, with a "
+                         f"line on stderr saying it is many times slower than mujoco")
     ap.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
                     help="the same as --sim kinematic")
     ap.add_argument("--no-stop", dest="stop", action="store_false",
@@ -122,6 +135,44 @@ def check_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
 
 
+def slug(text: str, longest: int = 48) -> str:
+    """``text`` as one readable folder name: runs of other characters than letters, digits, dots
+    and dashes become one dash; past ``longest`` characters, its end and a hash of the whole."""
+    name = re.sub(r"[^A-Za-z0-9.-]+", "-", text).strip("-.") or "-"
+    if len(name) <= longest:
+        return name
+    digest = hashlib.sha1(text.encode()).hexdigest()[:8]
+    return f"{name[-(longest - 9):].lstrip('-.')}-{digest}"
+
+
+def default_out(args: argparse.Namespace, ckpt: Path, config: rollout.RolloutConfig) -> Path:
+    """``EVAL_ROOT/<ckpt's name>/<settings>``: the targets, condition, sync and simulator, then
+    each option given that changes the results (refinement, strokes, physics, protective stop,
+    limit, seed), so that evaluations of other settings never replace each other."""
+    parts = [slug(args.targets), args.condition, "sync" if args.sync else "nosync", config.sim]
+    optional = [("refine", args.refine or None), ("strokes", args.strokes),
+                ("substeps", args.substeps), ("dt", args.timestep),
+                ("integrator-", args.integrator), ("loop-", args.solver_loop),
+                ("limit", args.limit), ("seed", args.seed or None)]
+    parts += [f"{key}{value:g}" if isinstance(value, float) else f"{key}{value}"
+              for key, value in optional if value is not None]
+    if not args.stop:
+        parts.append("nostop")
+    return EVAL_ROOT / ckpt.name / "_".join(parts)
+
+
+def rollout_config(args: argparse.Namespace) -> rollout.RolloutConfig:
+    """The rollout ``args`` ask for (refinement's ink timing aside: ``with_ink_timing``)."""
+    physics = {"timestep": args.timestep, "integrator": args.integrator,
+               "solver_loop": args.solver_loop}
+    return rollout.RolloutConfig(
+        strokes=args.strokes, n_substeps=args.substeps,
+        physics={k: v for k, v in physics.items() if v is not None},
+        sim=args.sim, stop_on_unsafe=args.stop,
+        refine=refine.RefineConfig(steps=args.refine) if args.refine else None,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         return evaluate(args)
@@ -133,18 +184,15 @@ def run(args: argparse.Namespace) -> int:
 def evaluate(args: argparse.Namespace) -> int:
     check_args(args)
     ckpt = policy.resolve_checkpoint(args.ckpt)
-    out = args.out or EVAL_ROOT / ckpt.name / (args.condition + ("" if args.sync else "_nosync"))
-    out = deploy.check_out(out)
+    config = rollout_config(args)
+    out = deploy.check_out(args.out or default_out(args, ckpt, config))
+    note = slow_sim_note(config.sim)
+    if note:
+        print(f"eval: {note}", file=sys.stderr)
     pair = policy.load_pair(ckpt)
     if args.video:
         video.check_renderer(pair.stroker.config.env)
     drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)
-    config = rollout.RolloutConfig(
-        strokes=args.strokes, n_substeps=args.substeps, timestep=args.timestep,
-        integrator=args.integrator, solver_loop=args.solver_loop,
-        sim=args.sim, stop_on_unsafe=args.stop,
-        refine=refine.RefineConfig(steps=args.refine) if args.refine else None,
-    )
     if config.refine is not None:
         config = deploy.with_ink_timing(pair, config, args.condition)
         print(f"eval: the arm's pen lands {config.refine.landing:.0%} of the way along a "

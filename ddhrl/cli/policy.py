@@ -1,4 +1,11 @@
-"""TODO docstring."""
+"""Export a trained pair's actors for deployment (``ddhrl.deploy.policy``).
+
+    python -m ddhrl.cli.policy export RUN DEST [--force]
+
+``RUN`` holds ``commander/`` and ``stroker/`` run directories (or is one of them); ``DEST`` gets
+each policy's ``config.json`` and ``actor.msgpack``, a few MB, loadable like the run itself.
+``DEST`` is replaced whole, so it must be absent, empty or an earlier export (or ``--force``).
+"""
 
 from __future__ import annotations
 

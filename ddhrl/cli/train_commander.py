@@ -20,10 +20,26 @@ if __name__ == "__main__":  # before the heavy imports: an interrupt while they 
 import argparse
 import dataclasses
 import sys
+import textwrap
 
 from ddhrl.cli import common
 from ddhrl.commander.config import PRESETS, REWARDS, CommanderTrainConfig
 from ddhrl.commander.train import run
+
+PRESET_NOTES = {
+    "paper": "the paper's recipe: the SN-GAN reward, a CNN, Quick, Draw! targets (GPU-sized)",
+    "ego": "the shipped Commander's recipe: the L2 reward and the ego encoder (GPU-sized)",
+    "tiny": "a check that training runs, minutes on a CPU: too short to learn to sketch, its "
+            "sketches end worse than a blank page (eval/rel_l2 above 1, a blank page's)",
+}
+"""What each preset is for, in ``--help`` and the trainer's final line."""
+
+
+def final_line(preset: str, rel_l2: float, run_dir) -> str:
+    """The trainer's last line: the run's evaluation and where it is, and for ``tiny`` what
+    to expect of it."""
+    line = f"train_commander: eval/rel_l2 {rel_l2:.4f}; run in {run_dir}"
+    return line + (f" ({PRESET_NOTES['tiny']})" if preset == "tiny" else "")
 
 
 def build_config(args: argparse.Namespace) -> CommanderTrainConfig:
@@ -37,7 +53,11 @@ def build_config(args: argparse.Namespace) -> CommanderTrainConfig:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    presets = "\n".join(textwrap.fill(f"{name}: {PRESET_NOTES[name]}", 78, initial_indent="  ",
+                                       subsequent_indent="    ") for name in sorted(PRESETS))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=f"presets (--preset):\n{presets}")
     common.add_common_arguments(ap, PRESETS)
     ap.add_argument("--data", help="training targets (ddhrl.data.load spec)")
     ap.add_argument("--eval-data", dest="eval_data", help="held-out targets")
@@ -54,7 +74,7 @@ def main(argv=None) -> int:
         result = run(config, options)
         common.report_early_stop("train_commander", result, config)
         rel = result.metrics.get("eval/rel_l2", float("nan"))
-        print(f"train_commander: eval/rel_l2 {rel:.4f}; run in {options.out / 'commander'}")
+        print(final_line(args.preset, rel, options.out / "commander"))
         return 0
 
     return common.cli("train_commander", go)

@@ -1,4 +1,11 @@
-"""TODO docstring."""
+"""The Commander's configs: its env (``CommanderConfig``), its discriminator reward
+(``DiscriminatorConfig``), one training run (``CommanderTrainConfig``) and the ``PRESETS``.
+
+Presets: ``paper`` (the paper's setting, with our picks where it is silent), ``ego`` (the
+shipped Commander's recipe) and ``tiny`` (minutes on a CPU, for tests and the demo). The
+env's design choices are argued in ``ddhrl.commander.env``, the discriminator's in
+``ddhrl.commander.discriminator``.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +27,8 @@ EGO_SURROUNDS = ("ink_difference", "raw", "learned", "learned_signed")
 
 @dataclasses.dataclass(frozen=True)
 class CommanderConfig:
-    """Commander env settings; defaults follow the paper where it says, else the module doc."""
+    """Commander env settings; defaults follow the paper where it says, else the choices
+    argued in ``ddhrl.commander.env``."""
 
     geometry: Geometry = GEOMETRY
     """Canvas size, stroke square and pen width (``ddhrl.core.geometry``: the Stroker's too)."""
@@ -116,8 +124,8 @@ class DiscriminatorConfig:
     input_blur: float = 0.0
     """Sigma (px) of a Gaussian blur of the canvas and target planes before the first conv (0:
     none). Unblurred 1.5-px lines one pixel apart share little ink, so ``d`` can tell
-    ``V != I`` exactly without grading how close ``V`` is; blurred, a near miss stays near.
-    Measured: ``experiments/results/discriminator_probe_input_blur.md``."""
+    ``V != I`` exactly without grading how close ``V`` is; blurred, a near miss stays near
+    (results: ``experiments/results/discriminator_probe_input_blur.md``)."""
 
     def __post_init__(self):
         if self.loss not in ("hinge", "wgan", "wgan-gp"):
@@ -213,15 +221,15 @@ PRESETS: dict[str, CommanderTrainConfig] = {
     # The shipped Commander's recipe: the paper preset with the L2 reward (decrease of L2 to the
     # target), the "ego" encoder (pen-centred crop and pooled surround with missing- and
     # excess-ink maps), reward scale 50, initial temperature 0.1, and training episodes
-    # starting on the target's ink. What each of these changes buys: issue 29's ablation
-    # (``experiments/recipes.py``, ``experiments/commander_ablation.py``).
+    # starting on the target's ink. What each of these changes buys: the controlled ablation
+    # (``ddhrl.recipes.registry``, ``experiments/paper/commander_ablation.py``).
     "ego": dataclasses.replace(
         _PAPER, reward="l2",
         env=dataclasses.replace(_PAPER.env, pen_start="ink"),
         sac=dataclasses.replace(_PAPER.sac, encoder="ego", reward_scale=50.0, init_alpha=0.1),
     ),
     # Minutes on 2 CPU cores with builtin targets: small replay, few envs, and an MLP encoder
-    # (XLA's CPU convolutions made the CNN ~10x slower per update).
+    # (XLA's convolutions on a CPU make the CNN far slower per update).
     "tiny": CommanderTrainConfig(
         data="builtin:train",
         eval_data="builtin:test",

@@ -55,8 +55,6 @@ INIT_POWER_ITERATIONS = 100
 """Power iterations run by ``init`` so that spectral normalisation holds from the first update."""
 
 
-
-
 class Discriminator(nn.Module):
     """``d(V, I)``: one score per (canvas, target) pair of ``(B, H, W)`` images."""
 
@@ -118,8 +116,8 @@ def init(config: DiscriminatorConfig, key: jax.Array, shape: tuple[int, int]) ->
     """Fresh state for ``(H, W)`` = ``shape`` images; the average starts equal to the online net.
 
     The power iteration is run to convergence here (``INIT_POWER_ITERATIONS``): from a random
-    ``u`` one iteration per update underestimates the largest singular value by up to ~30% for
-    the first ~100 updates, i.e. ``d`` would start out not 1-Lipschitz per layer.
+    ``u`` one iteration per update underestimates the largest singular value for the first
+    updates, i.e. ``d`` would start out not 1-Lipschitz per layer.
     """
     net = _network(config)
     blank = jnp.zeros((1, *shape), jnp.float32)

@@ -1,4 +1,12 @@
-"""TODO docstring."""
+"""What the Commander's networks see beyond the raw planes: pen-centred features and a head.
+
+``egocentric_features`` (SAC's "ego" encoder) re-centres the canvas and target on the pen, a
+full-resolution fovea and a pooled surround, with the surround's planes hand-made (missing and
+excess ink), raw, or learned (``LearnedSurround``). ``EndPointHead`` is a convolutional head
+after the actor's MLP that slides pen-down end points onto the target line the fovea shows.
+Both are network choices the env's config holds (``CommanderConfig.ego_surround``,
+``end_point_head``), so that a checkpoint's config rebuilds its actor.
+"""
 
 from __future__ import annotations
 
@@ -71,7 +79,7 @@ def egocentric_features(obs: jax.Array, fovea_radius: int = 7, pool: int = 7,
         return ((pixels >= first[:, None]) & (pixels < first[:, None] + pool)).astype(ink.dtype)
 
     # Membership matmuls, not a gathered window of a padded canvas or a summed-area table:
-    # XLA's CPU batched gathers and cumsum made those 4x slower.
+    # XLA's batched gathers and cumsum on a CPU make those several times slower.
     sums = jnp.einsum("ai,ijc,bj->abc", cells(row, cells_h, h), ink, cells(col, cells_w, w))
     surround = sums / pool**2
     return jnp.concatenate([fovea.reshape(-1), surround.reshape(-1)])

@@ -15,10 +15,9 @@ Design choices (each one a ``CommanderConfig`` field):
   paper units is ``action[0] > 0`` in policy units.
 * **Square half-size** 5 px (a stroke is at most 5 px per axis, 7 px diagonally; at the
   paper's 0.5 cm/px that is 2.5 cm for the Stroker). 50 strokes then lay up to ~250-350 px of
-  line, against a median of ~150 px of ink in a Quick, Draw! doodle scaled to 42 px, leaving
-  room for pen-up travel; larger squares make each stroke coarser for the same action noise.
-  Greedy search (64 candidates, 64 Quick, Draw! test doodles) ends at rel-L2 0.71 / 0.68 /
-  0.66 / 0.65 / 0.66 with half-sizes 3 / 4 / 5 / 6 / 8 px: 5 is the smallest on the plateau.
+  line, more than a typical Quick, Draw! doodle scaled to 42 px holds, leaving room for pen-up
+  travel; larger squares make each stroke coarser for the same action noise. A greedy search
+  over half-sizes finds 5 the smallest on the plateau of sketch quality (see docs/design.md).
 * **Pen start**: the canvas centre, like a robot starting from a fixed pose; pen-up moves reach
   any pixel within ``ceil(21 / 5) = 5`` steps. ``pen_start="ink"`` starts training episodes
   (``reset``) on a random inked pixel of the target instead, so that early, near-random

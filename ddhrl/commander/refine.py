@@ -30,7 +30,7 @@ measures them on the arm), or the refined plan is optimised for ink the arm neve
 ``refine_stroke`` is the one-stroke, closed-loop counterpart: it moves the end point of a single
 pen-down action (its pen-down flag held) to lower the loss of the canvas right after that
 stroke. Unlike a refined plan, the corrected action depends only on the state the stroke starts
-from, so a policy can be fitted to it (``ddhrl.commander.distill``'s ``teacher="stroke"``).
+from, so a policy can be fitted to it (``ddhrl.commander.head``).
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ class RefineConfig:
 def sketch_loss(target: jax.Array, blur_sigma: float, blur_weight: float = 1.0):
     """``loss(drawn) -> scalar``: the squared rel-L2 of a canvas ``drawn`` to ``target`` plus
     ``blur_weight`` times that after a Gaussian blur of ``blur_sigma`` pixels (the module doc's
-    loss; ``ddhrl.commander.finetune``'s too); the target's blur and norms are computed once."""
+    loss); the target's blur and norms are computed once."""
     blurred_target = gaussian_blur(target, blur_sigma)
     norm, blurred_norm = jnp.sum(target**2), jnp.sum(blurred_target**2)
 

@@ -49,10 +49,6 @@ def make_auxiliary(config: CommanderTrainConfig, axis_name: str) -> Auxiliary | 
     return Auxiliary(init=init, relabel=relabel, update=update)
 
 
-
-
-
-
 class BestOnValidation:
     """The actor parameters whose policy alone has scored the lowest mean rel-L2 on held-out
     ``targets`` so far, from ``params`` on; ``measures`` are their ``ddhrl.core.quality`` means

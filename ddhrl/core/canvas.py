@@ -43,7 +43,7 @@ def segment_projection(points: jax.Array, p0: jax.Array,
                        p1: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(t, distance)`` of ``points[..., 2]`` and the segment ``p0 -> p1``: ``t`` in [0, 1]
     places each point's nearest point on the segment, ``p0 + t (p1 - p0)``."""
-    # Written per component: XLA on CPU runs the (..., 2) reductions ~20x slower.
+    # Written per component: XLA on a CPU runs the (..., 2) reductions far slower.
     px, py = points[..., 0], points[..., 1]
     sx, sy = p1[0] - p0[0], p1[1] - p0[1]
     rx, ry = px - p0[0], py - p0[1]

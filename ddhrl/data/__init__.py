@@ -20,6 +20,11 @@ Stroke data is fitted and rasterised as :mod:`ddhrl.data.raster` documents (boun
 fitted with a 2 px margin, aspect kept, centred, one pen width); raster data is resampled as
 :mod:`ddhrl.data.images` documents. Empty drawings (no ink) are dropped and counted. Bad input
 raises :class:`DataError` with a one-line message naming the file (and line) and the problem.
+
+Modules: ``base`` (the types and ``DataError``), ``builtin`` (the procedural set),
+``quickdraw`` (the download cache), ``strokes`` (ndjson and stroke-3 parsing), ``npyfile``
+(``.npy``/``.npz`` read without trusting them), ``images`` (bitmaps and PNG/JPG), ``raster``
+(fitting and rasterising stroke drawings).
 """
 
 from __future__ import annotations

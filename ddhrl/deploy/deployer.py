@@ -1,9 +1,11 @@
 """Deploy a trained Commander + Stroker on target drawings and measure it (paper §III-E, §IV-B).
 
-The library behind ``python -m ddhrl.eval``, the demo, ``experiments/figures.py`` and the
+The library behind ``python -m ddhrl.eval``, the demo, ``experiments/paper/figures.py`` and the
 notebook::
 
-    from ddhrl import data, deploy, policy, rollout
+    from ddhrl import data
+    from ddhrl.deploy import deployer as deploy
+    from ddhrl.deploy import policy, rollout
     deployer = deploy.Deployer(policy.load_pair("pretrained"), rollout.RolloutConfig())
     result = deployer.evaluate(data.load("builtin:test", limit=8), condition="sim", sync=True)
     result.metrics["rel_l2_real"], result.sketches.real   # numbers and (N, 42, 42) canvases

@@ -51,7 +51,13 @@ from ddhrl.core.checkpoint import (
 )
 from ddhrl.sac.networks import SACNetworks, init_params, make_networks
 from ddhrl.stroker import robot
-from ddhrl.stroker.config import ACTION_SIZE, XML_PATH, StrokerConfig, StrokerTrainConfig
+from ddhrl.stroker.config import (
+    ACTION_SIZE,
+    XML_DIR,
+    StrokerConfig,
+    StrokerTrainConfig,
+    scene_file,
+)
 from ddhrl.stroker.env import load_mj_model
 
 COMMANDER, STROKER = "commander", "stroker"
@@ -60,7 +66,7 @@ PRETRAINED = Path(__file__).resolve().parents[2] / "checkpoints" / "pretrained"
 EGO = PRETRAINED.parent / "ego"
 """The pair shipped before: the same Stroker with the GPU-trained ego Commander, its actor an MLP
 without the end-point head; the shipped Commander's starting point
-(``experiments.improve_commander``)."""
+(``ddhrl.recipes.pairs``)."""
 PAPER = PRETRAINED.parent / "paper"
 """The paper's agent as written (``--ckpt paper``): the paper presets' Commander and Stroker."""
 ROBOT_TIP_TOLERANCE = 1e-3
@@ -298,19 +304,16 @@ def with_end_point_head(commander: Policy, key: jax.Array) -> Policy:
 
 
 def resolve_scene(env_config: StrokerConfig) -> StrokerConfig:
-    """``env_config`` with a scene file that exists here: the saved path, else this checkout's
-    ``xml/`` file of the same name (a run copied from another machine)."""
-    saved = env_config.xml_path
+    """``env_config`` naming a scene file present here (``scene_file``), relative to
+    ``XML_DIR`` where the file lies there: an absolute path saved on another machine becomes
+    this checkout's file of its name, so an export of the run loads anywhere."""
     try:
-        if Path(saved).is_file():
-            return env_config
-        local = XML_PATH.parent / Path(saved).name
-        if local.is_file():
-            return dataclasses.replace(env_config, xml_path=str(local))
-    except (OSError, ValueError):  # a path no file can have, e.g. with a NUL byte
-        pass
-    raise CheckpointError(f"env.xml_path: Stroker scene {saved!r} not found (nor a file of "
-                          f"its name in {XML_PATH.parent})")
+        found = scene_file(env_config.xml_path)
+    except FileNotFoundError as error:
+        raise CheckpointError(f"env.xml_path: {error}") from error
+    local = found.resolve().is_relative_to(XML_DIR.resolve())
+    xml_path = str(found.resolve().relative_to(XML_DIR.resolve()) if local else found)
+    return dataclasses.replace(env_config, xml_path=xml_path)
 
 
 def check_robot(env_config: StrokerConfig) -> None:

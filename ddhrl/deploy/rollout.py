@@ -20,20 +20,20 @@ whose physics is ``ddhrl.stroker.native``). Each stroke:
    arm's joint angles after every substep (what the encoders report);
 5. **sync** (the paper's synchronisation, "tracking the pentip position [...] using forward
    kinematics"): the robot estimates its tip over the stroke from the joint trace alone
-   (``stroker.kinematic_tip``: the quasi-static spring pen on the nominal surface, no camera,
-   no knowledge of the surface or the pen's spring), and the Commander's imaginary canvas gets
-   the ink of that estimated trace wherever it touches the surface, drawn with the tool the
-   robot holds (the condition's line width and ink, which the operator knows: the imaginary
-   canvas is meant to be the paper as the robot sees it), and its pen moves to the estimated
-   end (clipped to the canvas). So it plans the next stroke on what is on the paper as far as
-   the robot can tell: including a pen-down stroke that starts lifted, whose pen lands only
-   part of the way along, and a pen-up stroke that leaves the paper only part of the way along
-   (joint-space interpolation lowers and lifts the pen on a slant), where a canvas updated
+   (``ddhrl.stroker.env.kinematic_tip``: the quasi-static spring pen on the nominal surface, no
+   camera, no knowledge of the surface or the pen's spring), and the Commander's imaginary
+   canvas gets the ink of that estimated trace wherever it touches the surface, drawn with the
+   tool the robot holds (the condition's line width and ink, which the operator knows: the
+   imaginary canvas is meant to be the paper as the robot sees it), and its pen moves to the
+   estimated end (clipped to the canvas). So it plans the next stroke on what is on the paper as
+   far as the robot can tell: including a pen-down stroke that starts lifted, whose pen lands
+   only part of the way along, and a pen-up stroke that leaves the paper only part of the way
+   along (joint-space interpolation lowers and lifts the pen on a slant), where a canvas updated
    with the end point alone would draw the whole segment or nothing. The Stroker's goal is
-   relative to its real tip, so the two agree from stroke to stroke. **no sync** (the
-   ablation): the Commander draws its commanded segment (with the same tool) and its pen
-   moves to the commanded end point, as in training; the Stroker still aims from its real
-   tip, so its errors accumulate unseen.
+   relative to its real tip, so the two agree from stroke to stroke. **no sync** (the ablation):
+   the Commander draws its commanded segment (with the same tool) and its pen moves to the
+   commanded end point, as in training; the Stroker still aims from its real tip, so its errors
+   accumulate unseen.
 
 The real canvas is what the pen leaves on the paper: the recorded tip trace (the stroke's start
 and every substep's tip) is a polyline, and each of its pieces whose two ends touch the real
@@ -55,8 +55,8 @@ compile serves every condition, with and without sync.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
-from typing import NamedTuple
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -69,7 +69,7 @@ from ddhrl.core.quality import relative_l2
 from ddhrl.deploy.policy import Policy
 from ddhrl.sac.networks import deterministic_action
 from ddhrl.stroker import conditions, robot
-from ddhrl.stroker.config import INTEGRATORS, SIMS, SOLVER_LOOPS, StrokerConfig, default_sim
+from ddhrl.stroker.config import SIMS, PhysicsOptions, StrokerConfig, default_sim
 from ddhrl.stroker.env import StrokerEnv, kinematic_tip
 from ddhrl.stroker.native import NativeStrokes
 
@@ -87,27 +87,19 @@ class RolloutConfig:
     strokes: int | None = None
     """Commander steps per sketch; None: the Commander's episode length (paper: 50)."""
     n_substeps: int | None = None
-    """Physics steps per stroke; None: the Stroker's (100, i.e. 0.2 s)."""
-    timestep: float | None = None
-    """Physics timestep (s); None: the Stroker's scene's (2 ms). With ``n_substeps`` it sets a
-    stroke's duration: 50 x 4 ms is the training's 0.2 s in half the MJX steps."""
-    integrator: str | None = None
-    """Physics integrator (``ddhrl.stroker.config.INTEGRATORS``); None: the scene's (explicit
-    Euler). The scene's servo gains keep explicit Euler stable at 2 ms only; "implicitfast"
-    integrates the servos' damping implicitly, so longer timesteps stay stable."""
-    solver_loop: str | None = None
-    """How MJX runs its Newton iterations (``ddhrl.stroker.config.SOLVER_LOOPS``): "while"
-    (``mjx.step``'s loop) or "fixed" (straight-line code, ``ddhrl.stroker.mjx_fixed``: the same
-    physics without the loop's host waits on a GPU); None: the Stroker's. Native MuJoCo ignores
-    it."""
-    substep_unroll: int | None = None
-    """MJX physics steps a turn of the loop over a stroke's substeps
-    (``ddhrl.stroker.config.PhysicsOptions.substep_unroll``); None: the Stroker's (1)."""
+    """Physics steps per stroke; None: the Stroker's. With ``physics["timestep"]`` it sets a
+    stroke's duration."""
+    physics: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """Overrides of the Stroker's ``ddhrl.stroker.config.PhysicsOptions``, by field name (e.g.
+    ``{"timestep": 0.004, "integrator": "implicitfast"}``: the servos' damping integrated
+    implicitly, so a longer timestep stays stable); the fields not named keep the Stroker's, and
+    a ``None`` is the scene XML's value, as in ``PhysicsOptions``."""
     sim: str | None = None
     """Who simulates the arm (``ddhrl.stroker.config.SIMS``): "mjx" (the whole rollout one
     jitted function), "mujoco" (native MuJoCo on the host's cores, a host loop over strokes:
-    ``ddhrl.stroker.native``) or "kinematic" (forward kinematics: no dynamics); None:
-    ``default_sim()``, MJX on a GPU and native MuJoCo otherwise."""
+    ``ddhrl.stroker.native``) or "kinematic" (forward kinematics: no dynamics). None becomes
+    ``default_sim()`` when the config is made: the one place a rollout's simulator is chosen,
+    so ``sim`` always says who simulates."""
     start_pose: int = len(robot.INITIAL_POSES) // 2
     """Index into ``robot.INITIAL_POSES``; the default's tip is over the canvas centre."""
     refine: refine.RefineConfig | None = None
@@ -127,24 +119,34 @@ class RolloutConfig:
             raise ValueError(f"RolloutConfig.strokes must be >= 1, got {self.strokes}")
         if self.n_substeps is not None and self.n_substeps < 1:
             raise ValueError(f"RolloutConfig.n_substeps must be >= 1, got {self.n_substeps}")
-        if self.timestep is not None and not self.timestep > 0:
-            raise ValueError(f"RolloutConfig.timestep must be > 0, got {self.timestep}")
-        if self.integrator is not None and self.integrator not in INTEGRATORS:
-            raise ValueError(f"RolloutConfig.integrator must be one of {INTEGRATORS}, got "
-                             f"{self.integrator!r}")
-        if self.solver_loop is not None and self.solver_loop not in SOLVER_LOOPS:
-            raise ValueError(f"RolloutConfig.solver_loop must be one of {SOLVER_LOOPS}, got "
-                             f"{self.solver_loop!r}")
-        if self.substep_unroll is not None and self.substep_unroll < 1:
-            raise ValueError(f"RolloutConfig.substep_unroll must be >= 1, got "
-                             f"{self.substep_unroll}")
+        self.physics_options(PhysicsOptions())  # checks the overrides
         if self.sim is not None and self.sim not in SIMS:
             raise ValueError(f"RolloutConfig.sim must be one of {SIMS}, got {self.sim!r}")
+        object.__setattr__(self, "sim", self.sim or default_sim())
         if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
             raise ValueError(
                 f"RolloutConfig.start_pose must be in [0, {len(robot.INITIAL_POSES)}), got "
                 f"{self.start_pose}"
             )
+
+    def physics_options(self, trained: PhysicsOptions) -> PhysicsOptions:
+        """``trained`` (the Stroker's) with ``physics``'s overrides."""
+        unknown = set(self.physics) - {f.name for f in dataclasses.fields(PhysicsOptions)}
+        if unknown:
+            raise ValueError(f"RolloutConfig.physics: no PhysicsOptions field "
+                             f"{', '.join(sorted(unknown))}")
+        try:
+            return dataclasses.replace(trained, **self.physics)
+        except ValueError as error:
+            raise ValueError(f"RolloutConfig.physics: {error}") from error
+
+    def stroker_config(self, trained: StrokerConfig) -> StrokerConfig:
+        """The Stroker env as deployed: ``trained`` (its training's) simulated by ``sim``,
+        with ``n_substeps`` and ``physics``'s overrides."""
+        return dataclasses.replace(
+            trained, mode="kinematic" if self.sim == "kinematic" else "physics",
+            n_substeps=self.n_substeps or trained.n_substeps,
+            physics=self.physics_options(trained.physics))
 
 
 class Setting(NamedTuple):
@@ -307,23 +309,11 @@ def ink_timing(sketches: Sketches, stroker_config: StrokerConfig,
 def make_rollout(
     commander: Policy, stroker: Policy, config: RolloutConfig | None = None
 ) -> Deployment:
-    """Compose ``commander`` and ``stroker`` (``ddhrl.cli.policy`` loads them) for deployment."""
+    """Compose ``commander`` and ``stroker`` (``ddhrl.deploy.policy`` loads them) for deployment."""
     config = config or RolloutConfig()
-    sim = config.sim or default_sim()
+    sim = config.sim
     c_cfg = commander.config.env
-    s_cfg = stroker.config.env
-    s_cfg = dataclasses.replace(
-        s_cfg,
-        mode="kinematic" if sim == "kinematic" else "physics",
-        n_substeps=config.n_substeps or s_cfg.n_substeps,
-        physics=dataclasses.replace(
-            s_cfg.physics, timestep=config.timestep or s_cfg.physics.timestep,
-            integrator=config.integrator or s_cfg.physics.integrator,
-            solver_loop=config.solver_loop or s_cfg.physics.solver_loop,
-            substep_unroll=config.substep_unroll or s_cfg.physics.substep_unroll,
-        ),
-    )
-    config = dataclasses.replace(config, sim=sim)
+    s_cfg = config.stroker_config(stroker.config.env)
     cenv = CommanderEnv(np.ones((1, *c_cfg.shape), np.float32), c_cfg)
     senv = StrokerEnv(s_cfg, sim=sim)
     strokes = config.strokes or c_cfg.episode_length

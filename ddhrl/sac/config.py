@@ -87,10 +87,10 @@ class SACConfig:
     """How a gradient step evaluates the networks; same losses, gradients and noise either
     way. True: the twin critics are one stacked module, and one actor pass on (obs,
     next_obs) and one critic pass over stacked (online, target, frozen online) parameters
-    serve both losses: about 3x fewer, larger matmuls, for GPUs, where small networks are
-    bound by kernel launches. False: two critic modules and separate passes, as in Brax,
-    without the backward work the fused passes waste on rows and parameters that get no
-    gradient: less arithmetic, about 1.7x faster on CPU at hidden 128, batch 256."""
+    serve both losses: fewer, larger matmuls, for GPUs, where small networks are bound by
+    kernel launches. False: two critic modules and separate passes, as in Brax, without the
+    backward work the fused passes waste on rows and parameters that get no gradient: less
+    arithmetic, faster on a CPU."""
 
     # --- logging, evaluation --------------------------------------------------------------
     log_every: int = 10_000

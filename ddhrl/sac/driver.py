@@ -1,9 +1,11 @@
-"""What the Commander and Stroker trainers share: CLI flags, the run driver, error handling.
+"""A training run of either trainer: SAC with checkpoints, metrics and the best actor kept.
 
-Each trainer defines one frozen ``*TrainConfig`` (data/env/SAC/... configs nested) and a dict
-of presets; this module turns ``--preset/--steps/--envs/--seed/--set`` into a config, runs SAC with
-checkpoints (``<out>/<name>/``, orbax + ``config.json``) and metrics (JSONL, CSV,
-TensorBoard, progress bar), and maps every expected failure to one line on stderr and exit 2.
+``train_sac`` trains on an env under one frozen ``*TrainConfig`` (data/env/SAC/... configs
+nested) into ``<out>/<name>/``: orbax checkpoints and ``config.json``, which ``--resume`` must
+match; metrics (JSONL, CSV, TensorBoard, progress bar); with ``select``, the best-validated
+actor in ``<run>/best/``. Beside it: ``RunOptions`` (how to run, never part of the config),
+``override`` (one dotted ``--set`` field), ``run_lock`` (one trainer per run directory) and
+``stop_on_sigterm``. The flags and the one-line errors are ``ddhrl.cli.common``'s.
 """
 
 from __future__ import annotations
@@ -71,10 +73,6 @@ class RunOptions:
     ``ddhrl.sac.make_train``); ``--resume`` continues."""
 
 
-
-
-
-
 def override(config, key: str, text: str, _whole: str | None = None):
     """``config`` with the dotted field ``key`` (e.g. ``sac.encoder``) set to ``text`` read as
     JSON (a bare word is a string) and converted to the field's type; the dataclasses' own
@@ -103,8 +101,6 @@ def override(config, key: str, text: str, _whole: str | None = None):
         return dataclasses.replace(config, **{head: value})
     except TypeError as error:  # a config's own checks met a value of the wrong kind
         raise ValueError(f"--set {whole}: {error}") from None
-
-
 
 
 def train_sac(
@@ -245,13 +241,5 @@ class BestActor:
                     {"step": int(step), "metric": self.metric, "value": value})
         self.value = value
         return True
-
-
-
-
-
-
-
-
 
 

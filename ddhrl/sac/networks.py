@@ -141,8 +141,8 @@ _StackedCritics = nn.vmap(
 
 class TwinCritic(nn.Module):
     """Two critics; output (..., 2). ``stacked``: one batched module (fewer kernels, for
-    GPUs) rather than two (plain matmuls, about 15% faster on CPU); ``shared_encoder``: one
-    encoder for both (computed once) rather than one each."""
+    GPUs) rather than two (plain matmuls, faster on a CPU); ``shared_encoder``: one encoder
+    for both (computed once) rather than one each."""
 
     encoder: Encoder
     hidden: Sequence[int]

@@ -1,4 +1,11 @@
-"""TODO docstring."""
+"""The Stroker's settings: its env (``StrokerConfig``, with the scene's physics overrides
+``PhysicsOptions`` and Eq. 2's ``RewardScales``), its training runs (``StrokerTrainConfig``,
+``PRESETS``), the scene file it simulates and who simulates it (``SIMS``, ``default_sim``).
+
+They live apart from the env so that deployment, the command line and saved runs can read and
+check a Stroker's settings without building an env or importing MJX's machinery; every run saves
+its ``StrokerTrainConfig`` as ``config.json``, so a field's meaning must not change under it.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +21,28 @@ from ddhrl.core.geometry import check as check_geometry
 from ddhrl.sac import SACConfig
 from ddhrl.stroker import robot
 
-XML_PATH = Path(__file__).resolve().parents[2] / "xml" / "ur5e_pen.xml"
+XML_DIR = Path(__file__).resolve().parents[2] / "xml"
+"""The repository's scene files; ``StrokerConfig.xml_path`` is relative to it."""
+SCENE = "ur5e_pen.xml"
+"""The UR5e holding the spring pen (``ddhrl.stroker.robot`` models it)."""
+XML_PATH = XML_DIR / SCENE
+
+
+def scene_file(xml_path: str | Path) -> Path:
+    """The scene file ``xml_path`` names (``StrokerConfig.xml_path``): a path relative to
+    ``XML_DIR``, or an absolute one; an absolute one that is not here (a run saved on another
+    machine, whose configs recorded absolute paths) falls back to ``XML_DIR``'s file of its
+    name. Raises ``FileNotFoundError`` where neither exists."""
+    path = Path(xml_path)
+    candidates = [path, XML_DIR / path.name] if path.is_absolute() else [XML_DIR / path]
+    for candidate in candidates:
+        try:
+            if candidate.is_file():
+                return candidate
+        except (OSError, ValueError):  # a path no file can have, e.g. with a NUL byte
+            continue
+    raise FileNotFoundError(f"Stroker scene {str(xml_path)!r} not found (relative paths are "
+                            f"to {XML_DIR})")
 
 MODES = ("kinematic", "physics")
 
@@ -28,9 +56,22 @@ SIMS = ("mjx", "mujoco", "kinematic")
 dynamics)."""
 
 def default_sim() -> str:
-    """The physics simulator for this process: MJX where JAX has a GPU, native MuJoCo
-    otherwise (MJX on a CPU is about a thousand times slower than MuJoCo's C engine)."""
+    """The physics simulator for this process, where none is named (``DEFAULT_SIM`` in words):
+    MJX where JAX has a GPU, native MuJoCo otherwise (``slow_sim_note``)."""
     return "mjx" if jax.default_backend() == "gpu" else "mujoco"
+
+
+DEFAULT_SIM = "mjx where JAX has a GPU, native mujoco elsewhere"
+"""``default_sim``'s rule, as the command lines' help says it."""
+
+
+def slow_sim_note(sim: str) -> str | None:
+    """Why ``sim`` is a slow choice on this process's device, or None: MJX on a CPU runs its
+    scan of small steps far slower than MuJoCo's C engine does."""
+    if sim == "mjx" and jax.default_backend() != "gpu":
+        return ("MJX on a CPU runs many times slower than native MuJoCo (--sim mujoco, the "
+                "default here): expect a long run")
+    return None
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
@@ -72,8 +113,9 @@ SOLVER_LOOPS = ("while", "fixed")
 class PhysicsOptions:
     """Overrides of the scene XML's solver settings; ``None`` keeps the XML's value.
 
-    The XML holds the defaults and says why; these exist so that ``experiments/bench_mjx.py``
-    can measure what each setting costs without editing the scene.
+    The XML holds the defaults and says why; these exist so that a deployment can change them
+    (``ddhrl.deploy.rollout.RolloutConfig.physics``) and ``experiments/bench/mjx.py`` measure
+    what each setting costs, without editing the scene.
     """
 
     impl: str = "jax"
@@ -178,7 +220,9 @@ class StrokerConfig:
     """Append ``FEATURES_SIZE`` features of the state to the observation (``observe``).
     False: the paper's observation."""
     physics: PhysicsOptions = field(default_factory=PhysicsOptions)
-    xml_path: str = str(XML_PATH)
+    xml_path: str = SCENE
+    """The scene, relative to ``XML_DIR`` (or absolute; ``scene_file`` resolves it): relative,
+    so a saved run loads on any checkout."""
 
     @property
     def observation_size(self) -> int:
@@ -235,7 +279,8 @@ ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg")
 
 SELECT = "eval/tip_error_mm"
 """The validation metric whose best actor a run keeps in ``<run>/best/``: the mean tip error
-on the evaluation's goals (their own seed: not the goals of ``experiments.stroker_drift``)."""
+on the evaluation's goals (their own seed: not the goals of
+``experiments.paper.strokers.goal_windows``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -313,3 +358,21 @@ PRESETS: dict[str, StrokerTrainConfig] = {
         ),
     ),
 }
+# The shipped Stroker's recipe (tiny's networks and learning rates, the tilt band) with the
+# policy's action a residual on the inverse-kinematics step (``StrokerConfig.action``), trained
+# in native physics because what the residual can add to forward-kinematics IK is the servos'
+# dynamics. A residual of a tenth of the box is up to 10 mrad a joint, ~5 mm at the tip: far
+# more than IK misses by in physics, little enough that a policy still learning cannot throw a
+# stroke far off. The smooth servo ramp: IK keeps the pen's angles exactly, which asks the wrists
+# for steps whose linear ramps spike past the export's acceleration check. Validation on 4,096
+# goals (256 arms x 16): the actor kept is chosen on them.
+PRESETS["residual"] = dataclasses.replace(
+    PRESETS["tiny"],
+    eval_envs=256,
+    save_every=100_000,
+    env=StrokerConfig(mode="physics", kinematic_features=True, action="ik_residual",
+                      residual_scale=0.1, target_profile="smooth",
+                      reward_scales=RewardScales(tilt_excess=-20.0)),
+    sac=dataclasses.replace(PRESETS["tiny"].sac, num_timesteps=300_000, replay_size=100_000,
+                            eval_every=30_000),
+)

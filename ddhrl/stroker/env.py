@@ -39,12 +39,9 @@ than 1 degree of tilt, and SAC would trade precision for tilt.
 
 Eq. 2's orientation weight 1 (per radian) lets the wrist trade tilt for position stroke
 after stroke, until a link nears the table (the protective stops of deployment). A weight of 5
-was tried and not kept: two physics runs of 2.89M strokes side by side on an H200 (256 arms x
-50 strokes), weight 1 -> tip 5.48 mm (p99 31.3), angle 12.9 deg, Euler 40.8 deg; weight 5 ->
-4.76 mm (p99 18.5), 10.4 deg, 19.3 deg; yet deployed with the shipped Commander (256 Quick,
-Draw! targets, kinematic) weight 5 drew worse sketches: rel-L2 imaginary 0.719 / real 0.787
-with 55% of sketches stopped, against 0.712 / 0.751 with 97% stopped: its executed strokes
-miss by 6.5 mm on average, weight 1's by 4.2 mm (over fewer, earlier strokes).
+was tried and not kept: it trained a Stroker with smaller tip and pen-angle errors that was
+stopped less often, yet deployed with the shipped Commander it drew worse sketches, its
+executed strokes missing by more (see docs/design.md).
 
 Episodes and resets: an episode is a block of ``goals_per_block`` (100) goals. The joint state
 carries over from stroke to stroke inside a block; after the 100th goal ``done = 1`` with
@@ -73,7 +70,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -94,15 +90,13 @@ from ddhrl.stroker.config import (
     RewardScales,
     StrokerConfig,
     default_config,
+    scene_file,
 )
 
 
 def load_mj_model(config: StrokerConfig) -> mujoco.MjModel:
     """The scene with ``config.physics``'s overrides applied."""
-    path = Path(config.xml_path)
-    if not path.is_file():
-        raise FileNotFoundError(f"Stroker scene not found: {path}")
-    m = mujoco.MjModel.from_xml_path(str(path))
+    m = mujoco.MjModel.from_xml_path(str(scene_file(config.xml_path)))
     opt = config.physics
     if opt.solver is not None:
         m.opt.solver = _SOLVERS[opt.solver]
@@ -312,9 +306,9 @@ class StrokerEnv(Env):
 
         The features add nothing that the joint angles and the goal do not determine, but the
         stroke's end depends on them, and an MLP fed raw angles must first learn the arm's
-        forward kinematics and the goal's geometry. ``experiments/stroker_features.py`` trains
-        the actor's MLP by gradient through the kinematic stroke (no RL) with and without them;
-        its numbers are in ``experiments/results/stroker_features.json`` and the README.
+        forward kinematics and the goal's geometry. Fitting the actor's MLP by gradient through
+        the kinematic stroke (no RL) with and without them compares the two
+        (``experiments/results/stroker_features.json``; docs/design.md).
         """
         q = self.joint_angles(pipeline_state)
         obs = jnp.concatenate([q, goal])

@@ -3,12 +3,12 @@
 ``mjx.step`` runs the constraint solver in a ``lax.while_loop`` that stops early once the cost
 stops improving. On a GPU each turn of that loop waits for its condition to reach the host, and
 at a deployment's batch sizes those waits, not arithmetic, set the step's time: a single solver
-iteration, which needs no loop, is much faster (``experiments/bench_mjx.py``'s
+iteration, which needs no loop, is much faster (``experiments/bench/mjx.py``'s
 ``iterations=1``), but lets a pen pressed past its travel sink into the paper, so the scene
-keeps two (``xml/ur5e_pen.xml``). ``step`` takes the scene's
-``iterations`` as straight-line code instead: ``mjx.forward`` with a one-iteration solve, then
-each further Newton iteration as another one-iteration solve warm-started from the last
-acceleration, then the scene's integrator. It is the same physics as ``mjx.step`` to float
+keeps two (``xml/ur5e_pen.xml``). ``step`` takes the scene's ``iterations`` as straight-line
+code instead: ``mjx.forward`` with a one-iteration solve, then each further Newton iteration as
+another one-iteration solve warm-started from the last acceleration, then the scene's
+integrator. It is the same physics as ``mjx.step`` to float
 rounding, except that every arm always takes all its iterations (the loop lets converged arms
 stop, which changes their acceleration by less than the solver's tolerance).
 

@@ -1,6 +1,6 @@
 """Native MuJoCo strokes on the host's cores: the Stroker's physics without a GPU.
 
-MJX on a CPU steps the scene about a thousand times slower than MuJoCo's C engine, so on a
+MJX on a CPU steps the scene orders of magnitude slower than MuJoCo's C engine, so on a
 machine without a GPU the evaluation and deployment simulate strokes natively:
 ``NativeStrokes.execute`` runs a batch of strokes through ``mujoco.rollout`` (one ``MjData``
 per thread, all of the host's cores) and hands back a batched ``StrokeResult``, exactly what

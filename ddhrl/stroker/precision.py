@@ -12,8 +12,8 @@ kinematics (``ddhrl.stroker.robot.link_frames``), the IK step, the MJX stroke an
 reward terms (their xy cosine is read through an arccos, where rounding near 1 is degrees).
 It must be active while JAX traces that code (a ``with`` in the function's body is), and
 ``PHYSICS`` is read each time it is entered, so ``precision.PHYSICS = None`` before jitting
-gives the default back (the precision audit, ``experiments/precision_audit.py``, compares the
-two). On a CPU every float32 product is full precision already: the context changes nothing.
+gives the default back (the precision audit, ``experiments/paper/precision_audit.py``, compares
+the two). On a CPU every float32 product is full precision already: the context changes nothing.
 """
 
 from __future__ import annotations

@@ -26,34 +26,13 @@ from ddhrl.sac.networks import deterministic_action
 from ddhrl.sac.wrappers import AutoResetWrapper
 from ddhrl.stroker.config import (
     ERROR_KEYS,
-    PRESETS,
     SELECT,
-    RewardScales,
     StrokerConfig,
     StrokerTrainConfig,
     default_sim,
 )
 from ddhrl.stroker.env import StrokerEnv
 from ddhrl.stroker.native import NativeStrokerEnv
-
-# The shipped Stroker's recipe (tiny's networks and learning rates, the tilt band) with the
-# policy's action a residual on the inverse-kinematics step (``StrokerConfig.action``), trained
-# in native physics because what the residual can add to forward-kinematics IK is the servos'
-# dynamics. A residual of a tenth of the box is up to 10 mrad a joint, ~5 mm at the tip: far
-# more than IK misses by in physics, little enough that a policy still learning cannot throw a
-# stroke far off. The smooth servo ramp: IK keeps the pen's angles exactly, which asks the wrists
-# for steps whose linear ramps spike past the export's acceleration check. Validation on 4,096
-# goals (256 arms x 16): the actor kept is chosen on them.
-PRESETS["residual"] = dataclasses.replace(
-    PRESETS["tiny"],
-    eval_envs=256,
-    save_every=100_000,
-    env=StrokerConfig(mode="physics", kinematic_features=True, action="ik_residual",
-                      residual_scale=0.1, target_profile="smooth",
-                      reward_scales=RewardScales(tilt_excess=-20.0)),
-    sac=dataclasses.replace(PRESETS["tiny"].sac, num_timesteps=300_000, replay_size=100_000,
-                            eval_every=30_000),
-)
 
 
 def deterministic_policy(actor):

@@ -33,7 +33,7 @@ def floor_sketch(
     greedy_starts: int = 1, commander=None, config: refine.RefineConfig = FLOOR_REFINE,
 ) -> State:
     """Final state of the best refined start on ``target`` (see the module doc); ``commander``
-    is a ``ddhrl.cli.policy.Policy`` or None."""
+    is a ``ddhrl.deploy.policy.Policy`` or None."""
     # The first greedy start is the greedy baseline's sketch under the same key.
     keys = [key, *jax.random.split(key, greedy_starts - 1)]
     starts = [greedy_episode(env, target, k, num_candidates)[1] for k in keys]

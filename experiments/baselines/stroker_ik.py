@@ -5,14 +5,15 @@
 
 Each stroke solves, by forward kinematics from the joint angles, for the joint change that puts
 what Eq. 2 scores (the pressed tip's xy, the free tip's height, the pen's Euler angles) on the
-goal's: ``ddhrl.stroker.ik.ik_dq``, the same step the "ik_residual" Stroker adds its residual to. It
-sees only the observation, so it aims from the tip that forward kinematics puts at the joint
-angles (the env aims from the simulated one). It is evaluated exactly as the trained Stroker
-is (``stroker.make_stroke_evaluator``: arms from random initial poses, consecutive random
-goals, the same metrics), in forward kinematics and in physics (MJX on a GPU, native MuJoCo on
-a CPU). What it reaches is what the arm, its servos and the action box allow, so the learned
-Stroker's remaining error is the learner's. ``--boxes`` repeats the forward-kinematics
-evaluation at other action boxes (how many goals each box leaves out of reach).
+goal's: ``ddhrl.stroker.ik.ik_dq``, the same step the "ik_residual" Stroker adds its residual
+to. It sees only the observation, so it aims from the tip that forward kinematics puts at the
+joint angles (the env aims from the simulated one). It is evaluated exactly as the trained
+Stroker is (``ddhrl.stroker.train.make_stroke_evaluator``: arms from random initial poses,
+consecutive random goals, the same metrics), in forward kinematics and in physics (MJX on a GPU,
+native MuJoCo on a CPU). What it reaches is what the arm, its servos and the action box allow,
+so the learned Stroker's remaining error is the learner's. ``--boxes`` repeats the
+forward-kinematics evaluation at other action boxes (how many goals each box leaves out of
+reach).
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""Benchmarks: throughput of the canvas, SAC, the physics and the deployment (`make bench`)."""

@@ -1,0 +1,145 @@
+#!/usr/bin/env bash
+# The GPU runs behind the README's GPU numbers, on any machine with one GPU, a PHASE at a time
+# (a phase fits a limited stretch of machine time; training continues from stretch to stretch
+# through experiments/device/device_chunk.sh).
+#
+#   experiments/device/gpu_session.sh train SECONDS RECIPE[:SEED]...  # recipes side by side
+#                                  # (`python -m ddhrl.cli.recipes list`; PACK: device_chunk.sh)
+#   experiments/device/gpu_session.sh eval CKPT...        # deployments: sync, no sync, 1,024 UNIPEN
+#   experiments/device/gpu_session.sh figures CKPT...     # experiments/paper/figures.py
+#   experiments/device/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each physics
+#                                  # setting of $SUBSTEPS (and refined by $REFINE steps)
+#   experiments/device/gpu_session.sh rollout CKPT...     # the same batch timed over $REPEATS
+#                                  # repeats at each setting of $SUBSTEPS and without physics
+#   experiments/device/gpu_session.sh bench               # SAC vs Brax, MJX vs native MuJoCo
+#
+# CKPT: pretrained (the shipped pair) or a recipe's run under runs/ (e.g. ego, s5m, or ego_pair:
+# the ego Commander with the s5m Stroker). Everything worth keeping goes under $OUT.
+# Environment:
+#   OUT           the output folder (required);
+#   DDHRL_DATA    the data root (default shared/data/ of this checkout: Quick, Draw!'s
+#                 quickdraw/quickdraw_345cat_stroke3.npz and eval/*.npz);
+#   TIME_LIMIT    seconds each command may run (`timeout`; default: no limit);
+#   PART_SIZE     bundle $OUT into one tarball in parts of this size (`split -b`, e.g. 15M) after
+#                 `train`, for a machine that returns few files of limited size; device_chunk.sh
+#                 packs each run in parts of the same size (default: no bundle);
+#   SUBSTEPS      physics settings, e.g. "100 40:0.005:implicitfast:fixed"; REFINE refinement
+#                 steps, e.g. "300"; REPEATS timed runs (rollout); ONLY figure numbers and
+#                 LIMIT targets each (figures).
+# Packages: JAX, Flax, Optax, Orbax, mujoco, mujoco-mjx, brax (and jaxopt), trimesh,
+# tensorboardX, imageio.
+set -uo pipefail
+phase=${1:?usage: gpu_session.sh train SECONDS RECIPE... | eval | figures | throughput | rollout | bench}
+out=${OUT:?gpu_session.sh: OUT must name the output folder}
+export DDHRL_DATA=${DDHRL_DATA:-$PWD/shared/data}
+qd=data:quickdraw/quickdraw_345cat_stroke3.npz
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxcache}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+
+# A command under $TIME_LIMIT, if set.
+limited() {
+  if [ -n "${TIME_LIMIT:-}" ]; then timeout "$TIME_LIMIT" "$@"; else "$@"; fi
+}
+
+# The rollout's throughput: 1,024 targets in one batch, at each of $SUBSTEPS physics settings
+# (each N, N physics steps a stroke at the scene's 2 ms, or N:TIMESTEP:INTEGRATOR[:LOOP], e.g.
+# 40:0.005:implicitfast or 40:0.005:implicitfast:fixed, LOOP the --solver-loop; default: the
+# Stroker's 100) into DIR/unipen_digits_1024[_<setting>];
+# then with the plan refined by each of $REFINE gradient steps (default none) at the Stroker's
+# physics, into DIR/unipen_digits_1024_refine<steps>.
+throughput() {
+  local ckpt=$1 dir=$2 setting s dt integrator loop suffix physics
+  for setting in ${SUBSTEPS:-100}; do
+    IFS=: read -r s dt integrator loop <<<"$setting"
+    physics=(--substeps "$s" ${dt:+--timestep "$dt"} ${integrator:+--integrator "$integrator"}
+      ${loop:+--solver-loop "$loop"})
+    suffix=$([ "$setting" = 100 ] || echo "_${setting//:/_}")
+    limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
+      --limit 1024 --batch 1024 "${physics[@]}" --out "$dir/unipen_digits_1024$suffix" 2>&1 |
+      tail -n 1
+  done
+  for s in ${REFINE:-}; do
+    limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
+      --limit 1024 --batch 1024 --refine "$s" --out "$dir/unipen_digits_1024_refine$s" 2>&1 |
+      tail -n 1
+  done
+}
+
+case $phase in
+train)
+  seconds=${2:?usage: gpu_session.sh train SECONDS RECIPE[:SEED]...}
+  shift 2
+  # Side by side on one GPU: each alone would leave it mostly idle (small batches).
+  for job in "$@"; do
+    recipe=${job%%:*} seed=$([ "$job" = "$recipe" ] || echo "${job#*:}")
+    experiments/device/device_chunk.sh "$recipe" "$seconds" $seed >"$out/${job/:/_s}.log" 2>&1 &
+  done
+  wait
+  tail -n 3 "$out"/*.log
+  if [ -n "${PART_SIZE:-}" ]; then  # the logs and every run's parts as one tarball
+    (cd "$out" && tar -c --remove-files -- * | split -b "$PART_SIZE" - /tmp/train.tar.) &&
+      mv /tmp/train.tar.?? "$out"/ && ls -l "$out"
+  fi
+  ;;
+rollout)  # experiments.bench.rollout: one process, one compile a setting, REPEATS timed runs
+  shift
+  settings=()
+  for setting in ${SUBSTEPS:-100} kinematic; do settings+=(--setting "$setting"); done
+  mkdir -p "$out/rollout"
+  for ckpt in "$@"; do
+    [ "$ckpt" = pretrained ] || ckpt=runs/$ckpt
+    limited python3 -m experiments.bench.rollout --ckpt "$ckpt" \
+      --targets data:eval/unipen_digits.npz --limit 1024 --repeats "${REPEATS:-5}" \
+      "${settings[@]}" --out "$out/rollout/${ckpt##*/}.json" 2>&1 | tail -n 8
+  done
+  ;;
+eval | figures | throughput)
+  shift
+  for parts in runs/*/*.tar.gz.aa; do  # a new machine: unpack the carried runs
+    [ -f "$parts" ] || continue
+    run=${parts%/*} name=${parts##*/}
+    [ -d "$run/${name%%.*}" ] || cat "${parts%aa}"?? | tar -xz -C "$run"
+  done
+  mkdir -p runs/ego_pair "$out/$phase"
+  ln -sfn ../ego/commander runs/ego_pair/commander  # the ego Commander with the s5m Stroker
+  ln -sfn ../s5m/stroker runs/ego_pair/stroker
+  for ckpt in "$@"; do
+    [ "$ckpt" = pretrained ] || ckpt=runs/$ckpt
+    work=runs/${ckpt##*/}  # outputs; for the shipped pair runs/pretrained
+    if [ "$phase" = throughput ]; then
+      mkdir -p "$work/throughput"
+      throughput "$ckpt" "$work/throughput"
+      tar -czf "$out/throughput/${work##*/}.tar.gz" --exclude='*/targets/*' \
+        --exclude='target_*.png' -C "$work" throughput
+    elif [ "$phase" = eval ]; then
+      mkdir -p "$work/eval"
+      # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
+      # (the condition and sync are its arguments; the compilation cache is shared).
+      limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
+        --out "$work/eval/quickdraw_test" 2>&1 | tail -n 3
+      SUBSTEPS=100 throughput "$ckpt" "$work/eval"
+      limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
+        --no-sync --out "$work/eval/quickdraw_test_nosync" 2>&1 | tail -n 3
+      if [ "$ckpt" != pretrained ]; then
+        limited python3 -m ddhrl.cli.policy export "$ckpt" "$work/export" 2>&1 | tail -n 1
+      fi
+      tar -czf "$out/eval/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" eval \
+        $([ -d "$work/export" ] && echo export)
+    else
+      only=${ONLY:-4,5,8,9}
+      [ "$ckpt" = pretrained ] && only=${ONLY:-8,9}  # the shipped models have no training logs
+      limited python3 -m experiments.paper.figures --ckpt "$ckpt" --out "$work/figures" \
+        --only "$only" --limit "${LIMIT:-512}" 2>&1 | tail -n 5
+      tar -czf "$out/figures/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" figures
+    fi
+  done
+  ;;
+bench)
+  limited python3 -m experiments.bench.sac --num-timesteps 200000 --device-label "1x $(nvidia-smi \
+    --query-gpu=name --format=csv,noheader | head -n1)" --out "$out/bench_sac_gpu.json" 2>&1 | tail -n 12
+  limited python3 -m experiments.bench.mjx --envs 4096,16384 --substeps 100 --no-variants \
+    --compile-cache /tmp/jaxcache --out "$out/bench_mjx_gpu.json" 2>&1 | tail -n 20
+  ;;
+*) echo "gpu_session.sh: unknown phase $phase" >&2; exit 2 ;;
+esac

@@ -1,0 +1,49 @@
+"""experiments.paper.strokers: per-window error summaries, and a tiny run on the shipped Stroker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddhrl.deploy import policy
+from ddhrl.stroker.config import StrokerConfig
+from experiments.paper import strokers
+
+
+def test_window_rows_summarise_safe_strokes_per_window():
+    tips = np.array([[1.0, 3.0], [2.0, 100.0], [4.0, 6.0], [0.5, 0.5]])  # (strokes, arms)
+    unsafe = np.zeros_like(tips)
+    unsafe[1, 1] = 1.0  # excluded from the first window's errors, counted as unsafe
+    per_stroke = {"tip_error_mm": tips, "angle_error_deg": tips, "euler_error_deg": 2 * tips,
+                  "unsafe": unsafe}
+    first, second = strokers.window_rows(per_stroke, window=2)
+    assert first["strokes"] == "0-1" and second["strokes"] == "2-3"
+    assert first["tip_error_mm"] == pytest.approx(2.0)
+    assert first["over_half_pixel"] == pytest.approx(1 / 3)
+    assert first["euler_error_deg"] == pytest.approx(4.0)
+    assert first["unsafe"] == pytest.approx(0.25) and second["unsafe"] == 0.0
+    assert second["tip_error_mm"] == pytest.approx(2.75)
+    assert second["tip_error_mm_p99"] == pytest.approx(np.percentile([4.0, 6.0, 0.5, 0.5], 99))
+
+
+def test_physics_evaluates_a_kinematically_trained_stroker_in_physics():
+    trained = StrokerConfig(mode="kinematic", n_substeps=100)
+    for sim in ("mujoco", "mjx"):
+        physics = strokers.evaluation_env(trained, sim)
+        assert physics.sim == sim and physics.config.mode == "physics"
+        assert physics.config.n_substeps == 100
+    assert strokers.evaluation_env(trained, "kinematic").config.mode == "kinematic"
+    shipped = StrokerConfig(mode="physics", n_substeps=100)
+    assert strokers.evaluation_env(shipped, "kinematic").sim == "kinematic"
+
+
+@pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained")
+@pytest.mark.slow  # the shipped IK-residual Stroker compiles its IK step; the others run fast
+def test_goal_windows_of_the_shipped_stroker():
+    windows, overall = strokers.goal_windows(strokers.load_stroker("pretrained"), "kinematic",
+                                             arms=4, strokes=4, window=2)
+    assert [w["strokes"] for w in windows] == ["0-1", "2-3"] and overall["strokes"] == "0-3"
+    means = [row["tip_error_mm"] for row in windows]
+    assert min(means) <= overall["tip_error_mm"] <= max(means)
+    for row in windows:
+        assert 0.0 <= row["tip_error_mm"] < 50.0 and 0.0 <= row["unsafe"] <= 1.0

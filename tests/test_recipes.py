@@ -1,0 +1,164 @@
+"""The recipes command: a listing with one description per recipe, the shipped pairs planned as
+they were made (each stage's config the shipped one's), unknown names and foreign folders
+refused in one line, and a tiny reproduction that resumes and leaves a pair ``--ckpt`` loads."""
+
+import dataclasses
+import json
+
+import pytest
+
+from ddhrl.cli import recipes as command
+from ddhrl.commander.config import CommanderTrainConfig
+from ddhrl.core.checkpoint import to_jsonable
+from ddhrl.deploy import policy
+from ddhrl.recipes import pairs, registry
+from ddhrl.sac import driver
+from ddhrl.stroker.config import StrokerTrainConfig
+
+# What a run's config may differ in from a shipped actor's without changing its training: the
+# checkpoints kept, where the data and the scene file lie on the machine that trained it.
+MACHINE_FIELDS = ("keep", "data", "eval_data", "env.xml_path")
+
+
+def shipped_config(pair: str, role: str):
+    cls = CommanderTrainConfig if role == "commander" else StrokerTrainConfig
+    return policy.read_config(policy.resolve_checkpoint(pair) / role, cls, role)
+
+
+def comparable(config) -> dict:
+    flat = {}
+
+    def walk(tree, prefix):
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                walk(value, f"{prefix}{key}.")
+            elif f"{prefix}{key}" not in MACHINE_FIELDS:
+                flat[f"{prefix}{key}"] = value
+
+    walk(to_jsonable(config), "")
+    return flat
+
+
+def stages(pair, **options):
+    return {stage.name: stage for stage in pairs.plan(pair, **options)}
+
+
+def test_list_has_a_header_and_one_description_per_recipe(capsys):
+    assert command.main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["recipe", "trainer", "preset", "why"]
+    whys = [recipe.why for recipe in registry.RECIPES.values()]
+    assert len(set(whys)) == len(whys)
+    for name, recipe in registry.RECIPES.items():
+        assert any(line.split()[:3] == [name, recipe.trainer, recipe.preset] for line in lines)
+    for name in pairs.PAIRS:
+        assert any(line.startswith(f"{name} ") and "stages" in line for line in lines)
+    assert command.main(["trainer", "residual"]) == 0
+    assert capsys.readouterr().out == "stroker\n"
+    assert command.main(["trainer", "painter"]) == 2
+    assert "recipes: unknown recipe 'painter'" in capsys.readouterr().err
+
+
+def test_the_shipped_pair_is_planned_as_it_was_made():
+    plan = stages("pretrained")
+    assert list(plan) == ["commander-s0", "head-s0", "head-s1", "head-s2", "commander",
+                          "stroker-s0", "stroker-s1", "stroker-s2", "stroker"]
+    trained = plan["commander-s0"]
+    assert trained.recipe == "ego" and trained.config == registry.recipe_config("ego")
+    shipped = shipped_config("pretrained", "commander")
+    assert comparable(trained.config) == comparable(dataclasses.replace(
+        shipped, env=dataclasses.replace(shipped.env, end_point_head=False)))
+    # The head was fitted from the ego Commander with the settings its about.json records.
+    about = json.loads((policy.PRETRAINED / "commander" / "about.json").read_text())
+    fitted = {k: v for k, v in about["config"].items() if k not in ("teacher", "fit")}
+    chosen = plan[f"head-s{about['config']['seed']}"]
+    assert to_jsonable(dataclasses.replace(chosen.recipe.config, seed=chosen.seed)) == fitted
+    assert chosen.start == "commander-s0" and chosen.recipe.valid_limit == about["valid_targets"]
+    assert chosen.recipe.valid_data.endswith(":valid")
+    assert plan["commander"].candidates == ("head-s0", "head-s1", "head-s2")
+    for seed in (0, 1, 2):
+        stroker = plan[f"stroker-s{seed}"].config
+        assert stroker.seed == seed and plan[f"stroker-s{seed}"].recipe == "residual"
+        assert comparable(stroker) == comparable(dataclasses.replace(
+            shipped_config("pretrained", "stroker"), seed=seed))
+    assert plan["stroker"].candidates == ("stroker-s0", "stroker-s1", "stroker-s2")
+
+
+def test_the_earlier_and_the_paper_pairs_are_planned_as_they_were_made():
+    ego = stages("ego")
+    assert list(ego) == ["commander-s0", "commander", "stroker-s0", "stroker-s1", "stroker-s2",
+                         "stroker"]
+    assert comparable(ego["commander-s0"].config) == comparable(shipped_config("ego",
+                                                                               "commander"))
+    assert ego["commander"].candidates == ("commander-s0",)
+    assert comparable(ego["stroker-s0"].config) == comparable(shipped_config("ego", "stroker"))
+    paper = stages("paper")
+    assert list(paper) == ["commander-s0", "commander", "stroker-s0", "stroker"]
+    for stage, role in ((paper["commander-s0"], "commander"), (paper["stroker-s0"], "stroker")):
+        assert comparable(stage.config) == comparable(shipped_config("paper", role)), role
+
+
+def test_plan_options_scale_steps_pick_the_shipped_seeds_and_refuse_unknown_pairs(capsys):
+    full, half = stages("pretrained"), stages("pretrained", steps_scale=0.5)
+    assert half["commander-s0"].config.sac.num_timesteps == (
+        full["commander-s0"].config.sac.num_timesteps // 2)
+    assert half["head-s1"].recipe.config.steps_per_round == (
+        full["head-s1"].recipe.config.steps_per_round // 2)
+    assert list(stages("pretrained", shipped_seeds=True)) == [
+        "commander-s0", "head-s1", "commander", "stroker-s0", "stroker"]
+    tiny = stages("pretrained", tiny=True)
+    assert tiny["stroker-s2"].config.seed == 2
+    assert tiny["stroker-s2"].config.sac.num_timesteps < full["stroker-s2"].config.sac.num_timesteps
+    with pytest.raises(ValueError, match="unknown pair 'painter'"):
+        pairs.plan("painter")
+    assert command.main(["reproduce", "painter", "--out", "nowhere"]) == 2
+    assert "recipes: unknown pair 'painter'; choose from pretrained" in capsys.readouterr().err
+    assert command.main(["reproduce", "ego", "--steps-scale", "0", "--out", "nowhere"]) == 2
+    assert "--steps-scale must be > 0" in capsys.readouterr().err
+
+
+def test_reproduce_refuses_a_folder_it_did_not_start(tmp_path, capsys):
+    (tmp_path / "mine.txt").write_text("keep me")
+    assert command.main(["reproduce", "ego", "--tiny", "--out", str(tmp_path)]) == 2
+    assert "is not a reproduction" in capsys.readouterr().err
+    assert (tmp_path / "mine.txt").read_text() == "keep me"
+    out = tmp_path / "run"
+    pairs.check_out(out, {"pair": "paper", "steps_scale": 1.0, "tiny": True,
+                          "shipped_seeds": False})
+    assert command.main(["reproduce", "ego", "--tiny", "--out", str(out)]) == 2
+    assert "choose another --out" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_tiny_reproduction_resumes_and_leaves_a_pair_that_loads(tmp_path, capsys):
+    out = tmp_path / "pair"
+    plan = stages("pretrained", tiny=True)
+    # An interrupted training: the first Stroker's run stopped halfway, checkpointed.
+    pairs.check_out(out, {"pair": "pretrained", "steps_scale": 1.0, "tiny": True,
+                          "shipped_seeds": False})
+    first = plan["stroker-s0"].config
+    halfway = dataclasses.replace(first, sac=dataclasses.replace(
+        first.sac, num_timesteps=first.sac.num_timesteps // 2))
+    registry.TRAINERS["stroker"].run(halfway, driver.RunOptions(out=out / "runs" / "stroker-s0",
+                                                                progress=False))
+    capsys.readouterr()
+    assert command.main(["reproduce", "pretrained", "--tiny", "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"reproduce pretrained: 9 stages into {out}"
+    for i, name in enumerate(plan, 1):
+        assert any(line.startswith(f"[{i}/9] {name}: ") for line in lines), name
+    assert any(line.startswith("[6/9] stroker-s0: resumed from env step") for line in lines)
+    assert any(line.startswith("[5/9] commander: kept head-s") for line in lines)
+    pair = policy.load_pair(out)
+    assert pair.commander.config.env.end_point_head
+    assert not plan["commander-s0"].config.env.end_point_head
+    about = json.loads((out / "commander" / "about.json").read_text())
+    assert about["chosen"] in ("head-s0", "head-s1", "head-s2")
+    assert set(about["validation"]) == {"head-s0", "head-s1", "head-s2"}
+    stroker_about = json.loads((out / "stroker" / "about.json").read_text())
+    assert set(stroker_about["validation"]) == {"stroker-s0", "stroker-s1", "stroker-s2"}
+    assert pair.stroker.config.seed == int(stroker_about["chosen"][-1])
+    # Again: every stage is finished, nothing is trained or written.
+    assert command.main(["reproduce", "pretrained", "--tiny", "--out", str(out)]) == 0
+    again = capsys.readouterr().out.splitlines()
+    assert sum(line.endswith(": finished earlier, skipped") for line in again) == 9
