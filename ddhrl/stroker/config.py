@@ -351,9 +351,8 @@ PRESETS: dict[str, StrokerTrainConfig] = {
             num_timesteps=60_000, num_envs=64, updates_per_step=8, batch_size=128,
             hidden=(128, 128), replay_size=60_000, min_replay_size=2_000, log_every=2_560,
             eval_every=60_000, num_eval_envs=16, fused_passes=False,
-            # Faster learning rates and a small initial temperature: the defaults (3e-4, 1)
-            # left the tip error at ~28 mm after 20k steps; these reach ~12 mm after 60k
-            # (~3 mm with the kinematic features).
+            # Faster learning rates and a small initial temperature: at the defaults (3e-4, 1)
+            # a run this short barely starts to reach for its goals.
             actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, init_alpha=0.1,
         ),
     ),
