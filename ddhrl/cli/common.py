@@ -28,6 +28,7 @@ from ddhrl.core.checkpoint import (
 from ddhrl.data import DataError
 from ddhrl.sac import NonFiniteError, SACConfig, TrainResult
 from ddhrl.sac.driver import RunOptions, Terminated, override
+from ddhrl.stroker.config import DEFAULT_SIM, SIMS, slow_sim_note
 
 EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, OSError)
 
@@ -44,6 +45,22 @@ def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any]
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="set any config field, dotted, value as JSON or a bare word "
                          "(e.g. --set sac.encoder=ego --set sac.hidden=[256,256]); repeatable")
+
+def add_sim_arguments(ap: argparse.ArgumentParser) -> None:
+    """``--sim`` and its ``--kinematic`` shorthand, as the deploying commands take them."""
+    ap.add_argument("--sim", choices=SIMS,
+                    help=f"simulator (default: {DEFAULT_SIM}); mjx on a CPU runs, with a "
+                         f"line on stderr saying it is many times slower than mujoco")
+    ap.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
+                    help="the same as --sim kinematic")
+
+
+def say_if_slow(name: str, sim: str) -> None:
+    """One line on stderr where ``sim`` is far slower here than another simulator would be."""
+    note = slow_sim_note(sim)
+    if note:
+        print(f"{name}: {note}", file=sys.stderr)
+
 
 def apply_common_arguments(config, args: argparse.Namespace):
     """The preset with ``--set`` overrides, then ``--steps/--envs/--seed``, applied."""

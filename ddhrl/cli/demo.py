@@ -40,7 +40,6 @@ from ddhrl import data  # noqa: E402
 from ddhrl.cli import common  # noqa: E402
 from ddhrl.core import viz  # noqa: E402
 from ddhrl.sac import driver  # noqa: E402
-from ddhrl.stroker.config import DEFAULT_SIM, SIMS, slow_sim_note  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 SHARED_ROWS = (
@@ -121,9 +120,7 @@ def sketch_stage(args: argparse.Namespace) -> int:
     out = args.out / "sketch"
     deploy.check_out(out)
     config = rollout.RolloutConfig(sim=args.sim)
-    note = slow_sim_note(config.sim)
-    if note:
-        print(f"demo: {note}", file=sys.stderr)
+    common.say_if_slow("demo", config.sim)
     deployer = deploy.Deployer(policy.load_pair(ckpt), config)
     targets = data.load("builtin:test", limit=args.sketches, seed=args.seed)
     result = deployer.evaluate(targets)
@@ -153,11 +150,7 @@ def main(argv: list[str] | None = None) -> int:
                              "that training runs: the tiny Commander sketches worse than a "
                              "blank page)")
     parser.add_argument("--sketches", type=int, default=4, help="targets to sketch")
-    parser.add_argument("--sim", choices=SIMS,
-                        help=f"simulator (default: {DEFAULT_SIM}); mjx on a CPU runs, with a "
-                             f"line on stderr saying it is many times slower than mujoco")
-    parser.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
-                        help="the same as --sim kinematic")
+    common.add_sim_arguments(parser)
     parser.add_argument("--no-video", dest="video", action="store_false")
     parser.add_argument("--no-sketch", dest="sketch", action="store_false",
                         help="stage 1 (data grids) only")

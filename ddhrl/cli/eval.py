@@ -54,11 +54,8 @@ from ddhrl.deploy import deployer as deploy  # noqa: E402
 from ddhrl.deploy import policy, rollout, video  # noqa: E402
 from ddhrl.stroker import conditions  # noqa: E402
 from ddhrl.stroker.config import (  # noqa: E402
-    DEFAULT_SIM,
     INTEGRATORS,
-    SIMS,
     SOLVER_LOOPS,
-    slow_sim_note,
 )
 
 EVAL_ROOT = Path("runs") / "eval"
@@ -90,11 +87,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="MJX's Newton iterations as its while loop or as fixed straight-line "
                          "code (the same physics; default: the Stroker's, while)")
     ap.add_argument("--batch", type=int, default=256, help="targets per jitted call")
-    ap.add_argument("--sim", choices=SIMS,
-                    help=f"simulator (default: {DEFAULT_SIM}); mjx on a CPU runs, with a "
-                         f"line on stderr saying it is many times slower than mujoco")
-    ap.add_argument("--kinematic", dest="sim", action="store_const", const="kinematic",
-                    help="the same as --sim kinematic")
+    common.add_sim_arguments(ap)
     ap.add_argument("--no-stop", dest="stop", action="store_false",
                     help="keep simulating after an unsafe stroke (no protective stop)")
     ap.add_argument("--refine", type=int, default=0, metavar="N",
@@ -186,9 +179,7 @@ def evaluate(args: argparse.Namespace) -> int:
     ckpt = policy.resolve_checkpoint(args.ckpt)
     config = rollout_config(args)
     out = deploy.check_out(args.out or default_out(args, ckpt, config))
-    note = slow_sim_note(config.sim)
-    if note:
-        print(f"eval: {note}", file=sys.stderr)
+    common.say_if_slow("eval", config.sim)
     pair = policy.load_pair(ckpt)
     if args.video:
         video.check_renderer(pair.stroker.config.env)
