@@ -21,7 +21,7 @@ def doubled_reward_auxiliary(axis_name: str) -> Auxiliary:
     """Relabels every reward as 2 and counts its own updates."""
     assert axis_name == "data"
 
-    def relabel(count, batch):
+    def relabel(count, batch, key):
         return batch.replace(reward=jnp.full_like(batch.reward, 2.0))
 
     def update(count, batch, key):

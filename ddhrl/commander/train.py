@@ -39,7 +39,8 @@ def make_auxiliary(config: CommanderTrainConfig, axis_name: str) -> Auxiliary | 
     def init(key):
         return D.init(dcfg, key, config.env.shape)
 
-    def relabel(state, batch):
+    def relabel(state, batch, key):
+        del key
         return batch.replace(reward=D.reward_from_obs(dcfg, state, batch.obs, batch.next_obs))
 
     def update(state, batch, key):

@@ -50,6 +50,7 @@ from ddhrl.core.checkpoint import (
     write_actor,
 )
 from ddhrl.sac.networks import SACNetworks, init_params, make_networks
+from ddhrl.stroker import networks as stroker_networks
 from ddhrl.stroker import robot
 from ddhrl.stroker.config import (
     ACTION_SIZE,
@@ -357,7 +358,8 @@ def load_stroker(run_dir: str | Path) -> Policy:
     except CheckpointError as error:
         raise CheckpointError(f"{run_dir / CONFIG_FILE}: {error}") from error
     networks, abstract = _build_networks(run_dir, lambda: make_networks(
-        (config.env.observation_size,), ACTION_SIZE, saved.sac))
+        (config.env.observation_size,), ACTION_SIZE, saved.sac,
+        action_head=stroker_networks.action_head(config.env)))
     return Policy(config, networks, _restore_actor(run_dir, saved, abstract))
 
 

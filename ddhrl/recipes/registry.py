@@ -53,6 +53,11 @@ _PHYSICS_512 = {"env.mode": "physics", "sac.num_envs": 512, "sac.updates_per_ste
 # The GPU Stroker runs saw the kinematic features (the paper preset's observation is the paper's).
 _STROKER = {"save_replay": False, "env.kinematic_features": True}
 
+_SCRATCH_COMMANDER = {"env.ego_surround": "learned_signed", "sac.share_critic_encoder": True,
+                      "env.end_point_head": True}
+_SCRATCH_STROKER = {"save_replay": False, "env.mode": "kinematic", **_LR_1E3,
+                    "sac.final_lr_fraction": 0.1, "env.reward_scales.tilt_excess": -20.0}
+
 RECIPES: dict[str, Recipe] = {
     "smoke": Recipe("stroker", "tiny", {}, "the tiny Stroker preset: a machine's first check"),
     "paper": Recipe("commander", "paper", {}, "the Commander as the paper trains it (Eq. 1)"),
@@ -124,6 +129,21 @@ RECIPES: dict[str, Recipe] = {
     **{f"tinyp{seed}": Recipe("stroker", "tiny", {"seed": seed, **_TINY_2M, **_PHYSICS_512},
                               f"the tiny 2M-stroke recipe trained in MJX physics, seed {seed}")
        for seed in (1, 2)},
+    # From scratch (RL alone, raw observations, no IK): the Commander sees only the raw planes
+    # about the pen (a learned surround) and places end points with a head SAC trains.
+    "scratch": Recipe("commander", "ego", _SCRATCH_COMMANDER,
+                      "egoshared with the end-point head trained by SAC from the start, end to "
+                      "end: no supervised stage, no hand-made maps"),
+    "scratchstroker": Recipe("stroker", "paper", _SCRATCH_STROKER,
+                             "the paper's observation and action at the tiny recipe's learning "
+                             "rates, decayed, trained in forward kinematics, with the tilt band"),
+    "scratchher": Recipe("stroker", "paper", {**_SCRATCH_STROKER, "hindsight": 0.5},
+                         "scratchstroker with half of each batch relabelled with the goal its "
+                         "stroke reached (ddhrl.stroker.hindsight)"),
+    "scratchlinear": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
+                                                 "env.goal_linear_head": True},
+                            "scratchstroker with the actor's goal-linear head: joint changes "
+                            "linear in the goal's displacement, gains learned from the pose"),
     "tinypb1": Recipe("stroker", "tiny", {"seed": 1, **_TINY_2M, **_PHYSICS_512,
                                           "env.reward_scales.tilt_excess": -20},
                       "tinyp1 with the tilt band, against Eq. 2 as written (tinyp1)"),

@@ -23,7 +23,7 @@ Truncated transitions are bootstrapped from their true final observation
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import flax.struct
 import jax
@@ -42,6 +42,7 @@ class Transition:
     reward: jax.Array
     discount: jax.Array  # 0 on termination, 1 otherwise (truncation included)
     next_obs: jax.Array  # the observation the action led to, before any auto-reset
+    extras: Any = None  # the env's ``info["achieved"]`` record of the step, for hindsight
 
 
 class LossAux(NamedTuple):

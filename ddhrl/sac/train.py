@@ -72,8 +72,9 @@ class Auxiliary(NamedTuple):
     (e.g. the Commander's discriminator, whose output is the reward).
 
     ``init(key) -> state``: a pytree, replicated over devices and checkpointed with SAC's.
-    ``relabel(state, batch) -> batch``: applied to every sampled ``Transition`` batch before
-    the SAC losses, e.g. ``batch.replace(reward=...)``.
+    ``relabel(state, batch, key) -> batch``: applied to every sampled ``Transition`` batch
+    before the SAC losses, e.g. ``batch.replace(reward=...)``, or hindsight goals drawn with
+    ``key`` (the env's ``info["achieved"]`` record of each step is ``batch.extras``).
     ``update(state, batch, key) -> (state, metrics)``: one step per SAC gradient step, on the
     relabelled batch; ``metrics`` (scalars) are reported as 'training/<name>'. On several
     devices each sees its own batch shard: average gradients over the axis name passed to
@@ -81,7 +82,7 @@ class Auxiliary(NamedTuple):
     """
 
     init: Callable[[jax.Array], Any]
-    relabel: Callable[[Any, Transition], Transition]
+    relabel: Callable[[Any, Transition, jax.Array], Transition]
     update: Callable[[Any, Transition, jax.Array], tuple[Any, Mapping[str, jax.Array]]]
 
 
@@ -237,6 +238,7 @@ def make_sac(
         reward=jnp.zeros((), jnp.float32),
         discount=jnp.zeros((), jnp.float32),
         next_obs=jnp.zeros(obs_shape, obs_dtype),
+        extras=jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), example.info.get("achieved")),
     )
 
     def init_buffer() -> buffer_lib.ReplayBuffer:
@@ -284,6 +286,7 @@ def make_sac(
             reward=next_state.reward,
             discount=1 - terminal,
             next_obs=next_state.info["final_obs"],
+            extras=next_state.info.get("achieved"),
         )
         finished_return = env_state.info["episode_return"] + next_state.reward
         done = next_state.done
@@ -297,8 +300,8 @@ def make_sac(
     def gradient_step(learner: Learner, batch_and_key):
         batch, key = batch_and_key
         key, key_aux = jax.random.split(key)
-        if auxiliary is not None:
-            batch = auxiliary.relabel(learner.auxiliary, batch)
+        if auxiliary is not None:  # a key of its own, leaving the update's stream as it was
+            batch = auxiliary.relabel(learner.auxiliary, batch, jax.random.fold_in(key_aux, 1))
         alpha = jnp.exp(learner.log_alpha)
         (_, aux), (critic_grads, actor_grads) = jax.value_and_grad(
             actor_critic_loss_fn, argnums=(0, 1), has_aux=True

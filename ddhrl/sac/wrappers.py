@@ -7,6 +7,8 @@ forever. Here instead:
 
   * ``info["final_obs"]`` keeps the observation the last action actually led to, so a
     truncated transition is bootstrapped from it (discount = 1 - termination);
+  * ``info["achieved"]``, where the env records what a step achieved (for hindsight
+    relabelling, ``Transition.extras``), stays the step's own, not the reset's;
   * every finished episode restarts from ``env.reset`` with a fresh key (goals, targets and
     initial states keep being resampled). The reset is computed every step and selected
     where done, which costs one ``reset`` per step; cheap for our envs, and the Stroker's
@@ -103,6 +105,8 @@ class AutoResetWrapper(Wrapper):
         episode_return = own["episode_return"] + stepped.reward
         episode_length = own["episode_length"] + 1
         info = _select(done, fresh_info, stepped_info)
+        if "achieved" in stepped_info:  # the step's own record, not the reset's
+            info["achieved"] = stepped_info["achieved"]
         info.update(
             steps=jnp.where(done, 0, steps),
             reset_key=key_next,

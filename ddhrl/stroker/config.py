@@ -219,6 +219,9 @@ class StrokerConfig:
     kinematic_features: bool = False
     """Append ``FEATURES_SIZE`` features of the state to the observation (``observe``).
     False: the paper's observation."""
+    goal_linear_head: bool = False
+    """Give the actor ``ddhrl.stroker.networks.GoalLinearHead``: a joint change linear in the
+    goal's displacement, with gains the actor learns from the pose (no kinematics in it)."""
     physics: PhysicsOptions = field(default_factory=PhysicsOptions)
     xml_path: str = SCENE
     """The scene, relative to ``XML_DIR`` (or absolute; ``scene_file`` resolves it): relative,
@@ -299,6 +302,9 @@ class StrokerTrainConfig:
     """Save the replay buffer too (72 bytes a transition: exact resume is cheap here)."""
     env: StrokerConfig = StrokerConfig(mode="physics")
     sac: SACConfig = SACConfig()
+    hindsight: float = 0.0
+    """Fraction of each sampled batch relabelled with the goal its stroke reached
+    (``ddhrl.stroker.hindsight``); 0: off, the paper's SAC."""
     sim: str | None = None
     """Who simulates physics, in training and in its evaluations: "mjx" or "mujoco" (native,
     on the host's cores); None: ``default_sim()``, MJX on a GPU, native MuJoCo elsewhere."""
@@ -307,6 +313,12 @@ class StrokerTrainConfig:
         if self.sim not in (None, "mjx", "mujoco"):
             raise ValueError(f"StrokerTrainConfig.sim must be 'mjx', 'mujoco' or None, got "
                              f"{self.sim!r}")
+        if not 0.0 <= self.hindsight <= 1.0:
+            raise ValueError(f"StrokerTrainConfig.hindsight must be in [0, 1], got "
+                             f"{self.hindsight}")
+        if self.hindsight and self.env.kinematic_features:
+            raise ValueError("StrokerTrainConfig.hindsight relabels the goal alone: it cannot "
+                             "keep env.kinematic_features (which depend on it) consistent")
         for name in ("eval_envs", "eval_strokes", "save_every", "keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"StrokerTrainConfig.{name} must be >= 1, got "

@@ -62,7 +62,9 @@ the stroke (``tip_trace[k]`` after substep k + 1, the last one the reached tip),
 ``info["tip_contact"]`` (n_substeps,) flags where it touches the surface, from which the real
 canvas is drawn. ``info["joint_trace"]`` (n_substeps, 6) holds the arm's joint angles after
 each substep: what a robot's encoders report, from which deployment's sync estimates the tip
-(``kinematic_tip``) without seeing the paper.
+(``kinematic_tip``) without seeing the paper. ``info["achieved"]`` (8,) is the stroke's start
+tip, reached tip and pen angles, from which ``ddhrl.stroker.hindsight`` rescores the stroke for
+the goal it reached.
 """
 
 from __future__ import annotations
@@ -81,7 +83,7 @@ from mujoco import mjx
 from ddhrl.core import canvas
 from ddhrl.core.geometry import DRAWING_HALF_SIZE
 from ddhrl.core.protocol import Env, State
-from ddhrl.stroker import ik, mjx_fixed, precision, robot
+from ddhrl.stroker import ik, mjx_fixed, networks, precision, robot
 from ddhrl.stroker.config import (
     _INTEGRATORS,
     _SOLVERS,
@@ -92,6 +94,9 @@ from ddhrl.stroker.config import (
     default_config,
     scene_file,
 )
+
+ACHIEVED_SIZE = 8
+"""Length of ``info["achieved"]``: start tip (3), reached tip (3), pen angles (2)."""
 
 
 def load_mj_model(config: StrokerConfig) -> mujoco.MjModel:
@@ -277,6 +282,11 @@ class StrokerEnv(Env):
         return self.config.observation_size
 
     @property
+    def action_head(self):
+        """The actor's head after its MLP (``ddhrl.stroker.networks``), or None."""
+        return networks.action_head(self.config)
+
+    @property
     def action_size(self) -> int:
         return ACTION_SIZE
 
@@ -385,6 +395,7 @@ class StrokerEnv(Env):
             "tip_trace": jnp.broadcast_to(tip, (n, 3)),
             "tip_contact": jnp.zeros(n),
             "joint_trace": jnp.broadcast_to(q, (n, 6)),
+            "achieved": jnp.zeros(ACHIEVED_SIZE),
             "truncation": jnp.zeros(()),
         }
         zero = jnp.zeros(())
@@ -463,6 +474,7 @@ class StrokerEnv(Env):
             "tip_trace": tips,
             "tip_contact": as_float(tips[:, 2] - robot.SURFACE_Z < cfg.contact_tolerance),
             "joint_trace": joints,
+            "achieved": jnp.concatenate([start_tip, reached, result.angles]),
             "truncation": as_float(block_end & ~unsafe),
         }
         return state.replace(

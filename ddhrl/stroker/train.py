@@ -24,6 +24,7 @@ import numpy as np
 from ddhrl.sac import driver
 from ddhrl.sac.networks import deterministic_action
 from ddhrl.sac.wrappers import AutoResetWrapper
+from ddhrl.stroker import hindsight
 from ddhrl.stroker.config import (
     ERROR_KEYS,
     SELECT,
@@ -127,4 +128,6 @@ def run(config: StrokerTrainConfig, options: driver.RunOptions):
         "stroker", config, env, options, eval_env=env,
         show=("eval/tip_error_mm", "training/tip_error_mm", "training/angle_error_deg"),
         on_eval=make_on_eval(config), select=SELECT,
+        auxiliary_fn=lambda axis: (hindsight.auxiliary(config.env, config.hindsight)
+                                   if config.hindsight > 0 else None),
     )
