@@ -1,4 +1,4 @@
-"""The from-scratch Stroker's pieces: hindsight relabelling and the goal-linear head."""
+"""The from-scratch Stroker's pieces: hindsight relabelling and the goal-linear networks."""
 
 import dataclasses
 
@@ -7,11 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ddhrl.sac import SACConfig
 from ddhrl.sac.losses import Transition
+from ddhrl.sac.networks import init_params, make_networks
 from ddhrl.stroker import hindsight
 from ddhrl.stroker.config import StrokerConfig, StrokerTrainConfig
 from ddhrl.stroker.env import StrokerEnv, goal_position
-from ddhrl.stroker.networks import GoalLinearHead
+from ddhrl.stroker.networks import GoalActionInteraction, GoalLinearHead
 
 CONFIG = StrokerConfig(mode="kinematic")
 
@@ -93,3 +95,31 @@ def test_the_stroker_env_hands_the_trainer_its_head_only_when_asked():
     assert StrokerEnv(CONFIG).action_head is None
     env = StrokerEnv(dataclasses.replace(CONFIG, goal_linear_head=True))
     assert isinstance(env.action_head, GoalLinearHead)
+
+
+def test_the_critic_interaction_is_affine_in_action_and_displacement_with_own_gains():
+    interaction = GoalActionInteraction(features=4, hidden=(16,))
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, 9))
+    action = jax.random.uniform(jax.random.PRNGKey(1), (5, 6), minval=-1.0, maxval=1.0)
+    params = interaction.init(jax.random.PRNGKey(2), obs, action)
+
+    def out(o, a):
+        return np.asarray(interaction.apply(params, o, a))
+
+    centred = obs.at[:, 7:9].set(0.5)
+    offset = out(centred, jnp.zeros_like(action))
+    moved = out(centred, action) - offset
+    asked = offset - out(obs, jnp.zeros_like(action))
+    np.testing.assert_allclose(out(obs, action), offset + moved - asked, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(out(centred, 2.0 * action) - offset, 2.0 * moved, rtol=1e-4,
+                               atol=1e-5)
+    assert np.abs(moved).max() > 1e-3 and np.abs(asked).max() > 1e-3
+    # The twin critics each own a copy.
+    env = StrokerEnv(dataclasses.replace(CONFIG, goal_action_critic=True))
+    networks = make_networks((9,), 6, SACConfig(hidden=(8,), fused_passes=False),
+                             critic_interaction=env.critic_interaction)
+    _, critic_params = init_params(networks, jax.random.PRNGKey(3))
+    twins = critic_params["params"]
+    gains = [twins[f"critic_{i}"]["interaction"]["action_gains"]["kernel"]
+             for i in range(2)]
+    assert gains[0].shape == (128, 16 * 6) and not np.allclose(gains[0], gains[1])

@@ -141,9 +141,17 @@ RECIPES: dict[str, Recipe] = {
                          "scratchstroker with half of each batch relabelled with the goal its "
                          "stroke reached (ddhrl.stroker.hindsight)"),
     "scratchlinear": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
-                                                 "env.goal_linear_head": True},
-                            "scratchstroker with the actor's goal-linear head: joint changes "
-                            "linear in the goal's displacement, gains learned from the pose"),
+                                                 "env.goal_linear_head": True,
+                                                 "env.goal_action_critic": True},
+                            "scratchstroker with goal-linear networks: the actor's joint "
+                            "changes and the critics' features linear in the goal's "
+                            "displacement and the action, gains learned from the pose"),
+    "scratchprecise": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
+                                                  "env.goal_linear_head": True,
+                                                  "env.goal_action_critic": True,
+                                                  "sac.target_entropy": -24.0},
+                             "scratchlinear with a target entropy of -24 (-4 a joint, a joint "
+                             "noise of ~0.4 mrad) for -6 (~9 mrad, millimetres at the tip)"),
     "tinypb1": Recipe("stroker", "tiny", {"seed": 1, **_TINY_2M, **_PHYSICS_512,
                                           "env.reward_scales.tilt_excess": -20},
                       "tinyp1 with the tilt band, against Eq. 2 as written (tinyp1)"),

@@ -121,11 +121,18 @@ class Critic(nn.Module):
 
     encoder: Encoder | None
     hidden: Sequence[int]
+    interaction: nn.Module | None = None
+    """``interaction(obs, action) -> (..., K)``: the env's features of observation and action
+    together, beside them at the MLP's input (e.g. the Stroker's ``GoalActionInteraction``);
+    ``obs`` is what this critic receives (the encoded features with a shared encoder)."""
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         encoded = obs if self.encoder is None else self.encoder(obs)
-        return MLP((*self.hidden, 1))(jnp.concatenate([encoded, action], axis=-1))[..., 0]
+        inputs = [encoded, action]
+        if self.interaction is not None:
+            inputs.append(self.interaction(obs, action))
+        return MLP((*self.hidden, 1))(jnp.concatenate(inputs, axis=-1))[..., 0]
 
 
 # Params with a leading axis of NUM_CRITICS, evaluated as batched matmuls.
@@ -148,16 +155,23 @@ class TwinCritic(nn.Module):
     hidden: Sequence[int]
     stacked: bool
     shared_encoder: bool = False
+    interaction: nn.Module | None = None
+    """Each critic's ``Critic.interaction`` (a copy with parameters of its own), or None."""
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         encoder = self.encoder
         if self.shared_encoder:
             obs, encoder = encoder(obs), None
+
+        def interaction():
+            return None if self.interaction is None else self.interaction.clone(parent=None)
+
         if self.stacked:
-            return _StackedCritics(_unbound_copy(encoder), self.hidden, name="critics")(obs, action)
-        q = [Critic(_unbound_copy(encoder), self.hidden, name=f"critic_{i}")(obs, action)
-             for i in range(NUM_CRITICS)]
+            return _StackedCritics(_unbound_copy(encoder), self.hidden, interaction(),
+                                   name="critics")(obs, action)
+        q = [Critic(_unbound_copy(encoder), self.hidden, interaction(), name=f"critic_{i}")(
+            obs, action) for i in range(NUM_CRITICS)]
         return jnp.stack(q, axis=-1)
 
 
@@ -183,10 +197,12 @@ def make_networks(
     obs_shape: tuple[int, ...], action_size: int, config: SACConfig,
     features: Callable[[jax.Array], jax.Array] | None = None,
     action_head: nn.Module | None = None,
+    critic_interaction: nn.Module | None = None,
 ) -> SACNetworks:
     """Actor and twin critic for observations of ``obs_shape``; ``features`` is the env's
     feature function, used by the "ego" encoder, ``action_head`` the env's head after the
-    actor's MLP (``Actor.head``)."""
+    actor's MLP (``Actor.head``), ``critic_interaction`` its critics' features of observation
+    and action (``Critic.interaction``)."""
     return SACNetworks(
         actor=Actor(
             encoder=encoder_from_config(obs_shape, config, features),
@@ -200,6 +216,7 @@ def make_networks(
             hidden=config.hidden,
             stacked=config.fused_passes,
             shared_encoder=config.share_critic_encoder,
+            interaction=critic_interaction,
         ),
         obs_shape=obs_shape,
         action_size=action_size,

@@ -221,7 +221,8 @@ def make_sac(
     obs_dtype = example.obs.dtype
     action_size = int(env.action_size)
     networks = make_networks(obs_shape, action_size, config, getattr(env, "features", None),
-                             getattr(env, "action_head", None))
+                             getattr(env, "action_head", None),
+                             getattr(env, "critic_interaction", None))
     actor_critic_loss_fn, alpha_loss_fn = make_losses(networks, config)
     # Iterations after the prefill each take ``updates_per_step`` gradient steps.
     iterations = _total_iterations(config) - _prefill_iterations(config, 0)

@@ -222,6 +222,9 @@ class StrokerConfig:
     goal_linear_head: bool = False
     """Give the actor ``ddhrl.stroker.networks.GoalLinearHead``: a joint change linear in the
     goal's displacement, with gains the actor learns from the pose (no kinematics in it)."""
+    goal_action_critic: bool = False
+    """Give each critic ``ddhrl.stroker.networks.GoalActionInteraction``: learned features
+    linear in the action and the goal's displacement, gains from the pose."""
     physics: PhysicsOptions = field(default_factory=PhysicsOptions)
     xml_path: str = SCENE
     """The scene, relative to ``XML_DIR`` (or absolute; ``scene_file`` resolves it): relative,

@@ -287,6 +287,12 @@ class StrokerEnv(Env):
         return networks.action_head(self.config)
 
     @property
+    def critic_interaction(self):
+        """The critics' features of observation and action (``ddhrl.stroker.networks``), or
+        None."""
+        return networks.critic_interaction(self.config)
+
+    @property
     def action_size(self) -> int:
         return ACTION_SIZE
 

@@ -1,4 +1,4 @@
-"""The Stroker actor's goal-linear head: a joint change linear in the goal's displacement.
+"""The Stroker's goal-linear networks: joint changes and tip motion linear in what moves them.
 
 Locally, the joint change that moves the pen tip by ``d`` is ``J(q)^+ d``: a product of a
 function of the pose and the displacement. A ReLU MLP on ``[q, goal]`` can only approximate
@@ -8,6 +8,13 @@ product as structure: ``loc + G(q, down) [2 dx - 1, 2 dy - 1]``, with the 6 x 2 
 ``G`` an MLP of the pose and the pen flag, learned by SAC with the rest of the actor (its
 output layer starts at zero, so the actor starts as the plain MLP). Nothing in it is forward
 kinematics: the gains are learned, the input is the paper's observation.
+
+The critic meets the same product from the other side: Eq. 2 is a cone in the miss
+``FK(q + dq) - target``, about ``J(q) dq - M d`` for a small stroke, which its MLP on
+``[q, goal, action]`` must otherwise tile as finely. ``GoalActionInteraction`` hands each
+critic ``K`` learned features ``A(q, down) a - B(q, down) d + c(q, down)``: where the gains
+learn the Jacobian's and the canvas's rows, a feature is a component of the miss, and Q is a
+simple function of it. Also learned from the reward alone: no kinematics in the critic.
 """
 
 from __future__ import annotations
@@ -33,14 +40,45 @@ class GoalLinearHead(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array, loc: jax.Array) -> jax.Array:
-        obs = obs.astype(jnp.float32)
-        q, down = obs[..., :JOINTS], (obs[..., JOINTS:JOINTS + 1] > 0.5).astype(jnp.float32)
-        displacement = 2.0 * obs[..., DISPLACEMENT] - 1.0
-        pose = jnp.concatenate([q, down], axis=-1)
+        pose, displacement = _pose_and_displacement(obs)
         hidden = MLP(tuple(self.hidden), activate_final=True, name="pose")(pose)
         gains = nn.Dense(JOINTS * 2, kernel_init=nn.initializers.zeros, name="gains")(hidden)
         gains = gains.reshape((*gains.shape[:-1], JOINTS, 2))
         return loc + jnp.einsum("...ij,...j->...i", gains, displacement)
+
+
+class GoalActionInteraction(nn.Module):
+    """``features`` critic inputs ``A(q, down) a - B(q, down) d + c(q, down)`` for observations
+    ``(..., 9 + F)`` and actions ``(..., 6)``: ``A`` (K x 6), ``B`` (K x 2), ``c`` (K) MLPs of the
+    pose and pen flag, ``d`` the goal's displacement in half-squares."""
+
+    features: int = 16
+    hidden: Sequence[int] = (128, 128)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        pose, displacement = _pose_and_displacement(obs)
+        hidden = MLP(tuple(self.hidden), activate_final=True, name="pose")(pose)
+        k = self.features
+        action_gains = nn.Dense(k * JOINTS, name="action_gains")(hidden)
+        goal_gains = nn.Dense(k * 2, name="goal_gains")(hidden)
+        offset = nn.Dense(k, name="offset")(hidden)
+        batch = hidden.shape[:-1]
+        moved = jnp.einsum("...ij,...j->...i", action_gains.reshape((*batch, k, JOINTS)), action)
+        asked = jnp.einsum("...ij,...j->...i", goal_gains.reshape((*batch, k, 2)), displacement)
+        return moved - asked + offset
+
+
+def _pose_and_displacement(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``([q, pen flag] (..., 7), the goal's displacement in half-squares (..., 2))``."""
+    obs = obs.astype(jnp.float32)
+    down = (obs[..., JOINTS:JOINTS + 1] > 0.5).astype(jnp.float32)
+    return jnp.concatenate([obs[..., :JOINTS], down], axis=-1), 2.0 * obs[..., DISPLACEMENT] - 1.0
+
+
+def critic_interaction(config: StrokerConfig) -> GoalActionInteraction | None:
+    """The Stroker critics' interaction for its config (``StrokerConfig.goal_action_critic``)."""
+    return GoalActionInteraction() if config.goal_action_critic else None
 
 
 def action_head(config: StrokerConfig) -> GoalLinearHead | None:
