@@ -7,11 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddhrl.sac import SACConfig
+from ddhrl.sac import SACConfig, driver
 from ddhrl.sac.losses import Transition
 from ddhrl.sac.networks import init_params, make_networks
 from ddhrl.stroker import hindsight
-from ddhrl.stroker.config import StrokerConfig, StrokerTrainConfig
+from ddhrl.stroker import train as stroker_train
+from ddhrl.stroker.config import PRESETS, StrokerConfig, StrokerTrainConfig
 from ddhrl.stroker.env import StrokerEnv, goal_position
 from ddhrl.stroker.networks import GoalActionInteraction, GoalLinearHead
 
@@ -123,3 +124,18 @@ def test_the_critic_interaction_is_affine_in_action_and_displacement_with_own_ga
     gains = [twins[f"critic_{i}"]["interaction"]["action_gains"]["kernel"]
              for i in range(2)]
     assert gains[0].shape == (128, 16 * 6) and not np.allclose(gains[0], gains[1])
+
+
+@pytest.mark.slow
+def test_the_goal_linear_networks_improve_a_tiny_run_from_the_paper_s_observation(tmp_path):
+    tiny = PRESETS["tiny"]
+    paper_observation = dataclasses.replace(tiny.env, kinematic_features=False)
+    errors = {}
+    for linear in (False, True):
+        config = dataclasses.replace(tiny, env=dataclasses.replace(
+            paper_observation, goal_linear_head=linear, goal_action_critic=linear))
+        result = stroker_train.run(config, driver.RunOptions(out=tmp_path / str(linear),
+                                                             progress=False))
+        errors[linear] = result.metrics["eval/tip_error_mm"]
+    # Every seed screened at this size shows the gap; 0.75 leaves room for the spread.
+    assert errors[True] < 0.75 * errors[False], errors
