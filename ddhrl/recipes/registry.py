@@ -146,6 +146,12 @@ RECIPES: dict[str, Recipe] = {
                             "scratchstroker with goal-linear networks: the actor's joint "
                             "changes and the critics' features linear in the goal's "
                             "displacement and the action, gains learned from the pose"),
+    "scratchcpu": Recipe("stroker", "tiny", {
+        "env.kinematic_features": False, "env.goal_linear_head": True,
+        "env.goal_action_critic": True, "env.reward_scales.tilt_excess": -20.0,
+        "sac.num_timesteps": 1_000_000, "sac.replay_size": 300_000, "sac.eval_every": 100_000},
+        "the from-scratch Stroker on 2 CPU cores: the tiny preset from the paper's observation "
+        "with the goal-linear networks and the tilt band, 1M kinematic strokes"),
     "scratchprecise": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
                                                   "env.goal_linear_head": True,
                                                   "env.goal_action_critic": True,
