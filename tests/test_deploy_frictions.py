@@ -30,7 +30,7 @@ from ddhrl.stroker.config import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ("pretrained", "ego", "paper")
+SHIPPED = ("pretrained", "ego", "paper", "scratch")
 
 
 # ----------------------------------------------------------------------------- scene paths

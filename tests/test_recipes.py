@@ -162,3 +162,30 @@ def test_a_tiny_reproduction_resumes_and_leaves_a_pair_that_loads(tmp_path, caps
     assert command.main(["reproduce", "pretrained", "--tiny", "--out", str(out)]) == 0
     again = capsys.readouterr().out.splitlines()
     assert sum(line.endswith(": finished earlier, skipped") for line in again) == 9
+
+
+@pytest.mark.parametrize("name", ["scratch", "scratchstroker", "scratchher", "scratchlinear",
+                                  "scratchcpu", "scratchprecise"])
+def test_the_from_scratch_recipes_use_no_hand_made_maps_supervised_head_ik_or_fk_features(name):
+    config = registry.recipe_config(name)
+    if registry.RECIPES[name].trainer == "commander":
+        assert config.env.ego_surround != "ink_difference"  # learned maps of the raw planes
+    else:
+        assert config.env.action == "joint_delta"  # no IK step under the policy
+        assert not config.env.kinematic_features  # the paper's observation: joints and goal
+    # The supervised end-point head is a pair's stage after training: no pair fits one here.
+    assert all(name not in (recipe.commander, recipe.stroker) or recipe.head is None
+               for recipe in pairs.PAIRS.values())
+
+
+def test_the_shipped_scratch_pair_is_trained_by_rl_alone():
+    commander = shipped_config("scratch", "commander")
+    stroker = shipped_config("scratch", "stroker")
+    assert commander.env.ego_surround == "learned_signed" and commander.env.end_point_head
+    assert stroker.env.action == "joint_delta" and not stroker.env.kinematic_features
+    assert stroker.env.goal_linear_head and stroker.env.goal_action_critic
+    # The configs are the recipes' (the Commander's steps are where its run stopped).
+    assert comparable(commander) == comparable(dataclasses.replace(
+        registry.recipe_config("scratch"), seed=commander.seed))
+    assert comparable(stroker) == comparable(dataclasses.replace(
+        registry.recipe_config("scratchcpu"), seed=stroker.seed))

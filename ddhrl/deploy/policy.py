@@ -365,7 +365,7 @@ def load_stroker(run_dir: str | Path) -> Policy:
 
 def resolve_checkpoint(ckpt: str | Path) -> Path:
     """``ckpt`` as a path; a bare name with no such folder here names a pair shipped beside
-    ``PRETRAINED`` (``pretrained`` itself, ``ego``: ``EGO``, ``paper``: ``PAPER``)."""
+    ``PRETRAINED`` (``pretrained`` itself, ``ego``: ``EGO``, ``paper``: ``PAPER``, ``scratch``)."""
     path = Path(ckpt)
     if path.exists() or len(path.parts) != 1:
         return path
