@@ -46,7 +46,7 @@ KINDS = {"commander": (CommanderTrainConfig, policy.load_commander),
 NETWORK_FIELDS = {
     "sac.hidden", "sac.encoder", "sac.cnn_channels", "sac.cnn_kernels", "sac.cnn_strides",
     "env.end_point_head", "env.ego_surround", "env.kinematic_features", "env.coord_channels",
-    "env.step_channel",
+    "env.step_channel", "env.goal_linear_head",
 }
 """Fields that shape the actor: a change may be refused for the parameters rather than by name."""
 
