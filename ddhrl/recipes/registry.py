@@ -149,6 +149,13 @@ RECIPES: dict[str, Recipe] = {
                             "scratchstroker with goal-linear networks: the actor's joint "
                             "changes and the critics' features linear in the goal's "
                             "displacement and the action, gains learned from the pose"),
+    "scratchlinher": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
+                                                 "env.goal_linear_head": True,
+                                                 "env.goal_action_critic": True,
+                                                 "hindsight": 0.5},
+                            "scratchlinear with half of each batch relabelled with the goal its "
+                            "stroke reached (scratchher's relabelling on the goal-linear "
+                            "networks)"),
     "scratchcpu": Recipe("stroker", "tiny", {
         "env.kinematic_features": False, "env.goal_linear_head": True,
         "env.goal_action_critic": True, "env.reward_scales.tilt_excess": -20.0,
