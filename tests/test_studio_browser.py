@@ -35,6 +35,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("studio_browser")]
 sync_api = pytest.importorskip(
     "playwright.sync_api", reason="Playwright's Python driver is missing: pip install -e '.[dev]'")
 if CHROMIUM is None:
+    # CI installs Chromium and sets DDHRL_REQUIRE_BROWSER, so a passing CI has run these tests.
+    if os.environ.get("DDHRL_REQUIRE_BROWSER"):
+        raise RuntimeError("DDHRL_REQUIRE_BROWSER is set but Debian's chromium is not installed")
     pytest.skip("Debian's chromium is not installed (apt-get install chromium; .ci/run does)",
                 allow_module_level=True)
 
