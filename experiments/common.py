@@ -1,5 +1,6 @@
 """Helpers shared by the experiments scripts: timing jitted calls, describing the machine and
-commit, writing JSON, and tables of seeds' mean and spread."""
+commit, writing JSON, tables of seeds' mean and spread, and training curves read from runs' logs
+at equal steps."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from pathlib import Path
 
 import jax
 import numpy as np
+
+from ddhrl.core.metrics import JSONL_FILE, read_metrics
 
 
 def time_call(fn, *args, min_time: float = 0.5, min_reps: int = 3) -> float:
@@ -93,4 +96,52 @@ def seed_spread_table(groups: dict[str, dict], columns, label: str, fmt: str = "
         cells = [f"{s['mean']:{fmt}} ({s['min']:{fmt}}-{s['max']:{fmt}})"
                  for s in (group["summary"][k] for k in columns)]
         lines.append(f"| {name} | {len(group['rows'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def training_log(run_dir: Path) -> list[dict]:
+    """The rows of ``metrics.jsonl`` in a trainer's directory or its parent (a run's ``best/``;
+    a pair's Commander improved on the canvas alone); ``[]`` for an export."""
+    for log_dir in (run_dir, run_dir.parent):
+        if (log_dir / JSONL_FILE).is_file():
+            return read_metrics(log_dir)
+    return []
+
+
+def logged_curve(run_dir: Path, key: str) -> dict[int, float]:
+    """Step -> the value of ``key`` logged in ``training_log(run_dir)`` (``{}`` without one); a
+    resumed run's repeated steps keep the last value."""
+    return {int(r["step"]): float(r[key]) for r in training_log(run_dir) if key in r}
+
+
+STEP_TOLERANCE = 0.02
+"""How far (a fraction of the step) a run's logged step may lie from a column's step and still
+fill its cell: a resumed run's evaluations fall a chunk or two off the base row's."""
+
+
+def value_near(curve: dict[int, float], step: int) -> float | None:
+    """The value logged at the step of ``curve`` nearest ``step``, None if none lies within
+    ``STEP_TOLERANCE`` of it."""
+    near = min(curve, key=lambda s: abs(s - step), default=None)
+    return None if near is None or abs(near - step) > STEP_TOLERANCE * step else curve[near]
+
+
+def curve_table(curves: dict[str, list[dict[int, float]]], label: str = "recipe") -> str:
+    """Markdown: a line per recipe (headed ``label``), a column per step logged by every run of
+    the first recipe (the base), each cell "mean (min-max)" over the recipe's runs at their
+    nearest logged steps (``value_near``), "-" where one of them logged none near that step; ""
+    without curves."""
+    base = next(iter(curves.values()), [])
+    steps = sorted(set.intersection(*(set(c) for c in base))) if base else []
+    if not steps:
+        return ""
+    lines = [f"| {label} | runs | " + " | ".join(f"{s / 1e6:.2f}M" for s in steps) + " |",
+             "|---|---:|" + "---:|" * len(steps)]
+    for name, runs in curves.items():
+        cells = []
+        for step in steps:
+            values = [v for v in (value_near(c, step) for c in runs) if v is not None]
+            cells.append(f"{np.mean(values):.3f} ({min(values):.3f}-{max(values):.3f})"
+                         if len(values) == len(runs) else "-")
+        lines.append(f"| {name} | {len(runs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

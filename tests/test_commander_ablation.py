@@ -10,6 +10,7 @@ from ddhrl import recipes
 from ddhrl.commander.config import CommanderTrainConfig
 from ddhrl.data import root as data_root
 from ddhrl.deploy import policy
+from experiments import common
 from experiments.paper import commander_ablation
 
 needs = pytest.mark.skipif(
@@ -82,18 +83,18 @@ def test_the_curve_table_meets_rows_at_the_base_row_s_steps(tmp_path):
     curve = commander_ablation.training_curve(run)
     assert curve == {10: 0.9, 20: 0.7}  # a resumed run's repeated step keeps the last
     assert commander_ablation.training_curve(tmp_path / "none") == {}
-    text = commander_ablation.curve_table({"base": [curve, {10: 0.5, 20: 0.6, 30: 0.4}],
+    text = common.curve_table({"base": [curve, {10: 0.5, 20: 0.6, 30: 0.4}],
                                            "short": [{10: 0.95, 30: 0.3}]})
     header, _, base, short = text.strip().splitlines()
     assert header.count("M |") == 2  # 10 and 20: 30 is not logged by every base run
     assert base.startswith("| base | 2 | 0.700 (0.500-0.900) | 0.650 (0.600-0.700) |")
     assert short == "| short | 1 | 0.950 (0.950-0.950) | - |"
     # a resumed run's evaluation a chunk off the base's step fills the cell; one further off not
-    near = commander_ablation.curve_table({"base": [{1000: 0.9, 2000: 0.7}],
+    near = common.curve_table({"base": [{1000: 0.9, 2000: 0.7}],
                                            "resumed": [{1010: 0.8, 1950: 0.6}]})
     assert near.strip().splitlines()[-1] == "| resumed | 1 | 0.800 (0.800-0.800) | - |"
-    assert commander_ablation.curve_table({"a": [{1: 0.5}, {2: 0.5}]}) == ""
-    assert commander_ablation.curve_table({}) == ""
+    assert common.curve_table({"a": [{1: 0.5}, {2: 0.5}]}) == ""
+    assert common.curve_table({}) == ""
 
 
 def test_kept_recipes_are_the_earlier_rows_in_order_with_their_evaluation(tmp_path):
@@ -109,7 +110,7 @@ def test_kept_recipes_are_the_earlier_rows_in_order_with_their_evaluation(tmp_pa
                                                         "what": "old runs"}}]
     assert kept["b"]["rows"] == [moved]  # kept twice: still its first evaluation
     # the curves' steps come back as ints, so a kept row's curve joins the new rows' table
-    assert commander_ablation.curve_table({"a": [kept["a"]["rows"][0]["curve"]]}).startswith(
+    assert common.curve_table({"a": [kept["a"]["rows"][0]["curve"]]}).startswith(
         "| recipe | runs | 0.00M | 0.00M |")
     assert commander_ablation.kept_recipes(None, 256) == {}
     with pytest.raises(ValueError, match="256 targets"):

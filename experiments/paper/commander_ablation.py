@@ -33,9 +33,17 @@ from ddhrl import data
 from ddhrl.commander.env import CommanderEnv, make_sketcher
 from ddhrl.core import quality
 from ddhrl.core.checkpoint import CheckpointError
-from ddhrl.core.metrics import JSONL_FILE, read_metrics
 from ddhrl.deploy import policy
-from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
+from experiments.common import (
+    STEP_TOLERANCE,
+    curve_table,
+    logged_curve,
+    machine_info,
+    seed_spread,
+    seed_spread_table,
+    training_log,
+    write_json,
+)
 
 SETS = {
     "qd_valid": "data:quickdraw/quickdraw_345cat_stroke3.npz:valid",
@@ -45,15 +53,6 @@ SETS = {
 COLUMNS = [f"{s}/{k}" for s in SETS for k in quality.KEYS]
 
 
-def training_log(run_dir: Path) -> list[dict]:
-    """The rows of ``metrics.jsonl`` in the Commander's directory (a trainer's) or the pair's
-    (a Commander improved on the canvas alone); ``[]`` for an export."""
-    for log_dir in (run_dir, run_dir.parent):
-        if (log_dir / JSONL_FILE).is_file():
-            return read_metrics(log_dir)
-    return []
-
-
 def training_record(run_dir: Path) -> dict:
     """The last logged step and wall-clock of a run's training (``{}`` for an export)."""
     log = training_log(run_dir)
@@ -61,42 +60,8 @@ def training_record(run_dir: Path) -> dict:
 
 
 def training_curve(run_dir: Path) -> dict[int, float]:
-    """Step -> the logged ``eval/rel_l2`` of a trainer's run (``{}`` without one); a resumed
-    run's repeated steps keep the last value."""
-    return {int(r["step"]): float(r["eval/rel_l2"]) for r in training_log(run_dir)
-            if "eval/rel_l2" in r}
-
-
-STEP_TOLERANCE = 0.02
-"""How far (a fraction of the step) a run's logged step may lie from a column's step and still
-fill its cell: a resumed run's evaluations fall a chunk or two off the base row's."""
-
-
-def value_near(curve: dict[int, float], step: int) -> float | None:
-    """The value logged at the step of ``curve`` nearest ``step``, None if none lies within
-    ``STEP_TOLERANCE`` of it."""
-    near = min(curve, key=lambda s: abs(s - step), default=None)
-    return None if near is None or abs(near - step) > STEP_TOLERANCE * step else curve[near]
-
-
-def curve_table(curves: dict[str, list[dict[int, float]]]) -> str:
-    """Markdown: a line per recipe, a column per step logged by every run of the first recipe
-    (the base), each cell "mean (min-max)" over the recipe's runs at their nearest logged steps
-    (``value_near``), "-" where one of them logged none near that step; "" without curves."""
-    base = next(iter(curves.values()), [])
-    steps = sorted(set.intersection(*(set(c) for c in base))) if base else []
-    if not steps:
-        return ""
-    lines = ["| recipe | runs | " + " | ".join(f"{s / 1e6:.2f}M" for s in steps) + " |",
-             "|---|---:|" + "---:|" * len(steps)]
-    for name, runs in curves.items():
-        cells = []
-        for step in steps:
-            values = [v for v in (value_near(c, step) for c in runs) if v is not None]
-            cells.append(f"{np.mean(values):.3f} ({min(values):.3f}-{max(values):.3f})"
-                         if len(values) == len(runs) else "-")
-        lines.append(f"| {name} | {len(runs)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    """Step -> the logged ``eval/rel_l2`` of a trainer's run (``{}`` without one)."""
+    return logged_curve(run_dir, "eval/rel_l2")
 
 
 def evaluate_run(run: str, limit: int) -> dict:
