@@ -30,8 +30,15 @@ from ddhrl import data
 from ddhrl.deploy import deployer as deploy
 from ddhrl.deploy import policy, rollout
 from ddhrl.sac import driver
-from experiments.common import (STEP_TOLERANCE, curve_table, logged_curve, machine_info,
-                                seed_spread, seed_spread_table, write_json)
+from experiments.common import (
+    STEP_TOLERANCE,
+    curve_table,
+    logged_curve,
+    machine_info,
+    seed_spread,
+    seed_spread_table,
+    write_json,
+)
 from experiments.paper.strokers import TEST_GOAL_SEED, goal_windows, load_stroker
 
 QUICKDRAW_TEST = "data:quickdraw/quickdraw_345cat_stroke3.npz:test"
