@@ -178,6 +178,9 @@ class CommanderTrainConfig:
     hindsight: float = 0.0
     """Share of each SAC batch whose target is relabelled with a canvas drawn later in the same
     episode (``ddhrl.commander.hindsight``; the L2 reward only); 0: off."""
+    n_step: int = 1
+    """Steps of each SAC transition's return before it bootstraps (``ddhrl.sac.nstep``; the L2
+    reward only); 1: the paper's one-step SAC."""
     env: CommanderConfig = CommanderConfig()
     sac: SACConfig = SACConfig()
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
@@ -194,6 +197,11 @@ class CommanderTrainConfig:
         if not 0.0 <= self.hindsight <= 1.0:
             raise ValueError(f"CommanderTrainConfig.hindsight must be in [0, 1], got "
                              f"{self.hindsight}")
+        if self.n_step < 1:
+            raise ValueError(f"CommanderTrainConfig.n_step must be >= 1, got {self.n_step}")
+        if self.n_step > 1 and (self.reward != "l2" or self.hindsight):
+            raise ValueError("CommanderTrainConfig.n_step > 1 needs reward 'l2' and no "
+                             "hindsight: both would rescore the steps inside a window")
         if self.hindsight and self.reward != "l2":
             raise ValueError("CommanderTrainConfig.hindsight needs reward 'l2': the "
                              "discriminator's reward cannot score a relabelled target")

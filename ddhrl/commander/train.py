@@ -24,7 +24,7 @@ from ddhrl.commander.config import CommanderTrainConfig
 from ddhrl.commander.env import CommanderEnv, make_sketcher
 from ddhrl.core import viz
 from ddhrl.data import load
-from ddhrl.sac import Auxiliary, driver
+from ddhrl.sac import Auxiliary, driver, nstep
 
 
 def load_targets(spec: str, size: int, limit: int | None) -> np.ndarray:
@@ -32,9 +32,11 @@ def load_targets(spec: str, size: int, limit: int | None) -> np.ndarray:
 
 
 def make_auxiliary(config: CommanderTrainConfig, axis_name: str) -> Auxiliary | None:
-    """The discriminator as a learner beside SAC, or for the L2 reward hindsight targets where
-    asked (else ``None``)."""
+    """The discriminator as a learner beside SAC, or for the L2 reward hindsight targets or
+    n-step returns where asked (else ``None``)."""
     if config.reward == "l2":
+        if config.n_step > 1:
+            return nstep.auxiliary(config.n_step, config.sac.gamma)
         return (hindsight.auxiliary(config.hindsight, config.env.episode_length)
                 if config.hindsight else None)
     dcfg = config.discriminator
@@ -106,7 +108,7 @@ def make_on_eval(config: CommanderTrainConfig, eval_env: CommanderEnv, run_dir):
 def run(config: CommanderTrainConfig, options: driver.RunOptions):
     """Train one Commander; returns the ``TrainResult``."""
     env = CommanderEnv(load_targets(config.data, config.env.size, config.data_limit), config.env,
-                       record_episodes=config.hindsight > 0)
+                       record_episodes=config.hindsight > 0 or config.n_step > 1)
     # Evaluation uses the L2 reward: its episode return is 1 - rel-L2 of the final canvas.
     eval_env = CommanderEnv(
         load_targets(config.eval_data, config.env.size, config.eval_limit), config.env

@@ -137,6 +137,9 @@ RECIPES: dict[str, Recipe] = {
     "scratchhind": Recipe("commander", "ego", {**_SCRATCH_COMMANDER, "hindsight": 0.5},
                           "scratch with half of each batch's targets relabelled with a canvas "
                           "its own episode drew later (ddhrl.commander.hindsight)"),
+    "scratchnstep": Recipe("commander", "ego", {**_SCRATCH_COMMANDER, "n_step": 5},
+                           "scratch with 5-step returns (ddhrl.sac.nstep): a stroke's worth "
+                           "reaches the critic in a fifth of the updates"),
     "scratchstroker": Recipe("stroker", "paper", _SCRATCH_STROKER,
                              "the paper's observation and action at the tiny recipe's learning "
                              "rates, decayed, trained in forward kinematics, with the tilt band"),
