@@ -330,7 +330,7 @@ def _check_edit(kind: str, folder: Path, dotted: str, annotation: Any, edit: tup
     got = _get(loaded.config, dotted)
     assert _conforms(annotation, got), (dotted, got)
     if dotted == "env.xml_path" and got != value:  # a scene of this checkout's, by name
-        assert scene_file(got) == XML_PATH and Path(value).name == XML_PATH.name
+        assert scene_file(got or XML_PATH.name) == XML_PATH and Path(value).name == XML_PATH.name
     else:
         assert to_jsonable(got) == value, (dotted, got, value)
 

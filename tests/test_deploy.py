@@ -39,8 +39,11 @@ from ddhrl.sac import driver
 from ddhrl.stroker import conditions, robot
 from ddhrl.stroker import config as stroker_config
 from ddhrl.stroker import train as ts
-from ddhrl.stroker.config import SCENE, XML_PATH, default_sim
+from ddhrl.stroker.config import XML_PATH, default_sim
 from ddhrl.stroker.env import StrokerEnv
+
+UR5E = robot.get("ur5e")
+
 
 pytestmark = [
     pytest.mark.xdist_group("deploy"),
@@ -282,7 +285,7 @@ def test_other_canvases_and_robots_are_rejected(runs, tmp_path):
     saved = json.loads((run / "stroker" / "config.json").read_text())
     saved["env"]["xml_path"] = str(other)
     (run / "stroker" / "config.json").write_text(json.dumps(saved))
-    with pytest.raises(CheckpointError, match="not the robot ddhrl.stroker.robot models"):
+    with pytest.raises(CheckpointError, match="is not the UR5e its spec models"):
         policy.load_pair(run)
 
 
@@ -293,7 +296,7 @@ def test_a_run_copied_from_another_checkout_finds_its_scene_here(runs, tmp_path)
     saved["env"]["xml_path"] = "/elsewhere/xml/ur5e_pen.xml"
     (run / "stroker" / "config.json").write_text(json.dumps(saved))
     _, stroker = policy.load_pair(run)
-    assert stroker.config.env.xml_path == SCENE  # this checkout's, relative: exports load anywhere
+    assert stroker.config.env.xml_path is None  # the arm's own: exports load anywhere
 
 
 # ----------------------------------------------------------------------------- rollout
@@ -322,13 +325,13 @@ def test_sync_moves_the_commanders_pen_to_the_reached_tip(pair, targets):
     assert out.imaginary.shape == out.real.shape == (n, 42, 42)
     assert out.joints.shape == (n, STROKES + 1, 6)
     assert out.tip_trace.shape == (n, STROKES, SUBSTEPS, 3)
-    np.testing.assert_allclose(out.joints[:, 0], np.tile(robot.INITIAL_POSES[4], (n, 1)), atol=1e-6)
+    np.testing.assert_allclose(out.joints[:, 0], np.tile(UR5E.initial_poses[4], (n, 1)), atol=1e-6)
     # The start pose's tip is over the canvas centre, where the Commander's pen starts.
     np.testing.assert_allclose(out.pen[:, 0], 21.0, atol=0.01)
     np.testing.assert_allclose(out.pen[:, 1:], jnp.clip(out.reached, 0.0, 42.0), atol=1e-5)
     # The reached tip is the last tip of the recorded trace, in canvas pixels.
     np.testing.assert_allclose(
-        out.reached, robot.world_to_canvas(out.tip_trace[:, :, -1, :2], 42, 0.005), atol=1e-4
+        out.reached, UR5E.world_to_canvas(out.tip_trace[:, :, -1, :2], 42, 0.005), atol=1e-4
     )
     # The imaginary canvas is the ink of the tip the robot tracks by forward kinematics of its
     # joints; in kinematic mode that is the real pen, so the two canvases are one.

@@ -35,7 +35,9 @@ SHIPPED = ("pretrained", "ego", "paper", "scratch")
 
 # ----------------------------------------------------------------------------- scene paths
 def test_the_scene_path_is_relative_to_the_xml_folder_and_resolves_in_one_place(tmp_path):
-    assert StrokerConfig().xml_path == SCENE and not Path(SCENE).is_absolute()
+    # None is the arm's own scene, and naming it is the same config.
+    assert StrokerConfig().xml_path is None and StrokerConfig().scene_path == XML_PATH
+    assert StrokerConfig(xml_path=SCENE) == StrokerConfig() and not Path(SCENE).is_absolute()
     assert scene_file(SCENE) == XML_PATH and XML_PATH.parent == XML_DIR
     # An absolute path that exists is kept; one saved on another machine finds this checkout's
     # file of its name; a scene that is nowhere is refused with its name.
@@ -61,7 +63,7 @@ def test_an_old_run_with_another_machines_absolute_scene_path_still_loads(tmp_pa
     saved["env"]["xml_path"] = "/work/elsewhere/ddhrl/xml/ur5e_pen.xml"
     (run / "config.json").write_text(json.dumps(saved))
     stroker = policy.load_stroker(run)
-    assert stroker.config.env.xml_path == SCENE  # migrated: an export of it loads anywhere
+    assert stroker.config.env.xml_path is None  # migrated: an export of it loads anywhere
     saved["env"]["xml_path"] = "/work/elsewhere/ddhrl/xml/their_arm.xml"
     (run / "config.json").write_text(json.dumps(saved))
     with pytest.raises(CheckpointError, match="env.xml_path: Stroker scene .*their_arm.xml"):

@@ -17,6 +17,9 @@ from ddhrl.core import quality
 from ddhrl.deploy import plot, plotters, policy, rollout, trajectory
 from ddhrl.stroker import robot
 
+UR5E = robot.get("ur5e")
+
+
 STROKES = 12
 
 
@@ -94,7 +97,7 @@ def test_svg_and_gcode_re_rasterised_match_their_canvas(deployed, path):
     robot_lines = trajectory.strokes_mm(path, "robot")
     # The simulated trace inked in one go: the real canvas composites stroke by stroke, so
     # where strokes meet it holds more ink, but its lines lie where the trace's do.
-    points = trajectory.sheet_mm(path.trace_m.reshape(-1, 3)[:, :2]) / 5.0
+    points = trajectory.sheet_mm(path.trace_m.reshape(-1, 3)[:, :2], path.robot) / 5.0
     traced = np.asarray(rollout.draw_trace(jnp.zeros((42, 42)), jnp.asarray(points),
                                            jnp.asarray(path.contact.reshape(-1)), width))
     real = np.asarray(sketches.real[0])
@@ -128,7 +131,7 @@ def test_urscript_is_one_program_of_known_commands_within_the_joint_range(path):
     assert {m.group(1) for m in calls if m} <= known
     approach = [float(x) for x in re.search(r"approach = \[([^\]]+)\]", script).group(1)
                 .split(",")]
-    lift = robot.flange_pose(jnp.asarray(approach))[2, 3] - robot.flange_pose(
+    lift = UR5E.flange_pose(jnp.asarray(approach))[2, 3] - UR5E.flange_pose(
         jnp.asarray(path.start, jnp.float32))[2, 3]
     assert float(lift) == pytest.approx(trajectory.APPROACH_LIFT, abs=1e-4)
     assert [m.group(1) for m in calls if m][:2] == ["movej", "movej"]
@@ -137,7 +140,7 @@ def test_urscript_is_one_program_of_known_commands_within_the_joint_range(path):
     for line in servos:
         q = [float(x) for x in re.search(r"servoj\(\[([^\]]+)\]", line).group(1).split(",")]
         assert len(q) == 6
-        assert np.all(np.abs(q) <= robot.JOINT_LIMITS)
+        assert np.all(np.abs(q) <= UR5E.upper)
         assert "t=0.2," in line
     for header in ("UR5e", "spring travel", "210 x 210 mm", "servoj per stroke"):
         assert header in script, header
@@ -159,8 +162,8 @@ def test_the_cli_exports_an_image_file_and_refuses_unsafe_motion(tmp_path, monke
     script = tmp_path / "bar.script"
     assert export.main([*args, "--format", "urscript", "--out", str(script)]) == 0
     assert "runs reordered" in capsys.readouterr().out and "servoj(" in script.read_text()
-    monkeypatch.setattr(trajectory, "UR5E", dataclasses.replace(trajectory.UR5E,
-                                                                tcp_speed=0.01))
+    monkeypatch.setitem(trajectory.LIMITS, "ur5e", dataclasses.replace(trajectory.LIMITS["ur5e"],
+                                                                       tcp_speed=0.01))
     refused = tmp_path / "refused.script"
     assert export.main([*args, "--format", "urscript", "--out", str(refused)]) == 2
     assert not refused.exists()
@@ -184,7 +187,7 @@ def test_a_moved_sheet_gets_joints_that_draw_the_same_sketch_there(deployed, pat
     np.testing.assert_allclose(replayed.tips[..., :2], shifted[..., :2], atol=5e-4)
     # The pen's height while it lands depends on the arm's dynamics at the new pose.
     np.testing.assert_allclose(replayed.tips[..., 2], shifted[..., 2], atol=1e-3)
-    centre = robot.DRAWING_CENTRE + offset
+    centre = UR5E.drawing_centre + offset
     assert trajectory.violations(moved, replayed, sheet_centre=centre) == []
     assert "centre at x=0.040 y=0.530" in trajectory.to_urscript(moved, sheet_centre=(*centre, 0))
 

@@ -25,6 +25,9 @@ from ddhrl.stroker import precision, robot
 from ddhrl.stroker.env import StrokerEnv
 from ddhrl.stroker.native import NativeStrokerEnv
 
+UR5E = robot.get("ur5e")
+
+
 TIP_TOLERANCE_MM = 0.1
 """``tests/test_native.py``'s bound on MJX against native MuJoCo tip traces."""
 TRACKING_TOLERANCE_MM = 0.02
@@ -92,16 +95,16 @@ def physics_precision():
 @pytest.mark.parametrize("physics", [None, "highest"])
 def test_the_precision_switch_is_read_when_tracing(physics, physics_precision):
     precision.PHYSICS = physics
-    q = jnp.asarray(robot.INITIAL_POSES[:2], jnp.float32)
-    text = jax.jit(jax.vmap(robot.flange_pose)).lower(q).as_text()
+    q = jnp.asarray(UR5E.initial_poses[:2], jnp.float32)
+    text = jax.jit(jax.vmap(UR5E.flange_pose)).lower(q).as_text()
     assert ("HIGHEST" in text) == (physics == "highest")
 
 
 def test_the_precision_switch_changes_nothing_on_a_cpu(physics_precision):
-    q = (np.random.default_rng(0).uniform(-1, 1, (64, 6)) * robot.JOINT_LIMITS).astype(np.float32)
+    q = (np.random.default_rng(0).uniform(-1, 1, (64, 6)) * UR5E.upper).astype(np.float32)
     poses = []
     for physics in (None, "highest"):
         precision.PHYSICS = physics
         jax.clear_caches()
-        poses.append(np.asarray(jax.jit(jax.vmap(robot.flange_pose))(jax.device_put(q, CPU))))
+        poses.append(np.asarray(jax.jit(jax.vmap(UR5E.flange_pose))(jax.device_put(q, CPU))))
     np.testing.assert_array_equal(poses[0], poses[1])

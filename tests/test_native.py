@@ -25,9 +25,12 @@ from ddhrl import data
 from ddhrl.deploy import policy, rollout
 from ddhrl.stroker import conditions, robot
 from ddhrl.stroker.config import StrokerConfig
-from ddhrl.stroker.env import StrokerEnv, scene_tip
+from ddhrl.stroker.env import StrokerEnv
 from ddhrl.stroker.native import NativeStrokerEnv, NativeStrokes
 from ddhrl.stroker.train import make_stroke_evaluator
+
+UR5E = robot.get("ur5e")
+
 
 pytestmark = pytest.mark.xdist_group("native")
 
@@ -51,7 +54,7 @@ def test_scene_tip_is_the_scenes_pen_tip_site():
         d.qpos[6] = rng.uniform(0.0, 0.015)
         mujoco.mj_kinematics(model, d)
         np.testing.assert_allclose(
-            np.asarray(scene_tip(jnp.asarray(d.qpos))), d.site_xpos[model.site("pen_tip").id],
+            np.asarray(UR5E.scene_tip(jnp.asarray(d.qpos))), d.site_xpos[model.site("pen_tip").id],
             atol=2e-6)
 
 
@@ -172,7 +175,7 @@ def test_the_shipped_pair_sketches_alike_in_mjx_and_native_mujoco():
 def test_a_smooth_ramp_moves_the_arm_as_far_with_a_fraction_of_the_acceleration():
     """The linear ramp's velocity jump at a stroke's start is what the servos turn into the
     joint-acceleration spikes the export checks; the smoothstep ramp starts and ends at rest."""
-    q0 = np.asarray(robot.INITIAL_POSES[:4], np.float64)
+    q0 = np.asarray(UR5E.initial_poses[:4], np.float64)
     target = q0 + np.array([0.1, -0.1, 0.1, -0.1, 0.1, 0.1])
 
     def stroke(profile):

@@ -19,6 +19,9 @@ from ddhrl.stroker import config as stroker_config
 from ddhrl.stroker import robot
 from experiments.baselines.random_policy import random_rel_l2
 
+UR5E = robot.get("ur5e")
+
+
 PAPER = policy.PAPER
 pytestmark = [
     pytest.mark.xdist_group("pretrained"),
@@ -47,7 +50,7 @@ def test_paper_pair_is_the_paper_presets_trained_to_the_paper_s_step_counts():
     assert sketcher.config.env.pen_start == "centre"
     assert not arm.config.env.kinematic_features
     assert arm.config.env.action == "joint_delta"
-    assert arm.config.env.observation_size == len(robot.JOINT_NAMES) + 3  # joints, goal
+    assert arm.config.env.observation_size == len(UR5E.arm.joint_names) + 3  # joints, goal
     assert read_metrics(PAPER / "commander")[-1]["step"] >= 3_000_000
     card = (PAPER / "MODEL_CARD.md").read_text()
     for needed in ("Data", "Steps", "Seed", "Commit", "Device", "Wall-clock", "Metrics"):

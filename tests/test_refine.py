@@ -15,9 +15,13 @@ from ddhrl.commander.config import default_config
 from ddhrl.commander.env import CommanderEnv, paper_action
 from ddhrl.core import canvas
 from ddhrl.core.quality import relative_l2
+from ddhrl.stroker import robot
 from experiments.baselines import sketch_targets
 from experiments.baselines.floor import floor_sketch, play_actions
 from experiments.baselines.greedy import greedy_sketch
+
+UR5E = robot.get("ur5e")
+
 
 CONFIG = dataclasses.replace(default_config(), episode_length=12)
 FAST = refine.RefineConfig(steps=40)
@@ -174,7 +178,6 @@ def test_a_plan_inks_as_the_arm_lands_and_lifts_its_pen():
 
 def test_ink_timing_reads_where_the_tip_lands_and_lifts_off_the_paper():
     from ddhrl.deploy import rollout
-    from ddhrl.stroker import robot
     from ddhrl.stroker.config import StrokerConfig
 
     cfg, substeps = StrokerConfig(), 10
@@ -185,7 +188,7 @@ def test_ink_timing_reads_where_the_tip_lands_and_lifts_off_the_paper():
     px = starts[:, None] + share[None, :, None] * (ends - starts)[:, None]
     touching = np.stack([np.zeros(substeps), share >= 0.7, np.ones(substeps), share <= 0.2,
                          share >= 0.7])
-    xy = np.asarray(robot.canvas_to_world(jnp.asarray(px), cfg.canvas_px, cfg.metres_per_px))
+    xy = np.asarray(UR5E.canvas_to_world(jnp.asarray(px), cfg.canvas_px, cfg.metres_per_px))
     tips = np.concatenate([xy, np.zeros((*xy.shape[:-1], 1))], -1)
     empty = {name: None for name in rollout.Sketches._fields}
     sketches = rollout.Sketches(**{**empty, "tip_trace": tips[None], "tip_contact": touching[None],

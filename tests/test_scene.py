@@ -1,5 +1,5 @@
-"""The Stroker scene (xml/ur5e_pen.xml) against the UR5e's published numbers and
-ddhrl.stroker.robot."""
+"""The Stroker scene (xml/ur5e_pen.xml) against the UR5e's published numbers, and
+ddhrl.stroker.robot's kinematics against MuJoCo's and MJX's of the scene."""
 
 import itertools
 
@@ -11,9 +11,27 @@ import pytest
 from mujoco import mjx
 
 from ddhrl.core.geometry import DRAWING_HALF_SIZE
-from ddhrl.stroker import mjx_fixed, robot
+from ddhrl.stroker import arms, mjx_fixed, robot
 from ddhrl.stroker.config import XML_PATH, StrokerConfig
 from ddhrl.stroker.env import _ramp_fractions
+
+UR5E = robot.get("ur5e")
+# Universal Robots' published DH parameters for the UR5e: the oracle the scene is checked on.
+DH_D = np.array([0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996])
+DH_A = np.array([0.0, -0.425, -0.3922, 0.0, 0.0, 0.0])
+DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
+
+
+def dh_frames(q):
+    """World poses (6, 4, 4) of DH frames 1..6 (frame 6: the flange), float64, from UR's table:
+    link i is ``Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``."""
+    frames, pose = [], np.eye(4)
+    for theta, d, a, alpha in zip(q, DH_D, DH_A, DH_ALPHA, strict=True):
+        ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+        pose = pose @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+                                [0, sa, ca, d], [0, 0, 0, 1]])
+        frames.append(pose)
+    return np.stack(frames)
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +49,8 @@ def forward(model, q, pen=0.0):
 
 def test_scene_loads_in_mujoco_and_mjx(model):
     assert (model.nq, model.nv, model.nu) == (7, 7, 6)
-    assert tuple(model.joint(i).name for i in range(6)) == robot.JOINT_NAMES
-    assert tuple(model.actuator(i).name for i in range(6)) == robot.JOINT_NAMES
+    assert tuple(model.joint(i).name for i in range(6)) == UR5E.arm.joint_names
+    assert tuple(model.actuator(i).name for i in range(6)) == UR5E.arm.joint_names
     assert model.actuator_trnid[:, 0].tolist() == list(range(6))
     mx = mjx.put_model(model)
     data = mjx.make_data(mx)
@@ -41,27 +59,61 @@ def test_scene_loads_in_mujoco_and_mjx(model):
 
 def test_forward_kinematics_matches_published_dh(model):
     rng = np.random.default_rng(0)
-    configs = [np.zeros(6), robot.INITIAL_POSES[4]] + [
+    configs = [np.zeros(6), UR5E.initial_poses[4]] + [
         rng.uniform(-np.pi, np.pi, 6) for _ in range(4)
     ]
     for q in configs:
-        data = forward(model, q)
-        flange = np.asarray(robot.flange_pose(jnp.asarray(q, jnp.float32)), np.float64)
-        np.testing.assert_allclose(data.site("flange").xpos, flange[:3, 3], atol=1e-6)
-        np.testing.assert_allclose(
-            data.site("flange").xmat.reshape(3, 3), flange[:3, :3], atol=1e-6
-        )
-        tip = np.asarray(robot.nominal_tip(jnp.asarray(flange, jnp.float32)))
+        data, dh = forward(model, q), dh_frames(q)
+        np.testing.assert_allclose(data.site("flange").xpos, dh[-1, :3, 3], atol=1e-6)
+        np.testing.assert_allclose(data.site("flange").xmat.reshape(3, 3), dh[-1, :3, :3],
+                                   atol=1e-6)
+        tip = dh[-1, :3, 3] + UR5E.arm.tip_offset * dh[-1, :3, 2]
         np.testing.assert_allclose(data.site("pen_tip").xpos, tip, atol=1e-6)
+        # The safety points are DH frames 1..6 and the fingertips 0.15 m out from the flange.
+        points = np.asarray(UR5E.safety_points(UR5E.link_frames(jnp.asarray(q, jnp.float32))))
+        fingertips = dh[-1, :3, 3] + 0.15 * dh[-1, :3, 2]
+        np.testing.assert_allclose(points, np.concatenate([dh[:, :3, 3], fingertips[None]]),
+                                   atol=1e-6)
 
 
 def test_dh_zero_pose_is_the_stretched_ur5e():
     # Worked by hand from UR's table: at q = 0 the arm lies along -x (a2 + a3), the wrist
     # offsets d4 and d6 point along -y, d5 hangs down, and the flange faces -y.
     d1, a2, a3, d4, d5, d6 = 0.1625, -0.425, -0.3922, 0.1333, 0.0997, 0.0996
-    flange = np.asarray(robot.flange_pose(jnp.zeros(6)))
+    flange = np.asarray(UR5E.flange_pose(jnp.zeros(6)))
     np.testing.assert_allclose(flange[:3, 3], [a2 + a3, -(d4 + d6), d1 - d5], atol=1e-6)
     np.testing.assert_allclose(flange[:3, 2], [0.0, -1.0, 0.0], atol=1e-6)
+
+
+def test_the_kinematics_are_mujoco_s_and_mjx_s_of_the_scene(model):
+    """``ddhrl.stroker.robot``'s chain (the fast path the env traces) against native MuJoCo's
+    and MJX's kinematics of the same model, at random joint angles: flange, pen tip and every
+    safety point to 1e-6 m."""
+    rng = np.random.default_rng(1)
+    q = rng.uniform(UR5E.lower, UR5E.upper, (16, 6))
+    mx = mjx.put_model(model)
+
+    def mjx_sites(q):
+        qpos = jnp.concatenate([q, jnp.zeros(1)])
+        data = mjx.kinematics(mx, mjx.make_data(mx).replace(qpos=qpos))
+        return data.site_xpos, data.site_xmat
+
+    site_xpos, site_xmat = jax.jit(jax.vmap(mjx_sites))(jnp.asarray(q, jnp.float32))
+    flange, tip = model.site("flange").id, model.site("pen_tip").id
+    for i, x in enumerate(q):
+        data = forward(model, x)
+        chain = np.asarray(UR5E.flange_pose(jnp.asarray(x, jnp.float32)))
+        for xpos, xmat in ((data.site_xpos, data.site_xmat), (site_xpos[i], site_xmat[i])):
+            xpos, xmat = np.asarray(xpos), np.asarray(xmat).reshape(-1, 3, 3)
+            np.testing.assert_allclose(chain[:3, 3], xpos[flange], atol=1e-6)
+            np.testing.assert_allclose(chain[:3, :3], xmat[flange], atol=1e-6)
+            np.testing.assert_allclose(np.asarray(UR5E.nominal_tip(jnp.asarray(chain))),
+                                       xpos[tip], atol=1e-6)
+        points = UR5E.safety_points(UR5E.link_frames(jnp.asarray(x, jnp.float32)))
+        names = [name for name, _ in UR5E.arm.safety]
+        expected = [data.site(n).xpos if n in ("flange", "fingertips") else data.body(n).xpos
+                    for n in names]
+        np.testing.assert_allclose(np.asarray(points), np.array(expected), atol=1e-6)
 
 
 def test_links_have_ur5e_masses_and_actuators_its_torques(model):
@@ -73,7 +125,7 @@ def test_links_have_ur5e_masses_and_actuators_its_torques(model):
     np.testing.assert_allclose(model.actuator_forcerange[:, 1], [150, 150, 150, 28, 28, 28])
     for i in range(6):
         np.testing.assert_allclose(
-            model.jnt_range[i], [-robot.JOINT_LIMITS[i], robot.JOINT_LIMITS[i]], atol=1e-6
+            model.jnt_range[i], [UR5E.lower[i], UR5E.upper[i]], atol=1e-6
         )
         np.testing.assert_allclose(model.actuator_ctrlrange[i], model.jnt_range[i])
 
@@ -95,43 +147,61 @@ def test_only_the_pen_tip_collides_with_the_surface(model):
 
 def test_paper_is_the_drawing_area(model):
     paper = model.geom("paper")
-    np.testing.assert_allclose(paper.pos[:2], robot.DRAWING_CENTRE)
+    np.testing.assert_allclose(paper.pos[:2], UR5E.drawing_centre)
     np.testing.assert_allclose(paper.size[:2], DRAWING_HALF_SIZE)
-    np.testing.assert_allclose(paper.pos[2] + paper.size[2], robot.SURFACE_Z)
+    np.testing.assert_allclose(paper.pos[2] + paper.size[2], arms.SURFACE_Z)
 
 
 @pytest.mark.parametrize("index", range(9))
 def test_initial_poses_hover_over_the_drawing_area(model, index):
-    q = robot.INITIAL_POSES[index]
+    q = UR5E.initial_poses[index]
     row, col = divmod(index, 3)
-    expected_xy = robot.DRAWING_CENTRE + robot.INITIAL_POSE_GRID * np.array([col - 1, row - 1])
-    frames = robot.link_frames(jnp.asarray(q, jnp.float32))
-    tip = np.asarray(robot.nominal_tip(frames[-1]))
-    np.testing.assert_allclose(tip[:2], expected_xy, atol=2e-4)
-    np.testing.assert_allclose(tip[2], robot.SURFACE_Z + robot.LIFT, atol=2e-4)
-    angles = np.asarray(robot.pen_angles(robot.pen_axis(frames[-1])))
-    np.testing.assert_allclose(angles, robot.PREFERRED_PEN_ANGLES, atol=np.deg2rad(0.05))
-    assert np.all(np.abs(q) < robot.JOINT_LIMITS)
-    heights = np.asarray(robot.safety_points(frames))[:, 2] - robot.SURFACE_Z
-    assert np.all(heights > robot.SAFETY_RADII)
+    expected_xy = UR5E.drawing_centre + arms.INITIAL_POSE_GRID * np.array([col - 1, row - 1])
+    frames = UR5E.link_frames(jnp.asarray(q, jnp.float32))
+    flange = UR5E.flange_pose(jnp.asarray(q, jnp.float32))
+    tip = np.asarray(UR5E.nominal_tip(flange))
+    np.testing.assert_allclose(tip[:2], expected_xy, atol=2e-6)
+    np.testing.assert_allclose(tip[2], arms.SURFACE_Z + arms.LIFT, atol=2e-6)
+    angles = np.asarray(robot.pen_angles(robot.pen_axis(flange)))
+    np.testing.assert_allclose(angles, UR5E.arm.preferred_pen_angles, atol=1e-5)
+    assert np.all((q > UR5E.lower) & (q < UR5E.upper))
+    heights = np.asarray(UR5E.safety_points(frames))[:, 2] - arms.SURFACE_Z
+    assert np.all(heights > UR5E.safety_radii)
     data = forward(model, q)
     assert data.ncon == 0
 
 
+def test_the_ur5e_s_solved_initial_poses_are_those_it_had_typed_in():
+    """The nine poses are solved from the spec when the arm is loaded; before arms had specs
+    they were typed in, found by the same inverse kinematics and rounded to 1e-4 rad."""
+    typed = np.array([
+        [-1.7555, -1.6002, 2.4851, -2.7132, -1.5232, -0.1785],
+        [-1.9602, -1.6238, 2.5014, -2.6913, -1.4724, -0.3773],
+        [-2.1490, -1.6129, 2.4828, -2.6614, -1.4289, -0.5625],
+        [-1.7236, -1.4372, 2.3082, -2.7007, -1.5314, -0.1477],
+        [-1.8928, -1.4526, 2.3230, -2.6901, -1.4888, -0.3118],
+        [-2.0530, -1.4445, 2.3073, -2.6666, -1.4505, -0.4681],
+        [-1.7013, -1.2962, 2.1207, -2.6550, -1.5371, -0.1261],
+        [-1.8456, -1.3076, 2.1344, -2.6499, -1.5005, -0.2659],
+        [-1.9844, -1.3008, 2.1204, -2.6310, -1.4666, -0.4010],
+    ])
+    np.testing.assert_allclose(UR5E.initial_poses, typed, atol=1e-4)
+
+
 def test_pressed_pen_rests_on_the_surface_as_the_kinematic_model_says(model):
     """Native MuJoCo: hold the arm with the relaxed tip 5 mm below the paper; the spring gives."""
-    q = jnp.asarray(robot.INITIAL_POSES[4], jnp.float32)
+    q = jnp.asarray(UR5E.initial_poses[4], jnp.float32)
     # Lower the tip 2 cm (1.5 cm lift + 5 mm press) by one Gauss-Newton step on the tip height.
-    tip_z = lambda q: robot.nominal_tip(robot.flange_pose(q))[2]  # noqa: E731
+    tip_z = lambda q: UR5E.nominal_tip(UR5E.flange_pose(q))[2]  # noqa: E731
     grad = jax.grad(tip_z)(q)
     q_pressed = np.asarray(q - 0.02 * grad / jnp.sum(grad**2), np.float64)
     data = forward(model, q_pressed)
     data.ctrl[:] = q_pressed
     for _ in range(300):
         mujoco.mj_step(model, data)
-    flange = robot.flange_pose(jnp.asarray(q_pressed, jnp.float32))
-    expected_tip, retraction = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
-    assert 0.004 < float(retraction) < robot.PEN_TRAVEL
+    flange = UR5E.flange_pose(jnp.asarray(q_pressed, jnp.float32))
+    expected_tip, retraction = robot.pressed_tip(UR5E.nominal_tip(flange), robot.pen_axis(flange))
+    assert 0.004 < float(retraction) < arms.PEN_TRAVEL
     assert data.ncon == 1
     # The simulated tip sinks ~0.3 mm into the paper (soft contact), within the 0.5 mm at which
     # the env counts the pen as touching.
@@ -162,13 +232,13 @@ def test_the_solver_settings_simulate_what_more_iterations_would(model):
     assert (model.opt.iterations, model.opt.ls_iterations) == (2, 4)
     fractions = np.asarray(_ramp_fractions(StrokerConfig()))
     rng = np.random.default_rng(0)
-    starts = [robot.INITIAL_POSES[i % 9] for i in range(18)]
+    starts = [UR5E.initial_poses[i % 9] for i in range(18)]
     actions = rng.uniform(-0.03, 0.03, (18, 8, 6))
     tips = stroke_tips(model, starts, actions, fractions)
     converged = mujoco.MjModel.from_xml_path(str(XML_PATH))
     converged.opt.iterations, converged.opt.ls_iterations = 100, 50
     reference = stroke_tips(converged, starts, actions, fractions)
-    assert np.mean(tips[:, 2] < robot.SURFACE_Z + 5e-4) > 0.2  # the contact is exercised
+    assert np.mean(tips[:, 2] < arms.SURFACE_Z + 5e-4) > 0.2  # the contact is exercised
     np.testing.assert_allclose(tips, reference, atol=1e-4)
 
 
@@ -178,8 +248,8 @@ def test_the_fixed_solver_loop_simulates_what_mjx_s_while_loop_does(model):
     against ``mjx.step`` at the pinned MJX: the same tips while the pen presses on the paper, also
     past its travel; one iteration alone is measurably off, so the test can tell them apart."""
     mx = mjx.put_model(model)
-    q = jnp.asarray(robot.INITIAL_POSES[4], jnp.float32)
-    grad = jax.grad(lambda q: robot.nominal_tip(robot.flange_pose(q))[2])(q)
+    q = jnp.asarray(UR5E.initial_poses[4], jnp.float32)
+    grad = jax.grad(lambda q: UR5E.nominal_tip(UR5E.flange_pose(q))[2])(q)
     # Relaxed tip 1.5 cm above the paper: pressed 5 mm and 25 mm (past the 15 mm travel).
     starts = jnp.stack([q - press * grad / jnp.sum(grad**2) for press in (0.02, 0.04)])
     deltas = jnp.asarray(np.random.default_rng(0).uniform(-0.02, 0.02, (2, 6)), jnp.float32)
@@ -196,6 +266,6 @@ def test_the_fixed_solver_loop_simulates_what_mjx_s_while_loop_does(model):
 
     looped, fixed = tips(mjx.step, mx), tips(mjx_fixed.step, mx)
     one = tips(mjx.step, mx.replace(opt=mx.opt.replace(iterations=1)))
-    assert np.min(looped[:, :, 2]) < robot.SURFACE_Z  # the contact is exercised
+    assert np.min(looped[:, :, 2]) < arms.SURFACE_Z  # the contact is exercised
     np.testing.assert_allclose(fixed, looped, atol=1e-6)
     assert np.max(np.abs(one - looped)) > 1e-4

@@ -12,21 +12,22 @@ from brax.envs.wrappers.training import AutoResetWrapper
 
 from ddhrl.core.checkpoint import from_jsonable, to_jsonable
 from ddhrl.core.geometry import DRAWING_HALF_SIZE, Geometry
-from ddhrl.stroker import ik, robot
+from ddhrl.stroker import arms, ik, robot
 from ddhrl.stroker.config import PRESETS, PhysicsOptions, StrokerConfig, StrokerTrainConfig
 from ddhrl.stroker.env import (
     StrokerEnv,
     combine_reward,
     goal_position,
-    kinematic_tip,
     mode_disagreement,
     reward_terms,
     stroke_both_modes,
 )
 
+UR5E = robot.get("ur5e")
+
 N_SUBSTEPS = 8
 CONFIG = StrokerConfig(n_substeps=N_SUBSTEPS)
-PREFERRED = jnp.asarray(robot.PREFERRED_PEN_ANGLES, jnp.float32)
+PREFERRED = jnp.asarray(UR5E.arm.preferred_pen_angles, jnp.float32)
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,7 @@ def step(env):
 
 
 def tip_height_gradient(q):
-    return jax.grad(lambda q: robot.nominal_tip(robot.flange_pose(q))[2])(q)
+    return jax.grad(lambda q: UR5E.nominal_tip(UR5E.flange_pose(q))[2])(q)
 
 
 @pytest.mark.parametrize(
@@ -56,7 +57,7 @@ def tip_height_gradient(q):
         ({"target_ramp": 1.5}, "target_ramp"),
         ({"geometry": Geometry(canvas_px=21, metres_per_px=0.01)}, "not this build's"),
         ({"goals_per_block": 0}, "goals_per_block"),
-        ({"press_depth": robot.PEN_TRAVEL}, "press_depth"),
+        ({"press_depth": arms.PEN_TRAVEL}, "press_depth"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, message):
@@ -70,24 +71,24 @@ def test_physics_options_reject_unknown_solver():
 
 
 def test_goal_position_follows_the_commander_square():
-    start = jnp.array([*robot.DRAWING_CENTRE, robot.LIFT], jnp.float32)
+    start = jnp.array([*UR5E.drawing_centre, arms.LIFT], jnp.float32)
     step_m = CONFIG.half_size_px * CONFIG.metres_per_px
     right_down = goal_position(start, jnp.array([1.0, 1.0, 0.5]), CONFIG)
-    down = jnp.array([step_m, 0, -robot.LIFT - CONFIG.press_depth])
+    down = jnp.array([step_m, 0, -arms.LIFT - CONFIG.press_depth])
     np.testing.assert_allclose(right_down, start + down, atol=1e-6)
     # dy = 1 is the square's top: up on the canvas, away from the robot (world +y).
     top_lifted = goal_position(start, jnp.array([0.0, 0.5, 1.0]), CONFIG)
     np.testing.assert_allclose(top_lifted, start + jnp.array([0, step_m, 0]), atol=1e-6)
     # Like the Commander's stroke, the target is clipped to the drawing area.
-    edge = start.at[0].set(robot.DRAWING_CENTRE[0] + DRAWING_HALF_SIZE)
+    edge = start.at[0].set(UR5E.drawing_centre[0] + DRAWING_HALF_SIZE)
     clipped = goal_position(edge, jnp.array([1.0, 1.0, 0.0]), CONFIG)
     np.testing.assert_allclose(clipped[0], edge[0], atol=1e-6)
     np.testing.assert_allclose(clipped[1], edge[1] - step_m, atol=1e-6)
 
 
 def test_perfect_reach_earns_the_maximum_reward():
-    start = jnp.array([0.01, 0.45, robot.LIFT])
-    goal = start + jnp.array([0.02, -0.01, -robot.LIFT])
+    start = jnp.array([0.01, 0.45, arms.LIFT])
+    goal = start + jnp.array([0.02, -0.01, -arms.LIFT])
     terms = reward_terms(goal, start, goal, PREFERRED, CONFIG)
     np.testing.assert_allclose([terms[k] for k in terms], [0.0, 1.0, 0.0, 0.0], atol=1e-6)
     # Distance and orientation only cost, the cosine is at most 1: 5 is the best reward.
@@ -100,10 +101,10 @@ def test_pressing_deeper_than_asked_costs_reward(env, reset, step):
     state = reset(jax.random.split(jax.random.key(3), 2))
     q0 = state.obs[0, :6]
     grad = tip_height_gradient(q0)
-    free_z0 = robot.nominal_tip(robot.flange_pose(q0))[2]
+    free_z0 = UR5E.nominal_tip(UR5E.flange_pose(q0))[2]
 
     def press(depth):  # joint move that lowers the free tip to ``depth`` below the surface
-        dq = (robot.SURFACE_Z - depth - free_z0) * grad / jnp.sum(grad**2)
+        dq = (arms.SURFACE_Z - depth - free_z0) * grad / jnp.sum(grad**2)
         return dq / CONFIG.max_joint_delta
 
     actions = jnp.stack([press(CONFIG.press_depth), press(CONFIG.press_depth + 0.006)])
@@ -113,7 +114,7 @@ def test_pressing_deeper_than_asked_costs_reward(env, reset, step):
                           pipeline_state=jnp.broadcast_to(q0, (2, 6)))
     nxt = step(state, actions)
     np.testing.assert_array_equal(nxt.metrics["unsafe"], [0, 0])
-    np.testing.assert_allclose(nxt.info["tip_trace"][:, -1, 2], robot.SURFACE_Z, atol=1e-6)
+    np.testing.assert_allclose(nxt.info["tip_trace"][:, -1, 2], arms.SURFACE_Z, atol=1e-6)
     np.testing.assert_array_equal(nxt.info["tip_contact"][:, -1], [1, 1])
     distance = nxt.metrics["reward/distance"]
     # Both tips rest on the paper with ~1.5 mm of xy error (linearised moves); a surface-clamped
@@ -177,11 +178,11 @@ def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     assert state.obs.shape == (4, env.observation_size) == (4, 24)
     q, goal, features = state.obs[:, :6], state.obs[:, 6:9], np.asarray(state.obs[:, 9:])
     # The initial poses hover over the drawing area.
-    centre = np.array([*robot.DRAWING_CENTRE, robot.SURFACE_Z])
+    centre = np.array([*UR5E.drawing_centre, arms.SURFACE_Z])
     tip = centre + DRAWING_HALF_SIZE * features[:, :3]
     pen = jax.vmap(env.pen_tip)(state.pipeline_state)
-    flanges = jax.vmap(robot.flange_pose)(q)
-    free = jax.vmap(robot.nominal_tip)(flanges)
+    flanges = jax.vmap(UR5E.flange_pose)(q)
+    free = jax.vmap(UR5E.nominal_tip)(flanges)
     # The tip as the reward scores it: the pen's xy, the free tip's height.
     np.testing.assert_allclose(tip[:, :2], pen[:, :2], atol=1e-6)
     np.testing.assert_allclose(tip[:, 2], free[:, 2], atol=1e-6)
@@ -200,17 +201,17 @@ def test_kinematic_features_locate_the_pen_the_target_and_the_wrist(step):
     np.testing.assert_allclose(reached_tip[:, :2], plain.info["tip_trace"][:, -1, :2], atol=1e-6)
     # A pen pushed into the paper shows how deep: the pressed tip rests on the surface, the
     # observed height is the free tip's, ~5 mm below it here.
-    q_pressed = jnp.asarray(robot.INITIAL_POSES[0]).at[1].add(0.05)
+    q_pressed = jnp.asarray(UR5E.initial_poses[0]).at[1].add(0.05)
     pressed = env.init_pipeline(q_pressed)
     height = env.observe(pressed, goal[0])[11] * DRAWING_HALF_SIZE
-    assert abs(float(env.pen_tip(pressed)[2]) - robot.SURFACE_Z) < 1e-6
+    assert abs(float(env.pen_tip(pressed)[2]) - arms.SURFACE_Z) < 1e-6
     assert -0.007 < float(height) < -0.004
 
 
 def test_reset_samples_the_initial_poses(reset):
     state = reset(jax.random.split(jax.random.key(1), 64))
     q = np.asarray(state.obs[:, :6])
-    dist = np.abs(q[:, None, :] - robot.INITIAL_POSES[None]).max(-1)
+    dist = np.abs(q[:, None, :] - UR5E.initial_poses[None]).max(-1)
     assert np.all(dist.min(1) < 1e-6)
     assert len(set(dist.argmin(1))) >= 7
 
@@ -233,10 +234,10 @@ def test_trace_follows_forward_kinematics_to_the_reached_tip(reset, step):
     for i in range(3):
         q1 = nxt.obs[i, :6]
         np.testing.assert_allclose(q1, state.obs[i, :6] + CONFIG.max_joint_delta * action[i])
-        flange = robot.flange_pose(q1)
-        tip, _ = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
+        flange = UR5E.flange_pose(q1)
+        tip, _ = robot.pressed_tip(UR5E.nominal_tip(flange), robot.pen_axis(flange))
         np.testing.assert_allclose(nxt.info["tip_trace"][i, -1], tip, atol=1e-6)
-        start = robot.nominal_tip(robot.flange_pose(state.obs[i, :6]))
+        start = UR5E.nominal_tip(UR5E.flange_pose(state.obs[i, :6]))
         np.testing.assert_allclose(nxt.info["stroke_start"][i], start, atol=1e-6)
         steps = np.linalg.norm(np.diff(nxt.info["tip_trace"][i], axis=0), axis=-1)
         assert steps.max() < 0.02  # a continuous path, not a jump
@@ -311,9 +312,9 @@ def test_physics_stroke_presses_the_pen_and_agrees_with_kinematics():
 
     np.testing.assert_array_equal(phys.metrics["unsafe"], [0, 0])
     reached = phys.info["tip_trace"][0, -1]
-    assert abs(float(reached[2]) - robot.SURFACE_Z) < 5e-4
+    assert abs(float(reached[2]) - arms.SURFACE_Z) < 5e-4
     assert phys.info["tip_contact"][0, -1] == 1
-    assert 0.003 < float(phys.pipeline_state.qpos[0, 6]) < robot.PEN_TRAVEL
+    assert 0.003 < float(phys.pipeline_state.qpos[0, 6]) < arms.PEN_TRAVEL
     diffs = mode_disagreement(phys, kin)
     np.testing.assert_array_equal(diffs["safe"], [1, 1])
     assert np.all(diffs["tip"] < 5e-4), diffs["tip"]
@@ -322,7 +323,7 @@ def test_physics_stroke_presses_the_pen_and_agrees_with_kinematics():
     # (deployment's sync) is the MuJoCo site's, pressed pen included.
     trace = phys.info["joint_trace"]
     np.testing.assert_allclose(trace[:, -1], phys.pipeline_state.qpos[:, :6], atol=1e-6)
-    estimated = jax.vmap(kinematic_tip)(trace[:, -1])[0]
+    estimated = jax.vmap(UR5E.kinematic_tip)(trace[:, -1])[0]
     np.testing.assert_allclose(estimated, phys.info["tip_trace"][:, -1], atol=5e-4)
 
 
@@ -333,7 +334,7 @@ def test_unrolling_the_substep_loop_simulates_the_same_stroke():
     config = StrokerConfig(mode="physics", n_substeps=8)
     looped, unrolled = (StrokerEnv(dataclasses.replace(
         config, physics=PhysicsOptions(substep_unroll=k))) for k in (1, 4))
-    q0 = jnp.asarray(robot.INITIAL_POSES[4], jnp.float32)
+    q0 = jnp.asarray(UR5E.initial_poses[4], jnp.float32)
     q1 = q0 + 0.05 * jax.random.uniform(jax.random.key(3), (6,), minval=-1, maxval=1)
     a, b = (jax.jit(env.execute)(env.init_pipeline(q0), q1) for env in (looped, unrolled))
     assert float(jnp.max(jnp.abs(a.joints[-1] - q0))) > 1e-3  # the arm moved

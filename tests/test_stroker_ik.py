@@ -13,6 +13,9 @@ from ddhrl.stroker.env import StrokerEnv, goal_position
 from experiments.baselines import stroker_ik
 from experiments.paper import strokers
 
+UR5E = robot.get("ur5e")
+
+
 
 def test_ik_reaches_kinematic_goals():
     row = stroker_ik.evaluate("kinematic", arms=8, strokes=10)
@@ -23,10 +26,10 @@ def test_ik_reaches_kinematic_goals():
 @pytest.mark.slow
 def test_ik_iterations_close_in_on_a_long_stroke():
     config = StrokerConfig(mode="kinematic")
-    q = jnp.asarray(robot.INITIAL_POSES[4])
+    q = jnp.asarray(UR5E.initial_poses[4])
     goal = jnp.array([1.0, 1.0, 0.0])  # pen down, the square's far corner: 3.5 cm away
-    flange = robot.flange_pose(q)
-    tip, _ = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
+    flange = UR5E.flange_pose(q)
+    tip, _ = robot.pressed_tip(UR5E.nominal_tip(flange), robot.pen_axis(flange))
     target = goal_position(tip, goal, config)
 
     def miss_mm(iterations):
@@ -44,10 +47,10 @@ def test_ik_moves_the_other_joints_when_the_box_stops_one():
     # shoulder and the elbow: holding them and solving over the rest reaches the goal, where
     # clipping each step leaves it short.
     config = StrokerConfig(mode="kinematic", max_joint_delta=0.05)
-    q = jnp.asarray(robot.INITIAL_POSES[4])
+    q = jnp.asarray(UR5E.initial_poses[4])
     goal = jnp.array([0.0, 1.0, 1.0])
-    flange = robot.flange_pose(q)
-    tip, _ = robot.pressed_tip(robot.nominal_tip(flange), robot.pen_axis(flange))
+    flange = UR5E.flange_pose(q)
+    tip, _ = robot.pressed_tip(UR5E.nominal_tip(flange), robot.pen_axis(flange))
     target = goal_position(tip, goal, config)
     want = ik.wanted(target, config)
 

@@ -73,7 +73,7 @@ def test_hindsight_is_a_fraction_and_refuses_features_it_cannot_relabel():
 
 
 def test_the_goal_linear_head_starts_as_the_identity_and_is_linear_in_the_displacement():
-    head = GoalLinearHead(hidden=(16,))
+    head = GoalLinearHead(joints=6, hidden=(16,))
     obs = jax.random.uniform(jax.random.PRNGKey(0), (5, 9))
     loc = jax.random.normal(jax.random.PRNGKey(1), (5, 6))
     params = head.init(jax.random.PRNGKey(2), obs, loc)
@@ -99,7 +99,7 @@ def test_the_stroker_env_hands_the_trainer_its_head_only_when_asked():
 
 
 def test_the_critic_interaction_is_affine_in_action_and_displacement_with_own_gains():
-    interaction = GoalActionInteraction(features=4, hidden=(16,))
+    interaction = GoalActionInteraction(joints=6, features=4, hidden=(16,))
     obs = jax.random.uniform(jax.random.PRNGKey(0), (5, 9))
     action = jax.random.uniform(jax.random.PRNGKey(1), (5, 6), minval=-1.0, maxval=1.0)
     params = interaction.init(jax.random.PRNGKey(2), obs, action)

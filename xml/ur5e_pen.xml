@@ -6,8 +6,8 @@
     a2 = -0.425, a3 = -0.3922, d4 = 0.1333, d5 = 0.0997, d6 = 0.0996,
     alpha = [pi/2, 0, 0, pi/2, -pi/2, 0]). Body i is DH frame i-1 turned by joint i about its z
     axis, so each body's pos/quat below is the previous link's fixed part Tz(d) Tx(a) Rx(alpha)
-    and every hinge is about the body's z axis (ddhrl/robot.py has the same chain in JAX;
-    tests/test_scene.py checks they agree to 1e-6 m).
+    and every hinge is about the body's z axis (ddhrl.stroker.robot computes the chain from this
+    model; tests/test_scene.py checks it against UR's DH table to 1e-6 m).
   * Dynamics: link masses and centres of mass from the same UR publication (link 1..6:
     3.761, 8.058, 2.846, 1.37, 1.3, 0.365 kg; the centres of mass are given there in DH frame
     i and are re-expressed here in body coordinates). UR gives no inertia tensors: each link's
@@ -84,11 +84,11 @@
     <camera name="paper" pos="0 0.5 0.9" xyaxes="1 0 0 0 1 0"/>
 
     <!-- Drawing surface: the only collision partner of the pen tip, at the paper's top
-         (z = robot.SURFACE_Z = 0). A plane is MJX's cheapest collision (sphere-plane); it is
+         (z = arms.SURFACE_Z = 0). A plane is MJX's cheapest collision (sphere-plane); it is
          invisible, the table and the paper below show where it is. -->
     <geom name="surface" type="plane" size="0.5 0.5 0.01" rgba="0 0 0 0" conaffinity="1"/>
     <!-- Workbench (visual) under 0.2 mm paper: the 21 x 21 cm drawing area centred at
-         robot.DRAWING_CENTRE. The camera "paper" sees it as the Commander's canvas (image x =
+         arms.UR5E.drawing_centre. The camera "paper" sees it as the Commander's canvas (image x =
          world +x, image up = world +y). -->
     <geom name="table_top" type="box" pos="0 0.3 -0.0202" size="0.5 0.5 0.02" material="wood"/>
     <geom name="paper" type="box" pos="0 0.5 -0.0001" size="0.105 0.105 0.0001"
@@ -137,7 +137,9 @@
 
                   <!-- Robotiq 2F-85, visual primitives, fingers closed along the flange x
                        axis on the pen case: coupling, palm, knuckles, finger pads (the
-                       fingertips end robot.FINGERTIP_OFFSET = 0.15 m out from the flange). -->
+                       fingertips end 0.15 m out from the flange: the site "fingertips", a
+                       safety point of ddhrl.stroker.arms.UR5E). -->
+                  <site name="fingertips" pos="0 0 0.2496" size="0.004"/>
                   <geom type="cylinder" fromto="0 0 0.0996 0 0 0.1106" size="0.0375"
                         class="gripper"/>
                   <geom type="box" pos="0 0 0.1506" size="0.0425 0.03 0.04" class="gripper"/>
@@ -153,8 +155,8 @@
                         size="0.0075" rgba="0.85 0.2 0.15 1"/>
 
                   <!-- The pen slides along the flange z axis; at qpos 0 its tip sticks out
-                       robot.PEN_TRAVEL = 1.5 cm past the case, robot.TIP_OFFSET = 0.205 m
-                       from the flange. -->
+                       arms.PEN_TRAVEL = 1.5 cm past the case, arms.UR5E.tip_offset = 0.205
+                       m from the flange. -->
                   <body name="pen" pos="0 0 0.2896">
                     <inertial mass="0.01" pos="0 0 -0.025" diaginertia="5e-6 5e-6 1e-7"/>
                     <joint name="pen_slide" type="slide" axis="0 0 -1" stiffness="200"

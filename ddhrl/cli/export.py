@@ -23,11 +23,12 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
   stdout; G-code uses the plotter's pen commands unless ``--pen-up`` / ``--pen-down`` say.
 
 Before anything is written the servo targets are replayed in native MuJoCo and checked against
-``ddhrl.deploy.trajectory.UR5E`` (joint range, 180 deg/s, acceleration, TCP 1 m/s, table clearance,
-spring travel, ink on the sheet): any breach writes nothing, exits 2 and names the stroke,
-the joint and the limit. ``--canvas-origin`` moves the sheet on the table: the joints are
-solved again (inverse kinematics of every flange pose moved with it) and replayed there. Bad
-input is one line on stderr and exit 2, before any work.
+the arm's limits, ``ddhrl.deploy.trajectory.LIMITS`` (the UR5e's: joint range, 180 deg/s,
+acceleration, TCP 1 m/s; then table clearance, spring travel, ink on the sheet): any breach
+writes nothing, exits 2 and names the stroke, the joint and the limit. ``--canvas-origin``
+moves the sheet on the table: the joints are solved again (inverse kinematics of every flange
+pose moved with it) and replayed there. Bad input is one line on stderr and exit 2, before any
+work.
 """
 
 from __future__ import annotations
@@ -52,12 +53,10 @@ from ddhrl import data
 from ddhrl.cli import common
 from ddhrl.core import outputs
 from ddhrl.deploy import plot, plotters, policy, rollout, trajectory
-from ddhrl.stroker import conditions, robot
+from ddhrl.stroker import arms, conditions
 
 ARM_FORMATS = ("trajectory", "csv", "urscript")
 FORMATS = (*ARM_FORMATS, "svg", "gcode")
-SCENE_ORIGIN = (float(robot.DRAWING_CENTRE[0]), float(robot.DRAWING_CENTRE[1]),
-                float(robot.SURFACE_Z))
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -71,7 +70,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--source", choices=("commander", "robot"), default="commander",
                     help="svg/gcode: the Commander's strokes or the simulated pen's ink")
     ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
-    ap.add_argument("--canvas-origin", default=",".join(f"{x:g}" for x in SCENE_ORIGIN),
+    ap.add_argument("--canvas-origin",
                     help="the sheet's centre in the robot's base frame, x,y,z in m, its edges "
                          "along the base axes (default: the scene's; another x,y moves the "
                          "joints by inverse kinematics, z must be the table's)")
@@ -112,16 +111,19 @@ def joined_values(argv: list[str], options: tuple[str, ...]) -> list[str]:
     return out
 
 
-def parse_origin(text: str) -> tuple[float, float, float]:
+def parse_origin(text: str | None) -> tuple[float, float, float] | None:
+    """``--canvas-origin`` as x, y, z; None where not given (the arm's scene's)."""
+    if text is None:
+        return None
     try:
         values = tuple(float(x) for x in text.split(","))
     except ValueError:
         values = ()
     if len(values) != 3 or not all(np.isfinite(values)):
         raise ValueError(f"--canvas-origin must be x,y,z in metres, got {text!r}")
-    if abs(values[2] - SCENE_ORIGIN[2]) > 1e-6:
+    if abs(values[2] - arms.SURFACE_Z) > 1e-6:
         raise ValueError(f"--canvas-origin {text}: the sheet must lie on the table the arm "
-                         f"stands on (z = {SCENE_ORIGIN[2]:g}); the simulation has no other")
+                         f"stands on (z = {arms.SURFACE_Z:g}); the simulation has no other")
     return values
 
 
@@ -164,23 +166,26 @@ def export(args: argparse.Namespace) -> int:
                          f"{len(drawings.images)} drawing(s)")
     target = drawings.images[args.index:args.index + 1]
     deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
+    arm = deployment.stroker_env.robot
+    scene_origin = (*arm.drawing_centre.tolist(), arms.SURFACE_Z)
+    origin = origin or scene_origin
     condition = conditions.get(args.condition)
     sketches = deployment.sketch(commander, stroker, target, condition)
     path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
     scene = {k: np.asarray(v) for k, v in deployment.setting(condition).scene.items()}
-    arm = "in the Commander's order"
+    order = "in the Commander's order"
     if args.format in ARM_FORMATS and not args.keep_order:
         ordered = trajectory.visit_in_order(path, deployment.stroker_env, scene,
                                             surface_z=conditions.surface_z(condition))
-        arm = f"runs reordered: {trajectory.order_summary(path, ordered)}"
+        order = f"runs reordered: {trajectory.order_summary(path, ordered)}"
         path = ordered
-    offset = np.subtract(origin[:2], SCENE_ORIGIN[:2])
+    offset = np.subtract(origin[:2], scene_origin[:2])
     if np.any(np.abs(offset) > 1e-6):
         path, error = trajectory.retarget(path, offset)
         if error > MAX_RETARGET_ERROR:
             raise ValueError(f"--canvas-origin {args.canvas_origin}: the arm cannot hold the pen "
                              f"as it did there (pose error {error:.2g}); move the sheet nearer "
-                             f"{','.join(f'{x:g}' for x in SCENE_ORIGIN)}")
+                             f"{','.join(f'{x:g}' for x in scene_origin)}")
     replayed = trajectory.replay(path, deployment.stroker_env, scene)
     breaches = trajectory.violations(path, replayed, sheet_centre=origin[:2])
     if breaches:
@@ -197,14 +202,14 @@ def export(args: argparse.Namespace) -> int:
         drawn = plot.plan(trajectory.strokes_mm(path, args.source), page, plotter,
                           args.merge_tolerance, optimise=not args.keep_order)
         text = plot.to_svg(drawn) if args.format == "svg" else plot.to_gcode(drawn)
-        arm = plot.summary(drawn)
+        order = plot.summary(drawn)
     try:
         outputs.write_file(out, text)
     except OSError as error:
         raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
                                   "it was") from None
-    print(f"export: {args.format}, {len(path.servo_targets)} strokes checked against the UR5e "
-          f"limits; {arm}; wrote {out}")
+    print(f"export: {args.format}, {len(path.servo_targets)} strokes checked against the "
+          f"{arm.arm.title} limits; {order}; wrote {out}")
     return 0
 
 

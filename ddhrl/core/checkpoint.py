@@ -164,7 +164,9 @@ def from_jsonable(cls: type, data: Any, path: str = "", *, fill_defaults: bool =
     their fields are annotated with, and every value must be of its field's type
     (``from_json_value``). Every field must be present: a field absent from a saved config
     would take today's default, which its run may never have had; ``fill_defaults`` lets
-    absent fields take their defaults where that is safe (``Checkpointer.check_config``).
+    absent fields take their defaults where that is safe (``Checkpointer.check_config``), and a
+    dataclass's ``LEGACY_VALUES`` (field -> value) say what a field added since meant to every
+    run saved before it.
     Unknown or missing fields, values of the wrong type and the dataclasses' own validation
     raise ``ValueError`` naming the field by its dotted path (``path`` is ``cls``'s own)."""
     if not isinstance(data, Mapping):
@@ -177,7 +179,10 @@ def from_jsonable(cls: type, data: Any, path: str = "", *, fill_defaults: bool =
     values = {name: from_json_value(hints[name], data[name], _dotted(path, name), strict=True,
                                     fill_defaults=fill_defaults)
               for name in fields if name in data}
-    missing = [_dotted(path, name) for name in fields if name not in data]
+    # A field added after runs were saved may say what every run saved before it meant.
+    legacy = getattr(cls, "LEGACY_VALUES", {})
+    values |= {name: legacy[name] for name in fields if name not in data and name in legacy}
+    missing = [_dotted(path, name) for name in fields if name not in values]
     if missing and not fill_defaults:
         raise ValueError(f"lacks field{'s' if len(missing) > 1 else ''} {_listed(missing)}")
     try:

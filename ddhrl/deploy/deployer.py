@@ -63,10 +63,10 @@ STROKE_ERRORS = {
 }
 """metrics name -> ``Sketches.errors`` key of the per-stroke means."""
 STOP_CAUSES = ("joint_limit", "pen_travel", "clearance", "nonfinite")
-"""``StrokerEnv``'s unsafe checks, what a real UR5e would stop for: a joint past its limit; the
-pen pushed past its spring's travel (the case then hits the paper: a contact force the spring
-no longer absorbs); a link or the gripper's fingertips below their clearance over the table;
-a non-finite state. A stroke may fail several."""
+"""``StrokerEnv``'s unsafe checks, what a real arm's safety system would stop for: a joint past
+its limit; the pen pushed past its spring's travel (the case then hits the paper: a contact
+force the spring no longer absorbs); a link or the tool (the UR5e's gripper fingertips) below
+its clearance over the table; a non-finite state. A stroke may fail several."""
 
 
 def device_name() -> str:

@@ -20,8 +20,9 @@ and, where one is to blame, the field: a missing directory, no checkpoint, an un
 run of the other kind, a ``config.json`` that lacks a field or holds one of the wrong type
 (never filled with a default: the actor was trained with what the file says), actor
 parameters that are not exactly those of the networks the config describes, a Stroker scene
-that is not the robot ``ddhrl.stroker.robot`` models, a policy trained on another canvas geometry
-than ``ddhrl.core.geometry.GEOMETRY`` (so the Commander and the Stroker always share one).
+that is not the arm its config names (``ddhrl.stroker.arms``), a policy trained on another
+canvas geometry than ``ddhrl.core.geometry.GEOMETRY`` (so the Commander and the Stroker always
+share one).
 """
 
 from __future__ import annotations
@@ -50,10 +51,9 @@ from ddhrl.core.checkpoint import (
     write_actor,
 )
 from ddhrl.sac.networks import SACNetworks, init_params, make_networks
+from ddhrl.stroker import arms, robot
 from ddhrl.stroker import networks as stroker_networks
-from ddhrl.stroker import robot
 from ddhrl.stroker.config import (
-    ACTION_SIZE,
     XML_DIR,
     StrokerConfig,
     StrokerTrainConfig,
@@ -71,7 +71,8 @@ without the end-point head; the shipped Commander's starting point
 PAPER = PRETRAINED.parent / "paper"
 """The paper's agent as written (``--ckpt paper``): the paper presets' Commander and Stroker."""
 ROBOT_TIP_TOLERANCE = 1e-3
-"""How far (m) the scene's pen tip may sit from ``ddhrl.stroker.robot``'s at an initial pose."""
+"""How far (m) a Stroker's scene may put the pen tip from where its arm's own scene does, at
+the arm's central initial pose."""
 
 
 class Policy(NamedTuple):
@@ -307,7 +308,10 @@ def with_end_point_head(commander: Policy, key: jax.Array) -> Policy:
 def resolve_scene(env_config: StrokerConfig) -> StrokerConfig:
     """``env_config`` naming a scene file present here (``scene_file``), relative to
     ``XML_DIR`` where the file lies there: an absolute path saved on another machine becomes
-    this checkout's file of its name, so an export of the run loads anywhere."""
+    this checkout's file of its name, so an export of the run loads anywhere. None (the arm's
+    own scene) stays None."""
+    if env_config.xml_path is None:
+        return env_config
     try:
         found = scene_file(env_config.xml_path)
     except FileNotFoundError as error:
@@ -318,33 +322,35 @@ def resolve_scene(env_config: StrokerConfig) -> StrokerConfig:
 
 
 def check_robot(env_config: StrokerConfig) -> None:
-    """The scene is the arm ``ddhrl.stroker.robot`` models: its six joints and servos, a pen, and
-    the same pen tip as the DH model at the central initial pose."""
-    where = f"env.xml_path: Stroker scene {env_config.xml_path!r}"
+    """The scene is the arm the config names (``env.robot``): its joints, servos and pen as its
+    spec names them (``ddhrl.stroker.robot``), and the pen tip where the arm's own scene puts it
+    at the arm's central initial pose."""
+    where = f"env.xml_path: Stroker scene {env_config.scene_path.name!r}"
     try:
         model = load_mj_model(env_config)
     except (OSError, ValueError, TypeError, OverflowError) as error:
         # MuJoCo raises ValueError for XML errors, its bindings the others for options
         raise CheckpointError(f"{where} cannot be loaded: {_first_line(error)}") from error
     try:
-        joints = [model.joint(name).qposadr[0] for name in robot.JOINT_NAMES]
-        tip_site = model.site("pen_tip").id
-        model.joint("pen_slide")
-    except KeyError as error:
-        raise CheckpointError(f"{where} is not the UR5e pen robot: {error}") from error
-    if model.nu != len(robot.JOINT_NAMES):
-        raise CheckpointError(f"{where} has {model.nu} actuators, the robot has 6 joints")
-    data = mujoco.MjData(model)
-    q = robot.INITIAL_POSES[len(robot.INITIAL_POSES) // 2]
-    data.qpos[joints] = q
-    mujoco.mj_kinematics(model, data)
-    expected = np.asarray(robot.nominal_tip(robot.flange_pose(jax.numpy.asarray(q))))
-    off = float(np.linalg.norm(data.site_xpos[tip_site] - expected))
+        own = robot.get(env_config.robot)
+        robot.of(env_config)
+    except ValueError as error:
+        raise CheckpointError(f"env.robot {env_config.robot!r}: {error}") from error
+    q = own.initial_poses[arms.CENTRE_POSE]
+    off = float(np.linalg.norm(_tip(model, own.arm, q) - _tip(own.model, own.arm, q)))
     if off > ROBOT_TIP_TOLERANCE:
         raise CheckpointError(
-            f"{where} is not the robot ddhrl.stroker.robot models: its pen tip is "
-            f"{1000 * off:.1f} mm from the DH model's"
+            f"{where} is not the {own.arm.title} its spec models (ddhrl.stroker.arms): its pen "
+            f"tip is {1000 * off:.1f} mm from where {own.arm.scene} puts it"
         )
+
+
+def _tip(model: mujoco.MjModel, arm: arms.Arm, q: np.ndarray) -> np.ndarray:
+    """The pen-tip site of ``model`` at joint angles ``q``, the pen relaxed."""
+    data = mujoco.MjData(model)
+    data.qpos[: arm.joint_count] = q
+    mujoco.mj_kinematics(model, data)
+    return data.site(arm.tip_site).xpos.copy()
 
 
 def load_stroker(run_dir: str | Path) -> Policy:
@@ -358,7 +364,7 @@ def load_stroker(run_dir: str | Path) -> Policy:
     except CheckpointError as error:
         raise CheckpointError(f"{run_dir / CONFIG_FILE}: {error}") from error
     networks, abstract = _build_networks(run_dir, lambda: make_networks(
-        (config.env.observation_size,), ACTION_SIZE, saved.sac,
+        (config.env.observation_size,), config.env.action_size, saved.sac,
         action_head=stroker_networks.action_head(config.env)))
     return Policy(config, networks, _restore_actor(run_dir, saved, abstract))
 

@@ -11,8 +11,8 @@ whose physics is ``ddhrl.stroker.native``). Each stroke:
 2. its action in paper units ``(down, dx, dy)`` is the Stroker's goal: the Stroker's
    observation is ``[q, goal]`` (``StrokerEnv.observe``, with its features if the Stroker was
    trained with them) with ``q`` the arm's joint state, carried over from the previous stroke
-   (the arm starts at ``robot.INITIAL_POSES[start_pose]``, by default the pose above the
-   canvas centre, where the Commander's pen starts);
+   (the arm starts at its initial pose ``start_pose``, ``ddhrl.stroker.robot.Robot``'s, by
+   default the pose above the canvas centre, where the Commander's pen starts);
 3. the Stroker acts (deterministically) and the arm executes the joint deltas: physics (MJX,
    or native MuJoCo on the host's cores, with the drawing condition's scene) or forward
    kinematics;
@@ -20,7 +20,8 @@ whose physics is ``ddhrl.stroker.native``). Each stroke:
    arm's joint angles after every substep (what the encoders report);
 5. **sync** (the paper's synchronisation, "tracking the pentip position [...] using forward
    kinematics"): the robot estimates its tip over the stroke from the joint trace alone
-   (``ddhrl.stroker.env.kinematic_tip``: the quasi-static spring pen on the nominal surface, no
+   (``ddhrl.stroker.robot.Robot.kinematic_tip``: the quasi-static spring pen on the nominal
+   surface, its forward kinematics MuJoCo's of the arm's model, no
    camera, no knowledge of the surface or the pen's spring), and the Commander's imaginary
    canvas gets the ink of that estimated trace wherever it touches the surface, drawn with the
    tool the robot holds (the condition's line width and ink, which the operator knows: the
@@ -68,9 +69,9 @@ from ddhrl.core import canvas
 from ddhrl.core.quality import relative_l2
 from ddhrl.deploy.policy import Policy
 from ddhrl.sac.networks import deterministic_action
-from ddhrl.stroker import conditions, robot
+from ddhrl.stroker import arms, conditions, robot
 from ddhrl.stroker.config import SIMS, PhysicsOptions, StrokerConfig, default_sim
-from ddhrl.stroker.env import StrokerEnv, kinematic_tip
+from ddhrl.stroker.env import StrokerEnv
 from ddhrl.stroker.native import NativeStrokes
 
 ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg", "unsafe",
@@ -100,8 +101,9 @@ class RolloutConfig:
     ``ddhrl.stroker.native``) or "kinematic" (forward kinematics: no dynamics). None becomes
     ``default_sim()`` when the config is made: the one place a rollout's simulator is chosen,
     so ``sim`` always says who simulates."""
-    start_pose: int = len(robot.INITIAL_POSES) // 2
-    """Index into ``robot.INITIAL_POSES``; the default's tip is over the canvas centre."""
+    start_pose: int = arms.CENTRE_POSE
+    """Which of the arm's initial poses it starts from (``Robot.initial_poses``); the
+    default's tip is over the canvas centre."""
     refine: refine.RefineConfig | None = None
     """Test-time refinement (``ddhrl.commander.refine``): besides the unrefined sketch, the
     Commander plans its whole sketch on its imaginary canvas, the plan is refined through the
@@ -123,9 +125,9 @@ class RolloutConfig:
         if self.sim is not None and self.sim not in SIMS:
             raise ValueError(f"RolloutConfig.sim must be one of {SIMS}, got {self.sim!r}")
         object.__setattr__(self, "sim", self.sim or default_sim())
-        if not 0 <= self.start_pose < len(robot.INITIAL_POSES):
+        if not 0 <= self.start_pose < arms.INITIAL_POSE_COUNT:
             raise ValueError(
-                f"RolloutConfig.start_pose must be in [0, {len(robot.INITIAL_POSES)}), got "
+                f"RolloutConfig.start_pose must be in [0, {arms.INITIAL_POSE_COUNT}), got "
                 f"{self.start_pose}"
             )
 
@@ -166,8 +168,8 @@ class Sketches(NamedTuple):
     real: jax.Array  # (N, H, W) the ink the pen left
     rel_l2_imaginary: jax.Array  # (N,) |V - I| / |I|
     rel_l2_real: jax.Array  # (N,)
-    joints: jax.Array  # (N, T + 1, 6) arm joint angles at the start and after each stroke
-    servo_targets: jax.Array  # (N, T, 6) each stroke's joint targets (the Stroker's command)
+    joints: jax.Array  # (N, T + 1, n) arm joint angles at the start and after each stroke
+    servo_targets: jax.Array  # (N, T, n) each stroke's joint targets (the Stroker's command)
     pen: jax.Array  # (N, T + 1, 2) the Commander's pen (px) at the start and after each stroke
     commanded: jax.Array  # (N, T, 2) each stroke's end point as commanded (px)
     reached: jax.Array  # (N, T, 2) the tip each stroke reached (px)
@@ -285,9 +287,9 @@ def ink_timing(sketches: Sketches, stroker_config: StrokerConfig,
     touches the paper on pen-down strokes after a pen-up one, and last touches it on pen-up
     strokes after a pen-down one. Executed strokes after the first, at least ``min_length_px``
     long; 0 where ``sketches`` has no such stroke."""
-    tips = np.asarray(robot.world_to_canvas(np.asarray(sketches.tip_trace)[..., :2],
-                                            stroker_config.canvas_px,
-                                            stroker_config.metres_per_px))  # (N, T, S, 2)
+    tips = np.asarray(robot.of(stroker_config).world_to_canvas(
+        np.asarray(sketches.tip_trace)[..., :2], stroker_config.canvas_px,
+        stroker_config.metres_per_px))  # (N, T, S, 2)
     start, tips = tips[:, :-1, -1], tips[:, 1:]
     way = tips[:, :, -1] - start
     length2 = np.einsum("ntk,ntk->nt", way, way)
@@ -318,13 +320,14 @@ def make_rollout(
     senv = StrokerEnv(s_cfg, sim=sim)
     strokes = config.strokes or c_cfg.episode_length
     shape, size = c_cfg.shape, c_cfg.size
-    q_start = jnp.asarray(robot.INITIAL_POSES[config.start_pose], jnp.float32)
+    arm = senv.robot
+    q_start = jnp.asarray(arm.initial_poses[config.start_pose], jnp.float32)
     c_actor, s_actor = commander.networks.actor, stroker.networks.actor
     # The closed-loop sketch comes first and alone without refinement; refined: the plan's.
     candidates = (False,) if config.refine is None else (False, True)
 
     def to_px(tip: jax.Array) -> jax.Array:
-        return robot.world_to_canvas(tip[..., :2], s_cfg.canvas_px, s_cfg.metres_per_px)
+        return arm.world_to_canvas(tip[..., :2], s_cfg.canvas_px, s_cfg.metres_per_px)
 
     def start(env, c_params, setting, target, refined):
         """The first carry, joints and pen; ``refined`` (static): the carry holds the refined
@@ -375,8 +378,8 @@ def make_rollout(
         def synced():
             joints = jnp.concatenate([env.joint_angles(s_prev.pipeline_state)[None],
                                       s_state.info["joint_trace"]])
-            tips = jax.vmap(kinematic_tip)(joints)[0]
-            touching = trace_contact(tips, robot.SURFACE_Z, s_cfg.contact_tolerance)
+            tips = jax.vmap(arm.kinematic_tip)(joints)[0]
+            touching = trace_contact(tips, arms.SURFACE_Z, s_cfg.contact_tolerance)
             px = to_px(tips)
             return draw_trace(sketch.canvas, px, touching, setting.line_width,
                               setting.ink), jnp.clip(px[-1], 0.0, size)

@@ -5,21 +5,22 @@ its executed strokes (what the arm is told, one every ``stroke_s`` seconds: the 
 control rate), the joints the simulated arm reached, the pen-down flags, and the planned
 (Commander) and simulated (pen tip) end points. ``replay`` plays the servo targets again in
 native MuJoCo from the start pose (the deployment's scene, every substep) and ``violations``
-checks the replayed motion against ``UR5E`` limits. ``visit_in_order`` rebuilds the program
-to draw its pen-down runs in vpype's order (``plot.order``), with direct pen-up travel between
-them. The writers make a JSON or CSV trajectory and a URScript program; ``strokes_mm`` gives
-the polylines that ``plot`` lays out as SVG or G-code.
+checks the replayed motion against the arm's limits (``LIMITS``). ``visit_in_order`` rebuilds
+the program to draw its pen-down runs in vpype's order (``plot.order``), with direct pen-up
+travel between them. The writers make a JSON or CSV trajectory and a URScript program (for an
+arm that runs one); ``strokes_mm`` gives the polylines that ``plot`` lays out as SVG or G-code.
 
 Frames and units: joints in rad; the robot's base frame is the scene's world frame (the base
-at the origin, z up, the table top and sheet at ``robot.SURFACE_Z``); sheet coordinates are
+at the origin, z up, the table top and sheet at ``arms.SURFACE_Z``); sheet coordinates are
 millimetres from the sheet's top-left corner, x right, y down (the canvas's image axes), the
-sheet 210 x 210 mm centred at ``robot.DRAWING_CENTRE``.
+sheet 210 x 210 mm centred at the arm's ``drawing_centre``.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 from typing import NamedTuple
@@ -31,38 +32,55 @@ import numpy as np
 from ddhrl.core.geometry import DRAWING_HALF_SIZE
 from ddhrl.deploy import plot
 from ddhrl.deploy.plot import SHEET_MM
-from ddhrl.stroker import robot
-from ddhrl.stroker.env import StrokerEnv, scene_tip
+from ddhrl.stroker import arms, robot
+from ddhrl.stroker.env import StrokerEnv
 
 
 @dataclasses.dataclass(frozen=True)
 class Limits:
-    """What the exported motion must respect. Sources: Universal Robots, *UR5e technical
-    specifications* (e-Series): joint working range +-360 deg (the scene's elbow +-180 deg:
-    ``robot.JOINT_LIMITS``), maximum joint speed 180 deg/s on every joint, typical TCP speed
-    1 m/s. UR publishes no joint acceleration limit: ``joint_acceleration`` is ours, with room
-    above what the Stroker's servo ramps ask where a stroke starts. The
-    clearances are the scene's: ``robot.SAFETY_RADII`` above the table for the links and
-    fingertips, the pen's ``robot.PEN_TRAVEL``; ink only on the sheet."""
+    """What the exported motion must respect: the arm's joint range, speed, acceleration and,
+    where its maker publishes one, jerk, per joint, and its TCP speed (``arms.Arm``, which
+    says where each comes from: ``Arm.limits_source``). The clearances are the scene's: the
+    arm's safety radii above the table for the links and the tool, the pen's
+    ``arms.PEN_TRAVEL``; ink only on the sheet."""
 
-    joint_position: tuple[float, ...] = tuple(float(x) for x in robot.JOINT_LIMITS)
-    joint_speed: float = float(np.deg2rad(180.0))
-    joint_acceleration: float = 80.0
-    tcp_speed: float = 1.0
+    joint_lower: tuple[float, ...]
+    joint_upper: tuple[float, ...]
+    joint_speed: tuple[float, ...]
+    joint_acceleration: tuple[float, ...]
+    joint_jerk: tuple[float, ...] | None
+    tcp_speed: float
     sheet_margin_m: float = 0.0
 
+    @classmethod
+    def of(cls, arm: arms.Arm) -> Limits:
+        return cls(arm.joint_lower, arm.joint_upper, arm.joint_speed, arm.joint_acceleration,
+                   arm.joint_jerk, arm.tcp_speed)
 
-UR5E = Limits()
+
+LIMITS = {name: Limits.of(arm) for name, arm in arms.ARMS.items()}
+"""Each arm's limits, by name."""
+PROGRAMS = ("urscript",)
+"""The robot program formats there are writers for; an arm runs those its spec names."""
+
+
+def check_program(arm: arms.Arm, program: str) -> None:
+    """Raises ``ValueError`` unless ``arm``'s controller runs ``program``."""
+    if program not in arm.programs:
+        runs = f"runs only {', '.join(arm.programs)}" if arm.programs else "runs none of them"
+        raise ValueError(f"the {arm.title} has no {program} ({runs}); export its joint "
+                         "trajectory instead (trajectory or csv)")
 
 
 class Trajectory(NamedTuple):
-    """One sketch's executed strokes (``K`` of them)."""
+    """One sketch's executed strokes (``K`` of them) by an arm of ``n`` joints."""
 
+    robot: robot.Robot  # the arm that draws it
     stroke_s: float  # seconds per stroke (the control period)
     substep_s: float  # the simulation's timestep
-    start: np.ndarray  # (6,) joints before the first stroke (rad)
-    servo_targets: np.ndarray  # (K, 6) each stroke's joint targets (rad)
-    joints: np.ndarray  # (K, 6) joints the simulated arm reached at each stroke's end
+    start: np.ndarray  # (n,) joints before the first stroke (rad)
+    servo_targets: np.ndarray  # (K, n) each stroke's joint targets (rad)
+    joints: np.ndarray  # (K, n) joints the simulated arm reached at each stroke's end
     pen_down: np.ndarray  # (K,) the Commander's pen-down flag
     planned_mm: np.ndarray  # (K, 2) the Commander's end points on the sheet
     tip_mm: np.ndarray  # (K, 2) the simulated tip at each stroke's end on the sheet
@@ -71,10 +89,10 @@ class Trajectory(NamedTuple):
     pen_mm: np.ndarray  # (K, 2) the Commander's pen at each stroke's start (the synced tip)
 
 
-def sheet_mm(xy_m: np.ndarray) -> np.ndarray:
-    """Base-frame (x, y) in metres -> sheet millimetres (top-left origin, y down): the
-    canvas's image coordinates with millimetre pixels."""
-    return np.asarray(robot.world_to_canvas(jnp.asarray(xy_m), SHEET_MM, 1e-3))
+def sheet_mm(xy_m: np.ndarray, arm: robot.Robot) -> np.ndarray:
+    """Base-frame (x, y) in metres -> millimetres on ``arm``'s sheet (top-left origin, y
+    down): the canvas's image coordinates with millimetre pixels."""
+    return np.asarray(arm.world_to_canvas(jnp.asarray(xy_m), SHEET_MM, 1e-3))
 
 
 def from_sketches(sketches, index: int, env: StrokerEnv) -> Trajectory:
@@ -85,6 +103,7 @@ def from_sketches(sketches, index: int, env: StrokerEnv) -> Trajectory:
     mpp = env.config.metres_per_px
     to_mm = 1000.0 * mpp
     return Trajectory(
+        robot=env.robot,
         stroke_s=float(env.config.n_substeps * env.mj_model.opt.timestep),
         substep_s=float(env.mj_model.opt.timestep),
         start=one.joints[0],
@@ -92,27 +111,28 @@ def from_sketches(sketches, index: int, env: StrokerEnv) -> Trajectory:
         joints=one.joints[1:][keep],
         pen_down=one.pen_down[keep],
         planned_mm=one.commanded[keep] * to_mm,
-        tip_mm=sheet_mm(one.tip_trace[keep][:, -1, :2]),
+        tip_mm=sheet_mm(one.tip_trace[keep][:, -1, :2], env.robot),
         trace_m=one.tip_trace[keep],
         contact=one.tip_contact[keep],
         pen_mm=one.pen[:-1][keep] * to_mm,
     )
 
 
-def _pose_error(q: jax.Array, target: jax.Array) -> jax.Array:
+def _pose_error(arm: robot.Robot, q: jax.Array, target: jax.Array) -> jax.Array:
     """(6,) flange position error (m) and orientation error (rad, small-angle) of ``q``."""
-    pose = robot.flange_pose(q)
+    pose = arm.flange_pose(q)
     rotation = 0.5 * jnp.sum(jnp.cross(pose[:3, :3].T, target[:3, :3].T), axis=0)
     return jnp.concatenate([target[:3, 3] - pose[:3, 3], rotation])
 
 
-@jax.jit
-def _solve(seed: jax.Array, target: jax.Array) -> jax.Array:
-    """Damped least squares from ``seed`` to the flange pose ``target``."""
+@functools.partial(jax.jit, static_argnums=0)
+def _solve(arm: robot.Robot, seed: jax.Array, target: jax.Array) -> jax.Array:
+    """Damped least squares from ``seed`` to the flange pose ``target`` (a redundant arm's
+    least-norm steps)."""
 
     def step(q, _):
-        error = _pose_error(q, target)
-        jac = -jax.jacfwd(_pose_error)(q, target)
+        error = _pose_error(arm, q, target)
+        jac = -jax.jacfwd(_pose_error, argnums=1)(arm, q, target)
         dq = jac.T @ jnp.linalg.solve(jac @ jac.T + 1e-6 * jnp.eye(6), error)
         return q + dq, None
 
@@ -127,17 +147,18 @@ def retarget(trajectory: Trajectory, offset_xy) -> tuple[Trajectory, float]:
     error left (m or rad). The tip trace and the sheet coordinates stay the original sheet's
     (what is drawn on the sheet does not change); ``replay`` simulates the moved joints."""
     shift = jnp.asarray([*np.asarray(offset_xy, np.float32), 0.0])
+    arm = trajectory.robot
 
     def moved(q):
-        pose = robot.flange_pose(jnp.asarray(q, jnp.float32))
+        pose = arm.flange_pose(jnp.asarray(q, jnp.float32))
         return pose.at[:3, 3].add(shift)
 
     seed = jnp.asarray(trajectory.start, jnp.float32)
     solved, worst = [], 0.0
     for q in (trajectory.start, *trajectory.servo_targets, *trajectory.joints):
         target = moved(q)
-        seed = _solve(seed, target)
-        worst = max(worst, float(jnp.max(jnp.abs(_pose_error(seed, target)))))
+        seed = _solve(arm, seed, target)
+        worst = max(worst, float(jnp.max(jnp.abs(_pose_error(arm, seed, target)))))
         solved.append(np.asarray(seed, np.float64))
     k = len(trajectory.servo_targets)
     out = trajectory._replace(start=solved[0], servo_targets=np.array(solved[1:1 + k]),
@@ -146,7 +167,7 @@ def retarget(trajectory: Trajectory, offset_xy) -> tuple[Trajectory, float]:
 
 
 class Replay(NamedTuple):
-    qpos: np.ndarray  # (K, S, 7) joints and the pen's slide after each substep
+    qpos: np.ndarray  # (K, S, n + 1) joints and the pen's slide after each substep
     tips: np.ndarray  # (K, S, 3) the pen tip
 
 
@@ -156,16 +177,17 @@ def replay(trajectory: Trajectory, env: StrokerEnv, scene=None) -> Replay:
 
     physics = NativeStrokes(env, scene, threads=1)
     qpos = np.concatenate([trajectory.start, [0.0]])[None]
-    qvel = np.zeros((1, 7))
+    qvel = np.zeros_like(qpos)
     ctrl = trajectory.start[None]
     traces = []
     for target in trajectory.servo_targets:
         trace, qvel, ctrl = physics.simulate(qpos, qvel, ctrl, target[None])
         qpos = trace[:, -1]
         traces.append(trace[0])
-    qpos_all = np.stack(traces) if traces else np.zeros((0, env.config.n_substeps, 7))
-    tips = (np.asarray(jax.vmap(jax.vmap(scene_tip))(jnp.asarray(qpos_all, jnp.float32)))
-            if traces else qpos_all[..., :3])
+    qpos_all = (np.stack(traces) if traces
+                else np.zeros((0, env.config.n_substeps, qpos.shape[1])))
+    tips = (np.asarray(jax.vmap(jax.vmap(env.robot.scene_tip))(
+        jnp.asarray(qpos_all, jnp.float32))) if traces else qpos_all[..., :3])
     return Replay(qpos=qpos_all, tips=tips)
 
 
@@ -178,54 +200,64 @@ class Violation(NamedTuple):
 
     def __str__(self) -> str:
         where = f" of {self.joint}" if self.joint else ""
-        return (f"stroke {self.stroke}: {self.what}{where} {self.value:.4g} exceeds the limit "
+        beyond = "exceeds" if self.value > self.limit else "is below"
+        return (f"stroke {self.stroke}: {self.what}{where} {self.value:.4g} {beyond} the limit "
                 f"{self.limit:.4g}")
 
 
 def joint_motion(trajectory: Trajectory, replayed: Replay
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(q, velocity, acceleration)`` of the replay, per substep: ``q`` (1 + K*S, 7) from the
-    start pose, the six arm joints' finite-difference velocity and acceleration (K*S, 6)."""
-    dt = trajectory.substep_s
-    q = np.concatenate([np.broadcast_to(np.concatenate([trajectory.start, [0.0]]), (1, 7)),
-                        replayed.qpos.reshape(-1, 7)])
-    velocity = np.diff(q[:, :6], axis=0) / dt
-    acceleration = np.diff(np.concatenate([np.zeros((1, 6)), velocity]), axis=0) / dt
-    return q, velocity, acceleration
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, velocity, acceleration, jerk)`` of the replay, per substep: ``q`` (1 + K*S, n + 1)
+    from the start pose at rest, the arm's joints' finite-difference velocity, acceleration and
+    jerk (K*S, n)."""
+    dt, n = trajectory.substep_s, len(trajectory.start)
+    start = np.concatenate([trajectory.start, [0.0]])[None]
+    q = np.concatenate([start, replayed.qpos.reshape(-1, n + 1)])
+    velocity = np.diff(q[:, :n], axis=0) / dt
+    acceleration = np.diff(np.concatenate([np.zeros((1, n)), velocity]), axis=0) / dt
+    jerk = np.diff(np.concatenate([np.zeros((1, n)), acceleration]), axis=0) / dt
+    return q, velocity, acceleration, jerk
 
 
 def violations(trajectory: Trajectory, replayed: Replay, limits: Limits | None = None,
-               contact_tolerance: float = 5e-4, sheet_centre=robot.DRAWING_CENTRE
-               ) -> list[Violation]:
-    """The first breach of each limit (``limits``, default ``UR5E``), in stroke order; ink
-    must land on the sheet centred at ``sheet_centre`` (base-frame xy, m)."""
-    limits = limits or UR5E
-    dt = trajectory.substep_s
-    q, velocity, acceleration = joint_motion(trajectory, replayed)
-    start_tip = np.asarray(scene_tip(jnp.asarray(q[0], jnp.float32)))
+               contact_tolerance: float = 5e-4, sheet_centre=None) -> list[Violation]:
+    """The first breach of each limit (``limits``, default the arm's: ``LIMITS``), in stroke
+    order; ink must land on the sheet centred at ``sheet_centre`` (base-frame xy, m; default
+    the arm's drawing area)."""
+    arm = trajectory.robot
+    limits = limits or LIMITS[arm.arm.name]
+    sheet_centre = arm.drawing_centre if sheet_centre is None else sheet_centre
+    dt, n = trajectory.substep_s, arm.joint_count
+    q, velocity, acceleration, jerk = joint_motion(trajectory, replayed)
+    start_tip = np.asarray(arm.scene_tip(jnp.asarray(q[0], jnp.float32)))
     tips = np.concatenate([start_tip[None], replayed.tips.reshape(-1, 3)])
     tcp_speed = np.linalg.norm(np.diff(tips, axis=0), axis=-1) / dt
-    frames = jax.vmap(robot.link_frames)(jnp.asarray(q[1:, :6], jnp.float32))
-    heights = np.asarray(jax.vmap(robot.safety_points)(frames))[..., 2] - robot.SURFACE_Z
-    slide = q[1:, 6]
-    on_sheet = tips[1:, 2] - robot.SURFACE_Z < contact_tolerance
+    frames = jax.vmap(arm.link_frames)(jnp.asarray(q[1:, :n], jnp.float32))
+    heights = np.asarray(jax.vmap(arm.safety_points)(frames))[..., 2] - arms.SURFACE_Z
+    slide = q[1:, n]
+    on_sheet = tips[1:, 2] - arms.SURFACE_Z < contact_tolerance
     outside = np.abs(tips[1:, :2] - np.asarray(sheet_centre)).max(-1) - DRAWING_HALF_SIZE
     substeps = replayed.qpos.shape[1] if replayed.qpos.size else 1
     found: list[Violation] = []
 
-    def check(name, values, limit, joint=None):
+    def check(name, values, limit, joint=None, sign=1.0):
+        """``sign`` -1: ``values`` and ``limit`` are a lower bound's, negated."""
         over = np.flatnonzero(values > limit)
         if over.size:
             found.append(Violation(int(over[0] // substeps), name, joint,
-                                   float(values[over[0]]), float(limit)))
+                                   sign * float(values[over[0]]), sign * float(limit)))
 
-    for j, joint in enumerate(robot.JOINT_NAMES):
-        check("joint position", np.abs(q[1:, j]), limits.joint_position[j], joint)
-        check("joint speed", np.abs(velocity[:, j]), limits.joint_speed, joint)
-        check("joint acceleration", np.abs(acceleration[:, j]), limits.joint_acceleration, joint)
+    for j, joint in enumerate(arm.arm.joint_names):
+        check("joint position", q[1:, j], limits.joint_upper[j], joint)
+        check("joint position", -q[1:, j], -limits.joint_lower[j], joint, sign=-1.0)
+        check("joint speed", np.abs(velocity[:, j]), limits.joint_speed[j], joint)
+        check("joint acceleration", np.abs(acceleration[:, j]), limits.joint_acceleration[j],
+              joint)
+        if limits.joint_jerk is not None:
+            check("joint jerk", np.abs(jerk[:, j]), limits.joint_jerk[j], joint)
     check("TCP speed", tcp_speed, limits.tcp_speed)
-    check("pen spring travel", slide, robot.PEN_TRAVEL)
-    lowest = np.min(heights - robot.SAFETY_RADII, axis=-1)
+    check("pen spring travel", slide, arms.PEN_TRAVEL)
+    lowest = np.min(heights - arm.safety_radii, axis=-1)
     check("table clearance shortfall (m)", -lowest, 0.0)
     check("ink outside the sheet (m)", np.where(on_sheet, outside, -1.0), limits.sheet_margin_m)
     return sorted(found, key=lambda v: v.stroke)
@@ -234,7 +266,7 @@ def violations(trajectory: Trajectory, replayed: Replay, limits: Limits | None =
 # ---- writers -------------------------------------------------------------------------------
 
 def to_json(trajectory: Trajectory) -> str:
-    k = len(trajectory.servo_targets)
+    k, arm = len(trajectory.servo_targets), trajectory.robot
     strokes = [{
         "t_s": round((i + 1) * trajectory.stroke_s, 6),
         "servo_target_rad": trajectory.servo_targets[i].round(6).tolist(),
@@ -244,11 +276,12 @@ def to_json(trajectory: Trajectory) -> str:
         "simulated_tip_mm": trajectory.tip_mm[i].round(3).tolist(),
     } for i in range(k)]
     return json.dumps({
-        "joint_names": list(robot.JOINT_NAMES),
+        "robot": arm.arm.name,
+        "joint_names": list(arm.arm.joint_names),
         "stroke_s": trajectory.stroke_s,
         "start_rad": trajectory.start.round(6).tolist(),
         "sheet_mm": [SHEET_MM] * 2,
-        "sheet_centre_base_m": [*robot.DRAWING_CENTRE.tolist(), robot.SURFACE_Z],
+        "sheet_centre_base_m": [*arm.drawing_centre.tolist(), arms.SURFACE_Z],
         "strokes": strokes,
     }, indent=1) + "\n"
 
@@ -256,8 +289,9 @@ def to_json(trajectory: Trajectory) -> str:
 def to_csv(trajectory: Trajectory) -> str:
     out = io.StringIO()
     writer = csv.writer(out)
-    writer.writerow(["stroke", "t_s", *(f"{j}_target_rad" for j in robot.JOINT_NAMES),
-                     *(f"{j}_reached_rad" for j in robot.JOINT_NAMES), "pen_down",
+    names = trajectory.robot.arm.joint_names
+    writer.writerow(["stroke", "t_s", *(f"{j}_target_rad" for j in names),
+                     *(f"{j}_reached_rad" for j in names), "pen_down",
                      "planned_x_mm", "planned_y_mm", "tip_x_mm", "tip_y_mm"])
     for i in range(len(trajectory.servo_targets)):
         writer.writerow([i, f"{(i + 1) * trajectory.stroke_s:.6g}",
@@ -275,10 +309,10 @@ APPROACH_LIFT = 0.05
 """m: the approach and retreat pose is the start pose with the flange this much higher."""
 
 
-def lifted(q, height: float = APPROACH_LIFT) -> np.ndarray:
+def lifted(arm: robot.Robot, q, height: float = APPROACH_LIFT) -> np.ndarray:
     """Joint angles with the flange ``height`` above its pose at ``q``, the pen as it was."""
     q = jnp.asarray(q, jnp.float32)
-    return np.asarray(_solve(q, robot.flange_pose(q).at[2, 3].add(height)), np.float64)
+    return np.asarray(_solve(arm, q, arm.flange_pose(q).at[2, 3].add(height)), np.float64)
 SERVO = dict(lookahead_time=0.1, gain=300)
 """servoj's smoothing (s) and proportional gain, URScript's defaults."""
 
@@ -288,19 +322,24 @@ def _joints(q) -> str:
 
 
 def to_urscript(trajectory: Trajectory, name: str = "ddhrl_sketch",
-                sheet_centre=(*robot.DRAWING_CENTRE, robot.SURFACE_Z)) -> str:
+                sheet_centre=None) -> str:
     """A URScript program: movej to the approach pose (``APPROACH_LIFT`` above the start
     pose), down to the start pose (the pen lifted above the sheet), one ``servoj`` per stroke
     to its servo target over ``stroke_s`` (the Stroker's control rate), ``stopj``, and back up
-    to the approach pose."""
+    to the approach pose. ``sheet_centre``: base-frame xyz (m), default the arm's drawing
+    area's; ``ValueError`` for an arm that runs no URScript (``check_program``)."""
+    arm = trajectory.robot
+    check_program(arm.arm, "urscript")
+    if sheet_centre is None:
+        sheet_centre = (*arm.drawing_centre, arms.SURFACE_Z)
     k = len(trajectory.servo_targets)
     header = [
         f"# {name}: {k} strokes exported by ddhrl (python -m ddhrl.cli.export).",
         "# Assumptions, all the scene's (xml/ur5e_pen.xml); check them against your cell:",
         "# - robot: UR5e, joint angles in rad in the order base, shoulder, elbow, wrist 1-3;",
         "# - tool: Robotiq 2F-85 closed on a spring-mounted pen, tip "
-        f"{robot.TIP_OFFSET * 1000:.0f} mm along the flange z axis,",
-        f"#   spring travel {robot.PEN_TRAVEL * 1000:.0f} mm (the pen presses into the sheet "
+        f"{arm.arm.tip_offset * 1000:.0f} mm along the flange z axis,",
+        f"#   spring travel {arms.PEN_TRAVEL * 1000:.0f} mm (the pen presses into the sheet "
         "by design);",
         f"# - sheet: 210 x 210 mm, edges along the base axes, centre at x={sheet_centre[0]:.3f} "
         f"y={sheet_centre[1]:.3f} z={sheet_centre[2]:.3f} m",
@@ -315,7 +354,7 @@ def to_urscript(trajectory: Trajectory, name: str = "ddhrl_sketch",
         "ink on the sheet.",
     ]
     body = [f"def {name}():",
-            f"  approach = {_joints(lifted(trajectory.start))}",
+            f"  approach = {_joints(lifted(arm, trajectory.start))}",
             f"  start = {_joints(trajectory.start)}",
             f"  movej(approach, a={APPROACH['a']}, v={APPROACH['v']})",
             f"  movej(start, a={APPROACH['a']}, v={APPROACH['v']})"]
@@ -347,7 +386,7 @@ def strokes_mm(trajectory: Trajectory, source: str) -> list[np.ndarray]:
                 lines[-1].append(end)
             was_down = down > 0.5
     elif source == "robot":
-        points = sheet_mm(trajectory.trace_m.reshape(-1, 3)[:, :2])
+        points = sheet_mm(trajectory.trace_m.reshape(-1, 3)[:, :2], trajectory.robot)
         touching = trajectory.contact.reshape(-1) > 0.5
         current: list[np.ndarray] = []
         for point, touch in zip(points, touching, strict=True):
@@ -373,10 +412,10 @@ def pen_down_runs(pen_down) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
-def _tips_mm(qs) -> np.ndarray:
-    """(K, 2) sheet mm of the tip, pen not pressed, at each of the joints ``qs`` (K, 6)."""
+def _tips_mm(arm: robot.Robot, qs) -> np.ndarray:
+    """(K, 2) sheet mm of ``arm``'s tip, pen not pressed, at each of the joints ``qs`` (K, n)."""
     qpos = jnp.concatenate([jnp.asarray(qs, jnp.float32), jnp.zeros((len(qs), 1))], axis=1)
-    return sheet_mm(np.asarray(jax.vmap(scene_tip)(qpos))[:, :2])
+    return sheet_mm(np.asarray(jax.vmap(arm.scene_tip)(qpos))[:, :2], arm)
 
 
 def _travel(q0, q1, step: float) -> list[np.ndarray]:
@@ -394,7 +433,7 @@ def pen_up_travel_mm(trajectory: Trajectory) -> float:
 
 
 def visit_in_order(trajectory: Trajectory, env: StrokerEnv, scene=None,
-                   order: list[int] | None = None, surface_z: float = robot.SURFACE_Z
+                   order: list[int] | None = None, surface_z: float = arms.SURFACE_Z
                    ) -> Trajectory:
     """The program with its pen-down runs (``pen_down_runs``) in ``order``: by default
     ``plot.order`` of their polylines from the start pose's tip, vpype's ``linesort``, as the
@@ -413,14 +452,15 @@ def visit_in_order(trajectory: Trajectory, env: StrokerEnv, scene=None,
     runs = pen_down_runs(trajectory.pen_down)
     if not runs:
         return trajectory
+    arm = trajectory.robot
     if order is None:
-        start_mm = _tips_mm(trajectory.start[None])[0]
+        start_mm = _tips_mm(arm, trajectory.start[None])[0]
         order = plot.order(strokes_mm(trajectory, "commander"), start_mm)
     if sorted(order) != list(range(len(runs))):
         raise ValueError(f"order {order} is not a permutation of the {len(runs)} runs")
     steps = np.diff(np.concatenate([trajectory.start[None], trajectory.servo_targets]), axis=0)
     step = max(float(np.abs(steps).max()), 1e-3)  # a floor: a sketch whose arm never moved
-    height = float(robot.flange_pose(jnp.asarray(trajectory.start, jnp.float32))[2, 3])
+    height = float(arm.flange_pose(jnp.asarray(trajectory.start, jnp.float32))[2, 3])
     targets, kept = [], []  # new servo targets; each one's source stroke, or -1 where new
     ctrl = np.asarray(trajectory.start, np.float64)
     for run in order:
@@ -432,16 +472,16 @@ def visit_in_order(trajectory: Trajectory, env: StrokerEnv, scene=None,
         targets += list(trajectory.servo_targets[first:stop])
         kept += list(range(first, stop))
         end = trajectory.servo_targets[stop - 1]
-        flange_z = float(robot.flange_pose(jnp.asarray(end, jnp.float32))[2, 3])
-        ctrl = lifted(end, height - flange_z)
+        flange_z = float(arm.flange_pose(jnp.asarray(end, jnp.float32))[2, 3])
+        ctrl = lifted(arm, end, height - flange_z)
         targets.append(ctrl)
         kept.append(-1)
     targets = np.asarray(targets, np.float64)
     kept = np.asarray(kept)
     new = kept < 0
-    aimed = _tips_mm(targets)
+    aimed = _tips_mm(arm, targets)
     planned = np.where(new[:, None], aimed, trajectory.planned_mm[kept])
-    previous = np.concatenate([_tips_mm(trajectory.start[None]), aimed[:-1]])
+    previous = np.concatenate([_tips_mm(arm, trajectory.start[None]), aimed[:-1]])
     out = trajectory._replace(
         servo_targets=targets,
         pen_down=np.where(new, 0.0, trajectory.pen_down[kept]).astype(trajectory.pen_down.dtype),
@@ -450,9 +490,9 @@ def visit_in_order(trajectory: Trajectory, env: StrokerEnv, scene=None,
             trajectory.pen_mm.dtype))
     replayed = replay(out, env, scene)
     contact = replayed.tips[..., 2] - surface_z < env.config.contact_tolerance
-    return out._replace(joints=replayed.qpos[:, -1, :6], trace_m=replayed.tips,
-                        contact=contact.astype(np.float32),
-                        tip_mm=sheet_mm(replayed.tips[:, -1, :2]))
+    return out._replace(joints=replayed.qpos[:, -1, :len(trajectory.start)],
+                        trace_m=replayed.tips, contact=contact.astype(np.float32),
+                        tip_mm=sheet_mm(replayed.tips[:, -1, :2], arm))
 
 
 def order_summary(before: Trajectory, after: Trajectory) -> str:

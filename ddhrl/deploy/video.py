@@ -38,10 +38,11 @@ from ddhrl.stroker.env import load_mj_model
 INK_RGBA = np.array([0.05, 0.05, 0.1, 1.0], np.float32)
 
 
-def drawing_camera() -> mujoco.MjvCamera:
-    """A view over the page from its far corner: the pen, the paper and most of the arm."""
+def drawing_camera(centre) -> mujoco.MjvCamera:
+    """A view over the page centred at ``centre`` (world xy) from its far corner: the pen, the
+    paper and most of the arm."""
     camera = mujoco.MjvCamera()
-    camera.lookat[:] = [robot.DRAWING_CENTRE[0], robot.DRAWING_CENTRE[1] - 0.05, 0.08]
+    camera.lookat[:] = [centre[0], centre[1] - 0.05, 0.08]
     camera.distance, camera.azimuth, camera.elevation = 0.85, -150.0, -40.0
     return camera
 
@@ -139,14 +140,15 @@ def render_sketch(
     camera: str | None = None,
 ) -> Path:
     """Write a GIF of one sketch (one target's slices of ``ddhrl.deploy.rollout.Sketches``:
-    ``joints (T+1, 6)``, ``tip_trace (T, S, 3)``, ``tip_contact (T, S)``, ``executed (T,)``,
+    ``joints (T+1, n)``, ``tip_trace (T, S, 3)``, ``tip_contact (T, S)``, ``executed (T,)``,
     ``pen (T+1, 2)``, ``pen_down (T,)``) to ``path`` and return it. ``pen_width`` is the
     Commander's (its canvas panel; also the ink's unless the condition sets a line width).
     ``camera`` names a camera of the scene (e.g. ``"overview"``); None is ``drawing_camera``."""
     joints, tip_trace, tip_contact = map(np.asarray, (joints, tip_trace, tip_contact))
     executed, pen, pen_down = map(np.asarray, (executed, pen, pen_down))
     strokes, substeps = tip_contact.shape
-    if joints.shape != (strokes + 1, 6) or tip_trace.shape != (strokes, substeps, 3):
+    arm = env_config.arm
+    if joints.shape != (strokes + 1, arm.joint_count) or tip_trace.shape != (strokes, substeps, 3):
         raise VideoError(
             f"inconsistent sketch record: joints {joints.shape}, tip_trace {tip_trace.shape}, "
             f"tip_contact {tip_contact.shape}"
@@ -156,15 +158,15 @@ def render_sketch(
     model = load_mj_model(env_config)
     conditions.apply_to_model(model, condition)
     data = mujoco.MjData(model)
-    joint_ids = [model.joint(name).qposadr[0] for name in robot.JOINT_NAMES]
-    pen_id = model.joint("pen_slide").qposadr[0]
-    tip_site = model.site("pen_tip").id
+    joint_ids = [model.joint(name).qposadr[0] for name in arm.joint_names]
+    pen_id = model.joint(arm.pen_joint).qposadr[0]
+    tip_site = model.site(arm.tip_site).id
     surface = conditions.surface_z(condition)
     pieces, drawn = ink_pieces(tip_trace, tip_contact)
     size = env_config.canvas_px
     ink_radius = 0.5 * (condition.line_width or pen_width) * env_config.metres_per_px
 
-    view = drawing_camera() if camera is None else camera
+    view = drawing_camera(arm.drawing_centre) if camera is None else camera
     frames = []
     with _open_renderer(model, height, width) as renderer:
         for t in range(strokes):
@@ -209,18 +211,19 @@ def canvases_by_stroke(
     so the last is ``Sketches.real``. The imaginary ones draw the Commander's strokes from pen
     to pen: with sync its canvas was inked along the tip the joints imply, which the record
     does not keep, so they come close to ``Sketches.imaginary`` without being it."""
+    px = robot.of(env_config).world_to_canvas(jnp.asarray(tip_trace, jnp.float32)[..., :2],
+                                              env_config.canvas_px, env_config.metres_per_px)
     canvases = _canvases_by_stroke(
-        jnp.asarray(tip_trace, jnp.float32), jnp.asarray(tip_contact, jnp.float32),
+        px, jnp.asarray(tip_contact, jnp.float32),
         jnp.asarray(pen, jnp.float32), jnp.asarray(pen_down * executed, jnp.float32),
-        jnp.float32(env_config.metres_per_px), jnp.float32(line_width), jnp.float32(ink),
+        jnp.float32(line_width), jnp.float32(ink),
         size=env_config.canvas_px)
     return tuple(np.asarray(c) for c in canvases)
 
 
 @functools.partial(jax.jit, static_argnames="size")
-def _canvases_by_stroke(tip_trace, tip_contact, pen, down, metres_per_px, line_width, ink, *,
-                        size):
-    px = robot.world_to_canvas(tip_trace[..., :2], size, metres_per_px)  # (T, S, 2)
+def _canvases_by_stroke(px, tip_contact, pen, down, line_width, ink, *, size):
+    # px (T, S, 2): the tip trace on the canvas (the arm's drawing area, ``Robot.world_to_canvas``)
     # A stroke's trace starts where the previous one ended; the first starts in the air.
     points = jnp.concatenate([jnp.concatenate([px[:1, :1], px[:-1, -1:]]), px], axis=1)
     touching = jnp.concatenate(

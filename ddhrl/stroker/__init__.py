@@ -1,8 +1,10 @@
-"""The Stroker (paper §III-D): SAC that moves a UR5e holding a spring-mounted pen so that its tip
-reaches each of the Commander's stroke ends, one stroke a step, rewarded by Eq. 2.
+"""The Stroker (paper §III-D): SAC that moves an arm (a UR5e by default) holding a spring-mounted
+pen so that its tip reaches each of the Commander's stroke ends, one stroke a step, rewarded by
+Eq. 2.
 
 * ``config``: its configs (env, physics, reward scales, training run) and presets.
-* ``robot``: the arm's kinematics and the scene's constants, in JAX.
+* ``arms``: the arms, each a small spec beside its scene, and what they share (table, pen).
+* ``robot``: an arm's kinematics from its MuJoCo model, in JAX, and its initial poses.
 * ``ik``: the analytic (damped Gauss-Newton) inverse-kinematics step of one stroke.
 * ``env``: the environment (``StrokerEnv``) and Eq. 2.
 * ``native``: MuJoCo's C engine behind the same stroke, for machines without a GPU.

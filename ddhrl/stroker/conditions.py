@@ -3,7 +3,7 @@
 The paper draws with a board marker on a whiteboard, a ballpoint pen on A4 paper and a crayon
 on drawing paper, each tool in the same spring-mounted case (Fig. 7, 9). A ``DrawingCondition``
 says what such a pairing changes; ``None`` (or 0 for the surface offset) keeps the scene's
-value, so ``CONDITIONS["sim"]`` is ``xml/ur5e_pen.xml`` exactly as the Stroker trained on it.
+value, so ``CONDITIONS["sim"]`` is the arm's scene exactly as the Stroker trained on it.
 
 * ``pen_stiffness`` (N/m): the spring of the pen case (the XML's ``pen_slide``, 200 N/m).
 * ``contact_friction``: sliding friction of the tip on the surface. MuJoCo gives a contact the
@@ -13,7 +13,7 @@ value, so ``CONDITIONS["sim"]`` is ``xml/ur5e_pen.xml`` exactly as the Stroker t
 * ``contact_timeconst`` (s): ``solref`` time constant of that contact; larger is a softer
   surface (a pad of drawing paper) that the tip sinks into. At least 2 time steps (4 ms).
 * ``surface_height`` (m): where the surface really is, above the plane the Stroker aims at
-  (``robot.SURFACE_Z``): a board's thickness or a calibration error; the spring takes it up.
+  (``arms.SURFACE_Z``): a board's thickness or a calibration error; the spring takes it up.
 * ``line_width`` (px on the 42 px canvas) and ``ink`` (opacity): how the tool marks the real
   canvas; ``line_width=None`` is the Commander's pen width. The canvas is 0.5 cm per pixel,
   so widths are the Commander's scale (1.5 px = 7.5 mm), thinner or thicker for the tool,
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from ddhrl.stroker import robot
+from ddhrl.stroker import arms
 
 MIN_TIMECONST = 0.004
 
@@ -142,7 +142,7 @@ def apply_to_model(model: mujoco.MjModel, condition: DrawingCondition) -> None:
 
 def surface_z(condition: DrawingCondition) -> float:
     """Height of the real drawing surface in the world frame."""
-    return float(robot.SURFACE_Z + condition.surface_height)
+    return float(arms.SURFACE_Z + condition.surface_height)
 
 
 def physics_summary(model: mujoco.MjModel) -> dict[str, float]:

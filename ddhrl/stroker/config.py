@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import jax
 import mujoco
@@ -19,12 +20,12 @@ import mujoco
 from ddhrl.core.geometry import GEOMETRY, Geometry
 from ddhrl.core.geometry import check as check_geometry
 from ddhrl.sac import SACConfig
-from ddhrl.stroker import robot
+from ddhrl.stroker import arms
 
 XML_DIR = Path(__file__).resolve().parents[2] / "xml"
 """The repository's scene files; ``StrokerConfig.xml_path`` is relative to it."""
-SCENE = "ur5e_pen.xml"
-"""The UR5e holding the spring pen (``ddhrl.stroker.robot`` models it)."""
+SCENE = arms.UR5E.scene
+"""The UR5e holding the spring pen: the default arm's scene."""
 XML_PATH = XML_DIR / SCENE
 
 
@@ -88,11 +89,10 @@ def integrator_name(model: mujoco.MjModel) -> str:
     names = {int(v): k for k, v in _INTEGRATORS.items()}
     return names.get(int(model.opt.integrator), mujoco.mjtIntegrator(model.opt.integrator).name)
 
-OBS_SIZE = 9
+GOAL_SIZE = 3
+"""The Commander's action ``(down, dx, dy)``, the goal after the joint angles in an observation."""
 
 FEATURES_SIZE = 15
-
-ACTION_SIZE = 6
 
 @dataclass(frozen=True)
 class RewardScales:
@@ -197,7 +197,7 @@ class StrokerConfig:
     """Gauss-Newton iterations of the "ik_residual" IK step."""
     geometry: Geometry = GEOMETRY
     """The canvas on the table and the Commander's stroke square (``ddhrl.core.geometry``)."""
-    lift_height: float = robot.LIFT
+    lift_height: float = arms.LIFT
     """Target tip height above the surface for a pen-up goal (m)."""
     press_depth: float = 0.002
     """Target free tip height below the surface for a pen-down goal (m): 2 mm of spring
@@ -211,7 +211,10 @@ class StrokerConfig:
     reward_scales: RewardScales = field(default_factory=RewardScales)
     tilt_tolerance_deg: float = 10.0
     """Half-width of the tilt band of ``RewardScales.tilt_excess`` (degrees of Euler error)."""
-    preferred_pen_angles: tuple[float, float] = tuple(float(a) for a in robot.PREFERRED_PEN_ANGLES)
+    preferred_pen_angles: tuple[float, float] | None = None
+    """The pen's Euler angles Eq. 2 rewards; None: the arm's (``arms.Arm.preferred_pen_angles``,
+    ``pen_angles``). The arm's own angles are stored as None, so that a run saved with them
+    before arms had specs is the same run."""
     contact_tolerance: float = 5e-4
     """A tip within this height of the surface (m) marks the paper (``tip_contact``)."""
     nonfinite_reward: float = -100.0
@@ -226,13 +229,48 @@ class StrokerConfig:
     """Give each critic ``ddhrl.stroker.networks.GoalActionInteraction``: learned features
     linear in the action and the goal's displacement, gains from the pose."""
     physics: PhysicsOptions = field(default_factory=PhysicsOptions)
-    xml_path: str = SCENE
+    xml_path: str | None = None
     """The scene, relative to ``XML_DIR`` (or absolute; ``scene_file`` resolves it): relative,
-    so a saved run loads on any checkout."""
+    so a saved run loads on any checkout; None: the arm's own (``scene_path``), which is also
+    how its name is stored."""
+    robot: str = arms.DEFAULT
+    """The arm that holds the pen (``ddhrl.stroker.arms.ARMS``); runs saved before arms had
+    names were the UR5e's (``LEGACY_VALUES``)."""
+
+    LEGACY_VALUES: ClassVar[dict[str, object]] = {"robot": arms.UR5E.name}
+    """What a saved config that lacks a field meant by it (``ddhrl.core.checkpoint``)."""
+
+    @property
+    def arm(self) -> arms.Arm:
+        return arms.get(self.robot)
+
+    @property
+    def scene_path(self) -> Path:
+        """The scene file simulated: ``xml_path``, or the arm's own."""
+        return scene_file(self.xml_path or self.arm.scene)
+
+    @property
+    def pen_angles(self) -> tuple[float, float]:
+        """The preferred pen angles in effect: ``preferred_pen_angles`` or the arm's."""
+        return self.preferred_pen_angles or self.arm.preferred_pen_angles
+
+    @property
+    def joint_count(self) -> int:
+        return self.arm.joint_count
+
+    @property
+    def goal_slice(self) -> slice:
+        """Where the goal sits in an observation: after the joint angles."""
+        return slice(self.joint_count, self.joint_count + GOAL_SIZE)
+
+    @property
+    def action_size(self) -> int:
+        """One joint change a joint."""
+        return self.joint_count
 
     @property
     def observation_size(self) -> int:
-        return OBS_SIZE + (FEATURES_SIZE if self.kinematic_features else 0)
+        return self.joint_count + GOAL_SIZE + (FEATURES_SIZE if self.kinematic_features else 0)
 
     @property
     def canvas_px(self) -> int:
@@ -266,10 +304,17 @@ class StrokerConfig:
             raise ValueError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
         if self.goals_per_block < 1:
             raise ValueError(f"goals_per_block must be >= 1, got {self.goals_per_block}")
-        if not 0.0 <= self.press_depth < robot.PEN_TRAVEL:
+        if not 0.0 <= self.press_depth < arms.PEN_TRAVEL:
             raise ValueError(
-                f"press_depth must be in [0, PEN_TRAVEL={robot.PEN_TRAVEL}), got {self.press_depth}"
+                f"press_depth must be in [0, PEN_TRAVEL={arms.PEN_TRAVEL}), got {self.press_depth}"
             )
+        arm = arms.get(self.robot)
+        # One way to say "the arm's own": a saved run that named it is the same run.
+        if self.xml_path == arm.scene:
+            object.__setattr__(self, "xml_path", None)
+        if self.preferred_pen_angles is not None and \
+                tuple(self.preferred_pen_angles) == arm.preferred_pen_angles:
+            object.__setattr__(self, "preferred_pen_angles", None)
         if self.tilt_tolerance_deg < 0:
             raise ValueError(f"tilt_tolerance_deg must be >= 0, got {self.tilt_tolerance_deg}")
         check_geometry(self.geometry, "StrokerConfig")

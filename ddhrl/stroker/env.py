@@ -1,13 +1,15 @@
-"""The Stroker: a UR5e moves its spring-loaded pen tip to the Commander's stroke end (paper §III-D).
+"""The Stroker: an arm moves its spring-loaded pen tip to the Commander's stroke end (paper §III-D).
 
-One env step is one stroke. The policy sees the arm's six joint angles and the Commander's
-action ``(down, dx, dy)``, outputs joint deltas, and the arm executes them for ``n_substeps``
-of physics (``mode="physics"``: vmappable MJX, ``xml/ur5e_pen.xml``) or jumps there by forward
-kinematics (``mode="kinematic"``: cheap training and tests).
+One env step is one stroke. The policy sees the arm's ``n`` joint angles (six for the UR5e, the
+default ``StrokerConfig.robot``) and the Commander's action ``(down, dx, dy)``, outputs joint
+deltas, and the arm executes them for ``n_substeps`` of physics (``mode="physics"``: vmappable
+MJX, the arm's scene, e.g. ``xml/ur5e_pen.xml``) or jumps there by forward kinematics
+(``mode="kinematic"``: cheap training and tests). Everything of the arm comes from its scene and
+its spec (``ddhrl.stroker.arms``, ``ddhrl.stroker.robot``).
 
-Observation (9,): ``[q_1 .. q_6 (rad), down, dx, dy]``; the goal part is the Commander action
-in [0, 1]^3 exactly as the Commander emits it.
-Action (6,): in [-1, 1]^6, scaled to joint deltas ``dq = max_joint_delta * action`` (rad);
+Observation (n + 3,): ``[q_1 .. q_n (rad), down, dx, dy]``; the goal part is the Commander
+action in [0, 1]^3 exactly as the Commander emits it.
+Action (n,): in [-1, 1]^n, scaled to joint deltas ``dq = max_joint_delta * action`` (rad);
 with ``action="ik_residual"`` a bounded correction to an inverse-kinematics step instead
 (``joint_change``).
 
@@ -60,9 +62,9 @@ RNG, the block counter (reset by ``step`` itself) and the stroke's record.
 ``info["stroke_start"]`` (3,) and ``info["tip_trace"]`` (n_substeps, 3) record the pen tip over
 the stroke (``tip_trace[k]`` after substep k + 1, the last one the reached tip), and
 ``info["tip_contact"]`` (n_substeps,) flags where it touches the surface, from which the real
-canvas is drawn. ``info["joint_trace"]`` (n_substeps, 6) holds the arm's joint angles after
+canvas is drawn. ``info["joint_trace"]`` (n_substeps, n) holds the arm's joint angles after
 each substep: what a robot's encoders report, from which deployment's sync estimates the tip
-(``kinematic_tip``) without seeing the paper. ``info["achieved"]`` (8,) is the stroke's start
+(``Robot.kinematic_tip``) without seeing the paper. ``info["achieved"]`` (8,) is the stroke's start
 tip, reached tip and pen angles, from which ``ddhrl.stroker.hindsight`` rescores the stroke for
 the goal it reached.
 """
@@ -83,16 +85,14 @@ from mujoco import mjx
 from ddhrl.core import canvas
 from ddhrl.core.geometry import DRAWING_HALF_SIZE
 from ddhrl.core.protocol import Env, State
-from ddhrl.stroker import ik, mjx_fixed, networks, precision, robot
+from ddhrl.stroker import arms, ik, mjx_fixed, networks, precision, robot
 from ddhrl.stroker.config import (
     _INTEGRATORS,
     _SOLVERS,
-    ACTION_SIZE,
     SIMS,
     RewardScales,
     StrokerConfig,
     default_config,
-    scene_file,
 )
 
 ACHIEVED_SIZE = 8
@@ -101,7 +101,7 @@ ACHIEVED_SIZE = 8
 
 def load_mj_model(config: StrokerConfig) -> mujoco.MjModel:
     """The scene with ``config.physics``'s overrides applied."""
-    m = mujoco.MjModel.from_xml_path(str(scene_file(config.xml_path)))
+    m = mujoco.MjModel.from_xml_path(str(config.scene_path))
     opt = config.physics
     if opt.solver is not None:
         m.opt.solver = _SOLVERS[opt.solver]
@@ -130,14 +130,14 @@ class StrokeCommand(NamedTuple):
 
     start_tip: jax.Array  # (3,) the pen tip before the stroke (m)
     goal_tip: jax.Array  # (3,) where the goal puts it (m)
-    q_target: jax.Array  # (6,) the servos' joint targets (rad)
+    q_target: jax.Array  # (n,) the servos' joint targets (rad)
 
 
 class StrokeResult(NamedTuple):
     """How a stroke ended (``StrokerEnv.execute`` or ``ddhrl.stroker.native``)."""
 
     pipeline_state: Any  # the simulator's state after the stroke
-    joints: jax.Array  # (n_substeps, 6) joint angles after each substep
+    joints: jax.Array  # (n_substeps, n) joint angles after each substep
     tips: jax.Array  # (n_substeps, 3) the pen tip after each substep (m)
     free_tip: jax.Array  # (3,) the reached tip were the surface not there
     retraction: jax.Array  # () the deepest spring compression over the stroke (m)
@@ -148,25 +148,19 @@ class NativeState(NamedTuple):
     """The arm's state between strokes simulated by native MuJoCo (``ddhrl.stroker.native``): all
     that the scene's dynamics carry from one stroke to the next (no activations, no mocap)."""
 
-    qpos: jax.Array  # (7,) six arm joints and the pen's slide
-    qvel: jax.Array  # (7,)
-    ctrl: jax.Array  # (6,) the servos' targets
-
-
-def scene_tip(qpos: jax.Array) -> jax.Array:
-    """The scene's pen-tip site (``xml/ur5e_pen.xml``) at ``qpos`` (arm joints and the pen's
-    slide into its case): ``TIP_OFFSET`` minus the slide out along the flange's z axis."""
-    flange = robot.flange_pose(qpos[:6])
-    return flange[:3, 3] + (robot.TIP_OFFSET - qpos[6]) * flange[:3, 2]
+    qpos: jax.Array  # (n + 1,) the arm's joints and the pen's slide
+    qvel: jax.Array  # (n + 1,)
+    ctrl: jax.Array  # (n,) the servos' targets
 
 
 def goal_position(start_tip: jax.Array, goal: jax.Array, config: StrokerConfig) -> jax.Array:
     """Target pen tip (3,) in metres for the Commander action ``goal`` from ``start_tip``."""
     shape = (config.canvas_px, config.canvas_px)
-    start_px = robot.world_to_canvas(start_tip[:2], config.canvas_px, config.metres_per_px)
+    arm = robot.of(config)
+    start_px = arm.world_to_canvas(start_tip[:2], config.canvas_px, config.metres_per_px)
     end_px, down = canvas.stroke_end(start_px, goal, config.half_size_px, shape)
-    xy = robot.canvas_to_world(end_px, config.canvas_px, config.metres_per_px)
-    z = robot.SURFACE_Z + (1.0 - down) * config.lift_height - down * config.press_depth
+    xy = arm.canvas_to_world(end_px, config.canvas_px, config.metres_per_px)
+    z = arms.SURFACE_Z + (1.0 - down) * config.lift_height - down * config.press_depth
     return jnp.concatenate([xy, z[None]])
 
 
@@ -186,7 +180,7 @@ def reward_terms(
     norms = jnp.linalg.norm(goal_xy) * jnp.linalg.norm(reached_xy)
     # No xy motion asked or made: the direction is undefined and scores 0 (orthogonal).
     direction = jnp.dot(goal_xy, reached_xy) / jnp.maximum(norms, 1e-12)
-    angle_err = jnp.asarray(config.preferred_pen_angles) - reached_angles
+    angle_err = jnp.asarray(config.pen_angles) - reached_angles
     orientation = jnp.sqrt(jnp.sum(angle_err**2))
     tilt_excess = jnp.maximum(orientation - jnp.radians(config.tilt_tolerance_deg), 0.0)
     return {"distance": distance, "direction": direction, "orientation": orientation,
@@ -211,7 +205,7 @@ def stroke_errors(
 
 def joint_change(q: jax.Array, goal_tip: jax.Array, action: jax.Array,
                  config: StrokerConfig) -> jax.Array:
-    """The stroke's joint change (6,, rad) for the policy's ``action`` from joint angles ``q``
+    """The stroke's joint change (n,, rad) for the policy's ``action`` from joint angles ``q``
     towards ``goal_tip`` (``StrokerConfig.action``)."""
     box = config.max_joint_delta
     action = jnp.clip(action, -1.0, 1.0)
@@ -219,15 +213,6 @@ def joint_change(q: jax.Array, goal_tip: jax.Array, action: jax.Array,
         return box * action
     step = ik.ik_dq(q, goal_tip, config, config.ik_iterations)
     return jnp.clip(step + config.residual_scale * box * action, -box, box)
-
-
-def kinematic_tip(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """``(tip, retraction, pen axis)`` of the quasi-static spring pen at joint angles ``q`` on
-    the nominal surface: the kinematic mode's pen, and the robot's own estimate of its tip."""
-    flange = robot.flange_pose(q)
-    axis = robot.pen_axis(flange)
-    tip, retraction = robot.pressed_tip(robot.nominal_tip(flange), axis)
-    return tip, retraction, axis
 
 
 def _ramp_fractions(config: StrokerConfig) -> jax.Array:
@@ -254,13 +239,13 @@ class StrokerEnv(Env):
         if sim is not None and (sim == "kinematic") == physics:
             raise ValueError(f"a {self.config.mode}-mode Stroker cannot be simulated by {sim!r}")
         self.sim = sim or ("mjx" if physics else "kinematic")
-        self._initial_poses = jnp.asarray(robot.INITIAL_POSES, jnp.float32)
-        self._limits = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
+        self.robot = robot.of(self.config)
+        self._initial_poses = jnp.asarray(self.robot.initial_poses, jnp.float32)
         self._fractions = _ramp_fractions(self.config)
         if physics:
             self.mj_model = load_mj_model(self.config)
-            self._tip_site = self.mj_model.site("pen_tip").id
-            self._pen_qpos = self.mj_model.joint("pen_slide").qposadr[0]
+            self._tip_site = self.mj_model.site(self.robot.arm.tip_site).id
+            self._pen_qpos = self.mj_model.joint(self.robot.arm.pen_joint).qposadr[0]
         if self.sim == "mjx":
             impl = self.config.physics.impl
             self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
@@ -294,7 +279,7 @@ class StrokerEnv(Env):
 
     @property
     def action_size(self) -> int:
-        return ACTION_SIZE
+        return self.config.action_size
 
     @property
     def backend(self) -> str:
@@ -305,15 +290,15 @@ class StrokerEnv(Env):
     def joint_angles(self, pipeline_state) -> jax.Array:
         if self.sim == "kinematic":
             return pipeline_state
-        return pipeline_state.qpos[:6]
+        return pipeline_state.qpos[: self.robot.joint_count]
 
     def pen_tip(self, pipeline_state) -> jax.Array:
         """Current pen tip (3,): the MuJoCo site, or the spring-pen model at the joints."""
         if self.sim == "mjx":
             return pipeline_state.site_xpos[self._tip_site]
         if self.sim == "mujoco":
-            return scene_tip(pipeline_state.qpos)
-        return kinematic_tip(pipeline_state)[0]
+            return self.robot.scene_tip(pipeline_state.qpos)
+        return self.robot.kinematic_tip(pipeline_state)[0]
 
     def observe(self, pipeline_state, goal: jax.Array) -> jax.Array:
         """``[q, goal]``, and with ``config.kinematic_features`` (15 more): the pen tip relative
@@ -332,13 +317,13 @@ class StrokerEnv(Env):
             return obs
         cfg = self.config
         tip = self.pen_tip(pipeline_state)
-        flange = robot.flange_pose(q)
+        flange = self.robot.flange_pose(q)
         # The tip as the reward scores it: its xy, and the free tip's height. The pressed tip's
         # height is the surface's however deep the pen is pushed, so a pressed pen would look
         # like a touching one and the policy could not learn how far not to push it.
-        scored = jnp.concatenate([tip[:2], robot.nominal_tip(flange)[2:]])
+        scored = jnp.concatenate([tip[:2], self.robot.nominal_tip(flange)[2:]])
         target = goal_position(tip, goal, cfg)
-        centre = jnp.array([*robot.DRAWING_CENTRE, robot.SURFACE_Z])
+        centre = jnp.array([*self.robot.drawing_centre, arms.SURFACE_Z])
         square = cfg.half_size_px * cfg.metres_per_px
         rotation = flange[:3, :3].reshape(-1)
         position = (scored - centre) / DRAWING_HALF_SIZE
@@ -349,7 +334,7 @@ class StrokerEnv(Env):
         if self.sim == "kinematic":
             return q
         if self.sim == "mujoco":
-            rest = jnp.zeros(7, q.dtype)
+            rest = jnp.zeros(len(q) + 1, q.dtype)
             return NativeState(qpos=jnp.concatenate([q, rest[:1]]), qvel=rest, ctrl=q)
         data = self._data0.replace(qpos=jnp.concatenate([q, jnp.zeros(1, q.dtype)]), ctrl=q)
         with precision.physics_precision():
@@ -357,9 +342,9 @@ class StrokerEnv(Env):
 
     def _kinematic_stroke(self, q0: jax.Array, q1: jax.Array):
         qs = q0 + self._fractions[:, None] * (q1 - q0)
-        tips, retractions, _ = jax.vmap(kinematic_tip)(qs)
-        flange = robot.flange_pose(q1)
-        free_tip = robot.nominal_tip(flange)
+        tips, retractions, _ = jax.vmap(self.robot.kinematic_tip)(qs)
+        flange = self.robot.flange_pose(q1)
+        free_tip = self.robot.nominal_tip(flange)
         angles = robot.pen_angles(robot.pen_axis(flange))
         return StrokeResult(q1, qs, tips, free_tip, jnp.max(retractions), angles)
 
@@ -371,7 +356,8 @@ class StrokerEnv(Env):
         def substep(d, fraction):
             d = step(self.mjx_model, d.replace(ctrl=ctrl0 + fraction * (q1 - ctrl0)))
             # mjx.step leaves the positions it computed before integrating: one substep behind.
-            return d, (d.site_xpos[self._tip_site], d.qpos[self._pen_qpos], d.qpos[:6])
+            return d, (d.site_xpos[self._tip_site], d.qpos[self._pen_qpos],
+                       d.qpos[: self.robot.joint_count])
 
         data, (lagged_tips, retractions, joints) = jax.lax.scan(
             substep, data, self._fractions, unroll=self.config.physics.substep_unroll)
@@ -389,7 +375,7 @@ class StrokerEnv(Env):
 
     def reset(self, rng: jax.Array) -> State:
         rng, pose_key, goal_key = jax.random.split(rng, 3)
-        q = self._initial_poses[jax.random.randint(pose_key, (), 0, len(robot.INITIAL_POSES))]
+        q = self._initial_poses[jax.random.randint(pose_key, (), 0, arms.INITIAL_POSE_COUNT)]
         pipeline_state = self.init_pipeline(q)
         goal = jax.random.uniform(goal_key, (3,))
         tip = self.pen_tip(pipeline_state)
@@ -400,7 +386,7 @@ class StrokerEnv(Env):
             "stroke_start": tip,
             "tip_trace": jnp.broadcast_to(tip, (n, 3)),
             "tip_contact": jnp.zeros(n),
-            "joint_trace": jnp.broadcast_to(q, (n, 6)),
+            "joint_trace": jnp.broadcast_to(q, (n, len(q))),
             "achieved": jnp.zeros(ACHIEVED_SIZE),
             "truncation": jnp.zeros(()),
         }
@@ -413,7 +399,7 @@ class StrokerEnv(Env):
         cfg = self.config
         q0 = self.joint_angles(state.pipeline_state)
         start_tip = self.pen_tip(state.pipeline_state)
-        goal_tip = goal_position(start_tip, state.obs[6:9], cfg)
+        goal_tip = goal_position(start_tip, state.obs[cfg.goal_slice], cfg)
         return StrokeCommand(start_tip, goal_tip, q0 + joint_change(q0, goal_tip, action, cfg))
 
     def execute(self, pipeline_state, q_target: jax.Array) -> StrokeResult:
@@ -445,10 +431,10 @@ class StrokerEnv(Env):
         finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(reached)) & jnp.isfinite(reward)
         reward = jnp.where(finite, reward, cfg.nonfinite_reward)
 
-        heights = robot.safety_points(robot.link_frames(q1))[:, 2] - robot.SURFACE_Z
-        unsafe_limit = jnp.any(jnp.abs(q1) > self._limits)
-        unsafe_pen = result.retraction > robot.PEN_TRAVEL
-        unsafe_clearance = jnp.any(heights < robot.SAFETY_RADII)
+        heights = self.robot.safety_points(self.robot.link_frames(q1))[:, 2] - arms.SURFACE_Z
+        unsafe_limit = self.robot.outside_limits(q1)
+        unsafe_pen = result.retraction > arms.PEN_TRAVEL
+        unsafe_clearance = jnp.any(heights < self.robot.safety_radii)
         unsafe_table = unsafe_pen | unsafe_clearance
         unsafe = unsafe_limit | unsafe_table | ~finite
         block_end = state.info["goal_index"] + 1 >= cfg.goals_per_block
@@ -478,7 +464,7 @@ class StrokerEnv(Env):
             "goal_index": jnp.where(done, 0, state.info["goal_index"] + 1),
             "stroke_start": start_tip,
             "tip_trace": tips,
-            "tip_contact": as_float(tips[:, 2] - robot.SURFACE_Z < cfg.contact_tolerance),
+            "tip_contact": as_float(tips[:, 2] - arms.SURFACE_Z < cfg.contact_tolerance),
             "joint_trace": joints,
             "achieved": jnp.concatenate([start_tip, reached, result.angles]),
             "truncation": as_float(block_end & ~unsafe),
@@ -518,7 +504,8 @@ def stroke_both_modes(
 ) -> tuple[State, State]:
     """One batched stroke in physics mode from ``state`` and in kinematic mode from the same
     joint angles (the physics state's residual motion included)."""
-    as_kinematic = state.replace(pipeline_state=state.pipeline_state.qpos[..., :6])
+    as_kinematic = state.replace(
+        pipeline_state=state.pipeline_state.qpos[..., : physics.robot.joint_count])
     return jax.vmap(physics.step)(state, action), jax.vmap(kinematic.step)(as_kinematic, action)
 
 
@@ -527,7 +514,8 @@ def mode_disagreement(physics_next: State, kinematic_next: State) -> dict[str, j
     reward, and whether both strokes were safe (elsewhere the modes differ by design: the
     kinematic pen stops at its travel, the simulated one has no stop)."""
     reached = physics_next.info["tip_trace"][:, -1], kinematic_next.info["tip_trace"][:, -1]
-    joints = physics_next.obs[:, :6], kinematic_next.obs[:, :6]
+    n = physics_next.info["joint_trace"].shape[-1]
+    joints = physics_next.obs[:, :n], kinematic_next.obs[:, :n]
     unsafe = jnp.maximum(physics_next.metrics["unsafe"], kinematic_next.metrics["unsafe"])
     return {
         "tip": jnp.linalg.norm(reached[0] - reached[1], axis=-1),
@@ -557,7 +545,7 @@ def kinematic_physics_disagreement(
     kinematic = StrokerEnv(dataclasses.replace(config, mode="kinematic"))
     reset_key, action_key = jax.random.split(rng)
     actions = action_fraction * jax.random.uniform(
-        action_key, (num_strokes, num_envs, ACTION_SIZE), minval=-1.0, maxval=1.0
+        action_key, (num_strokes, num_envs, config.action_size), minval=-1.0, maxval=1.0
     )
 
     @jax.jit

@@ -23,12 +23,9 @@ import jax.numpy as jnp
 
 from ddhrl.sac import Auxiliary
 from ddhrl.sac.losses import Transition
-from ddhrl.stroker import robot
+from ddhrl.stroker import arms, robot
 from ddhrl.stroker.config import StrokerConfig
 from ddhrl.stroker.env import combine_reward, goal_position, reward_terms
-
-GOAL = slice(6, 9)
-"""Where the goal sits in a Stroker observation (after the six joint angles)."""
 
 
 def hindsight_goal(start_tip: jax.Array, reached: jax.Array, down_draw: jax.Array,
@@ -36,13 +33,13 @@ def hindsight_goal(start_tip: jax.Array, reached: jax.Array, down_draw: jax.Arra
     """``(goal (3,), valid ())``: the Commander action whose target is ``reached`` from
     ``start_tip`` in xy, its pen flag the nearer goal height; ``down_draw`` in [0, 1) places the
     flag's value inside its half of [0, 1]. ``valid`` where such a goal exists."""
-    n, m = config.canvas_px, config.metres_per_px
-    start_px = robot.world_to_canvas(start_tip[:2], n, m)
-    end_px = robot.world_to_canvas(reached[:2], n, m)
+    n, m, arm = config.canvas_px, config.metres_per_px, robot.of(config)
+    start_px = arm.world_to_canvas(start_tip[:2], n, m)
+    end_px = arm.world_to_canvas(reached[:2], n, m)
     offset = (end_px - start_px) / config.half_size_px
     dx, dy = 0.5 * (offset[0] + 1.0), 0.5 * (1.0 - offset[1])
-    z_down = robot.SURFACE_Z - config.press_depth
-    z_up = robot.SURFACE_Z + config.lift_height
+    z_down = arms.SURFACE_Z - config.press_depth
+    z_up = arms.SURFACE_Z + config.lift_height
     down = jnp.abs(reached[2] - z_down) < jnp.abs(reached[2] - z_up)
     flag = jnp.where(down, 1.0 - 0.5 * down_draw, 0.5 * down_draw)
     goal = jnp.stack([flag, dx, dy])
@@ -69,7 +66,7 @@ def relabel(batch: Transition, key: jax.Array, config: StrokerConfig,
     reward = combine_reward(terms, config.reward_scales).reshape(shape)
     pick = ((jax.random.uniform(key_pick, shape) < fraction) & valid.reshape(shape)
             & jnp.isfinite(reward))
-    obs = batch.obs.at[..., GOAL].set(goal.reshape(*shape, 3).astype(batch.obs.dtype))
+    obs = batch.obs.at[..., config.goal_slice].set(goal.reshape(*shape, 3).astype(batch.obs.dtype))
     return batch.replace(obs=jnp.where(pick[..., None], obs, batch.obs),
                          reward=jnp.where(pick, reward, batch.reward))
 

@@ -17,16 +17,12 @@ alternates between two sets on an unreachable goal and can drive the pen through
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import jax
 import jax.numpy as jnp
 
 from ddhrl.stroker import robot
+from ddhrl.stroker.config import StrokerConfig
 from ddhrl.stroker.precision import at_physics_precision
-
-if TYPE_CHECKING:  # the env imports this module
-    from ddhrl.stroker.config import StrokerConfig
 
 ITERATIONS = 4
 DAMPING = 1e-4
@@ -43,9 +39,10 @@ def in_units(xy: jax.Array, z: jax.Array, config: StrokerConfig) -> jax.Array:
 def scored(q: jax.Array, config: StrokerConfig) -> jax.Array:
     """What Eq. 2 scores at joint angles ``q``, in its units (5,): pressed tip xy and free tip
     height (``in_units``), pen Euler angles (rad)."""
-    flange = robot.flange_pose(q)
+    arm = robot.of(config)
+    flange = arm.flange_pose(q)
     axis = robot.pen_axis(flange)
-    free = robot.nominal_tip(flange)
+    free = arm.nominal_tip(flange)
     pressed, _ = robot.pressed_tip(free, axis)
     return jnp.concatenate([in_units(pressed[:2], free[2:], config), robot.pen_angles(axis)])
 
@@ -53,13 +50,13 @@ def scored(q: jax.Array, config: StrokerConfig) -> jax.Array:
 def wanted(target: jax.Array, config: StrokerConfig) -> jax.Array:
     """``scored``'s value (5,) at the target tip (3,) with the preferred pen angles."""
     return jnp.concatenate([in_units(target[:2], target[2:], config),
-                            jnp.asarray(config.preferred_pen_angles)])
+                            jnp.asarray(config.pen_angles)])
 
 
 @at_physics_precision
 def ik_dq(q: jax.Array, target: jax.Array, config: StrokerConfig,
           iterations: int = ITERATIONS, damping: float = DAMPING) -> jax.Array:
-    """The joint change (6,), each within ``+-config.max_joint_delta``, that brings the stroke
+    """The joint change (n,), each within ``+-config.max_joint_delta``, that brings the stroke
     from joint angles ``q`` closest to the target tip ``target`` (3,, metres). Its Jacobian
     products and solves are traced at ``ddhrl.stroker.precision.PHYSICS``."""
     want = wanted(target, config)

@@ -23,6 +23,7 @@ non-finite, so the env flags it unsafe exactly as under MJX.
 from __future__ import annotations
 
 import copy
+import functools
 import os
 from collections.abc import Mapping
 
@@ -34,7 +35,7 @@ from mujoco import rollout as mj_rollout
 
 from ddhrl.stroker import conditions, robot
 from ddhrl.stroker.config import StrokerConfig
-from ddhrl.stroker.env import NativeState, StrokerEnv, StrokeResult, scene_tip
+from ddhrl.stroker.env import NativeState, StrokerEnv, StrokeResult
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -47,18 +48,21 @@ def default_threads() -> int:
         return os.cpu_count() or 1
 
 
-def stroke_result(qpos: jax.Array, qvel_end: jax.Array, q_target: jax.Array) -> StrokeResult:
-    """One stroke's ``StrokeResult`` from its positions after each substep ``qpos`` (S, 7), the
-    final velocities and the servo targets it ended with (as ``StrokerEnv._physics_stroke``)."""
-    tips = jax.vmap(scene_tip)(qpos)
-    compression = qpos[-1, 6]
-    axis = robot.pen_axis(robot.flange_pose(qpos[-1, :6]))
+def stroke_result(arm: robot.Robot, qpos: jax.Array, qvel_end: jax.Array,
+                  q_target: jax.Array) -> StrokeResult:
+    """One stroke's ``StrokeResult`` from its positions after each substep ``qpos`` (S, n + 1),
+    the final velocities and the servo targets it ended with (as
+    ``StrokerEnv._physics_stroke``)."""
+    n = arm.joint_count
+    tips = jax.vmap(arm.scene_tip)(qpos)
+    compression = qpos[-1, n]
+    axis = robot.pen_axis(arm.flange_pose(qpos[-1, :n]))
     return StrokeResult(
         pipeline_state=NativeState(qpos=qpos[-1], qvel=qvel_end, ctrl=q_target),
-        joints=qpos[:, :6],
+        joints=qpos[:, :n],
         tips=tips,
         free_tip=tips[-1] - compression * axis,
-        retraction=jnp.max(qpos[:, 6]),
+        retraction=jnp.max(qpos[:, n]),
         angles=robot.pen_angles(axis),
     )
 
@@ -88,20 +92,20 @@ class NativeStrokes:
             raise ValueError("the Stroker scene's state must be time, qpos and qvel only")
         self._qpos = slice(1, 1 + nq)
         self._qvel = slice(1 + nq, 1 + nq + nv)
-        self._result = jax.jit(jax.vmap(stroke_result))
+        self._result = jax.jit(jax.vmap(functools.partial(stroke_result, env.robot)))
 
     def execute(
         self, pipeline_state: NativeState, q_target, active=None
     ) -> StrokeResult:
         """Strokes of a batch of arms in ``pipeline_state`` (leading axis B) to ``q_target``
-        (B, 6); arms where ``active`` (B,) is False are not simulated and stay as they are."""
+        (B, n); arms where ``active`` (B,) is False are not simulated and stay as they are."""
         trace, qvel_end, target = self.simulate(
             pipeline_state.qpos, pipeline_state.qvel, pipeline_state.ctrl, q_target, active)
         return self._result(jnp.asarray(trace), jnp.asarray(qvel_end), jnp.asarray(target))
 
     def simulate(self, qpos, qvel, ctrl, q_target, active=None):
-        """``execute``'s physics in NumPy: positions after each substep (B, S, 7), final
-        velocities (B, 7) and the servo targets each arm ended with (B, 6), float32."""
+        """``execute``'s physics in NumPy: positions after each substep (B, S, n + 1), final
+        velocities (B, n + 1) and the servo targets each arm ended with (B, n), float32."""
         qpos = np.asarray(qpos, np.float64)
         qvel = np.asarray(qvel, np.float64)
         ctrl = np.asarray(ctrl, np.float64)
@@ -147,15 +151,15 @@ class NativeStrokerEnv(StrokerEnv):
         raise NotImplementedError("a NativeStrokerEnv simulates the training scene only")
 
     def execute(self, pipeline_state: NativeState, q_target: jax.Array) -> StrokeResult:
-        n_sub = len(self._fractions)
-        shapes = (jax.ShapeDtypeStruct((n_sub, 7), jnp.float32),
-                  jax.ShapeDtypeStruct((7,), jnp.float32),
-                  jax.ShapeDtypeStruct((6,), jnp.float32))
+        n_sub, n = len(self._fractions), self.robot.joint_count
+        shapes = (jax.ShapeDtypeStruct((n_sub, n + 1), jnp.float32),
+                  jax.ShapeDtypeStruct((n + 1,), jnp.float32),
+                  jax.ShapeDtypeStruct((n,), jnp.float32))
         trace, qvel_end, target = jax.pure_callback(
             self._simulate_batch, shapes, pipeline_state.qpos, pipeline_state.qvel,
             pipeline_state.ctrl, q_target, vmap_method="expand_dims",
         )
-        return stroke_result(trace, qvel_end, target)
+        return stroke_result(self.robot, trace, qvel_end, target)
 
     def _simulate_batch(self, qpos, qvel, ctrl, q_target):
         # Under vmap the arrays have leading batch axes (size 1 where an argument was not
@@ -165,5 +169,5 @@ class NativeStrokerEnv(StrokerEnv):
         arms = [np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1])
                 for a in (qpos, qvel, ctrl, q_target)]
         trace, qvel_end, target = self.strokes.simulate(*arms)
-        return (trace.reshape(lead + trace.shape[1:]), qvel_end.reshape(lead + (7,)),
-                target.reshape(lead + (6,)))
+        return (trace.reshape(lead + trace.shape[1:]), qvel_end.reshape(lead + qvel_end.shape[1:]),
+                target.reshape(lead + target.shape[1:]))

@@ -4,7 +4,7 @@ Locally, the joint change that moves the pen tip by ``d`` is ``J(q)^+ d``: a pro
 function of the pose and the displacement. A ReLU MLP on ``[q, goal]`` can only approximate
 that product piecewise, and a millimetre on a 21 cm canvas asks for it to a part in a few
 hundred; its error grows with every pose and displacement it must tile. The head adds the
-product as structure: ``loc + G(q, down) [2 dx - 1, 2 dy - 1]``, with the 6 x 2 gain matrix
+product as structure: ``loc + G(q, down) [2 dx - 1, 2 dy - 1]``, with the n x 2 gain matrix
 ``G`` an MLP of the pose and the pen flag, learned by SAC with the rest of the actor (its
 output layer starts at zero, so the actor starts as the plain MLP). Nothing in it is forward
 kinematics: the gains are learned, the input is the paper's observation.
@@ -28,59 +28,62 @@ import jax.numpy as jnp
 from ddhrl.sac.networks import MLP
 from ddhrl.stroker.config import StrokerConfig
 
-JOINTS = 6
-DISPLACEMENT = slice(7, 9)
-
 
 class GoalLinearHead(nn.Module):
-    """Maps pre-tanh ``loc (..., 6)`` for observations ``(..., 9 + F)`` to
-    ``loc + G(q, down) d``: ``d`` the goal's displacement in half-squares, ``G`` (6 x 2)."""
+    """Maps pre-tanh ``loc (..., n)`` for observations ``(..., n + 3 + F)`` of an arm of
+    ``joints`` joints to ``loc + G(q, down) d``: ``d`` the goal's displacement in half-squares,
+    ``G`` (n x 2)."""
 
+    joints: int
     hidden: Sequence[int] = (128, 128)
 
     @nn.compact
     def __call__(self, obs: jax.Array, loc: jax.Array) -> jax.Array:
-        pose, displacement = _pose_and_displacement(obs)
+        pose, displacement = _pose_and_displacement(obs, self.joints)
         hidden = MLP(tuple(self.hidden), activate_final=True, name="pose")(pose)
-        gains = nn.Dense(JOINTS * 2, kernel_init=nn.initializers.zeros, name="gains")(hidden)
-        gains = gains.reshape((*gains.shape[:-1], JOINTS, 2))
+        gains = nn.Dense(self.joints * 2, kernel_init=nn.initializers.zeros,
+                         name="gains")(hidden)
+        gains = gains.reshape((*gains.shape[:-1], self.joints, 2))
         return loc + jnp.einsum("...ij,...j->...i", gains, displacement)
 
 
 class GoalActionInteraction(nn.Module):
     """``features`` critic inputs ``A(q, down) a - B(q, down) d + c(q, down)`` for observations
-    ``(..., 9 + F)`` and actions ``(..., 6)``: ``A`` (K x 6), ``B`` (K x 2), ``c`` (K) MLPs of the
-    pose and pen flag, ``d`` the goal's displacement in half-squares."""
+    ``(..., n + 3 + F)`` and actions ``(..., n)`` of an arm of ``joints`` joints: ``A`` (K x n),
+    ``B`` (K x 2), ``c`` (K) MLPs of the pose and pen flag, ``d`` the goal's displacement in
+    half-squares."""
 
+    joints: int
     features: int = 16
     hidden: Sequence[int] = (128, 128)
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        pose, displacement = _pose_and_displacement(obs)
+        pose, displacement = _pose_and_displacement(obs, self.joints)
         hidden = MLP(tuple(self.hidden), activate_final=True, name="pose")(pose)
-        k = self.features
-        action_gains = nn.Dense(k * JOINTS, name="action_gains")(hidden)
+        k, n = self.features, self.joints
+        action_gains = nn.Dense(k * n, name="action_gains")(hidden)
         goal_gains = nn.Dense(k * 2, name="goal_gains")(hidden)
         offset = nn.Dense(k, name="offset")(hidden)
         batch = hidden.shape[:-1]
-        moved = jnp.einsum("...ij,...j->...i", action_gains.reshape((*batch, k, JOINTS)), action)
+        moved = jnp.einsum("...ij,...j->...i", action_gains.reshape((*batch, k, n)), action)
         asked = jnp.einsum("...ij,...j->...i", goal_gains.reshape((*batch, k, 2)), displacement)
         return moved - asked + offset
 
 
-def _pose_and_displacement(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``([q, pen flag] (..., 7), the goal's displacement in half-squares (..., 2))``."""
+def _pose_and_displacement(obs: jax.Array, joints: int) -> tuple[jax.Array, jax.Array]:
+    """``([q, pen flag] (..., n + 1), the goal's displacement in half-squares (..., 2))``."""
     obs = obs.astype(jnp.float32)
-    down = (obs[..., JOINTS:JOINTS + 1] > 0.5).astype(jnp.float32)
-    return jnp.concatenate([obs[..., :JOINTS], down], axis=-1), 2.0 * obs[..., DISPLACEMENT] - 1.0
+    down = (obs[..., joints:joints + 1] > 0.5).astype(jnp.float32)
+    displacement = obs[..., joints + 1:joints + 3]
+    return jnp.concatenate([obs[..., :joints], down], axis=-1), 2.0 * displacement - 1.0
 
 
 def critic_interaction(config: StrokerConfig) -> GoalActionInteraction | None:
     """The Stroker critics' interaction for its config (``StrokerConfig.goal_action_critic``)."""
-    return GoalActionInteraction() if config.goal_action_critic else None
+    return GoalActionInteraction(config.joint_count) if config.goal_action_critic else None
 
 
 def action_head(config: StrokerConfig) -> GoalLinearHead | None:
     """The Stroker actor's head for its config (``StrokerConfig.goal_linear_head``), or None."""
-    return GoalLinearHead() if config.goal_linear_head else None
+    return GoalLinearHead(config.joint_count) if config.goal_linear_head else None

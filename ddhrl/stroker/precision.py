@@ -8,9 +8,9 @@ sub-millimetre accuracy. The networks (SAC, the discriminator) and the rasterise
 fast default: they learn through noise far larger than that rounding.
 
 ``physics_precision()`` wraps the narrowest code that needs full float32 products: forward
-kinematics (``ddhrl.stroker.robot.link_frames``), the IK step, the MJX stroke and the Stroker's
-reward terms (their xy cosine is read through an arccos, where rounding near 1 is degrees).
-It must be active while JAX traces that code (a ``with`` in the function's body is), and
+kinematics (``ddhrl.stroker.robot.Robot.link_frames``), the IK step, the MJX stroke and the
+Stroker's reward terms (their xy cosine is read through an arccos, where rounding near 1 is
+degrees). It must be active while JAX traces that code (a ``with`` in the function's body is), and
 ``PHYSICS`` is read each time it is entered, so ``precision.PHYSICS = None`` before jitting
 gives the default back (the precision audit, ``experiments/paper/precision_audit.py``, compares
 the two). On a CPU every float32 product is full precision already: the context changes nothing.

@@ -1,4 +1,4 @@
-"""The Stroker's training (paper §III-D, §IV-A): SAC on the UR5e reaching the Commander's strokes.
+"""The Stroker's training (paper §III-D, §IV-A): SAC on an arm reaching the Commander's strokes.
 
 ``run(config, options)`` trains one Stroker (``PRESETS`` or any ``StrokerTrainConfig``);
 ``python -m ddhrl.cli.train_stroker`` is its command line. Every evaluation runs the deterministic

@@ -26,18 +26,18 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl.stroker import ik
+from ddhrl.stroker import ik, robot
 from ddhrl.stroker.config import StrokerConfig, default_sim
-from ddhrl.stroker.env import StrokerEnv, goal_position, kinematic_tip
+from ddhrl.stroker.env import StrokerEnv, goal_position
 from ddhrl.stroker.train import make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, print_table, write_json
 
 
 def ik_action(q: jax.Array, goal: jax.Array, config: StrokerConfig,
               iterations: int = ik.ITERATIONS) -> jax.Array:
-    """The action (6,) in [-1, 1] for the Commander's ``goal`` from joint angles ``q``."""
+    """The action (n,) in [-1, 1] for the Commander's ``goal`` from joint angles ``q``."""
     # The stroke starts where the pressed tip is: its xy, and (as the env) its height.
-    target = goal_position(kinematic_tip(q)[0], goal, config)
+    target = goal_position(robot.of(config).kinematic_tip(q)[0], goal, config)
     return ik.ik_dq(q, target, config, iterations) / config.max_joint_delta
 
 
@@ -45,7 +45,8 @@ def ik_policy(config: StrokerConfig, iterations: int = ik.ITERATIONS):
     """``policy(params, obs) -> actions`` for ``make_stroke_evaluator`` (``params`` unused)."""
 
     def policy(_, obs):
-        return jax.vmap(lambda o: ik_action(o[:6], o[6:9], config, iterations))(obs)
+        n, goal = config.joint_count, config.goal_slice
+        return jax.vmap(lambda o: ik_action(o[:n], o[goal], config, iterations))(obs)
 
     return policy
 

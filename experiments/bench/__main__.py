@@ -16,7 +16,8 @@ import importlib
 from pathlib import Path
 
 OUT = Path("runs/bench")
-BENCHES = {"canvas": False, "sac": True, "mjx": True, "native": True, "rollout": True}
+BENCHES = {"canvas": False, "sac": True, "mjx": True, "native": True, "rollout": True,
+           "kinematics": False}
 """name (the module ``experiments.bench.<name>``) -> whether it has ``--quick``."""
 
 

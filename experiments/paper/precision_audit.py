@@ -23,6 +23,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from ddhrl import data
@@ -33,7 +34,7 @@ from ddhrl.deploy import policy, rollout
 from ddhrl.sac.losses import Transition, make_losses
 from ddhrl.sac.networks import init_params
 from ddhrl.stroker import ik, precision, robot
-from ddhrl.stroker.env import goal_position, kinematic_tip
+from ddhrl.stroker.env import goal_position
 from experiments.common import machine_info, print_table, time_call, write_json
 
 SETTINGS = ("default", "highest", "scoped")
@@ -105,19 +106,16 @@ def deployment_path(ctx: dict):
     yield from settings_of(measure)
 
 
-def flange_f64(q: np.ndarray) -> np.ndarray:
-    """``robot.flange_pose`` in float64 NumPy, ``q`` (N, 6) -> (N, 4, 4)."""
-    pose = np.broadcast_to(np.eye(4), (len(q), 4, 4))
-    for i in range(6):
-        c, s = np.cos(q[:, i]), np.sin(q[:, i])
-        ca, sa = np.cos(robot.DH_ALPHA[i]), np.sin(robot.DH_ALPHA[i])
-        link = np.zeros((len(q), 4, 4))
-        link[:, 0] = np.stack([c, -s * ca, s * sa, robot.DH_A[i] * c], -1)
-        link[:, 1] = np.stack([s, c * ca, -c * sa, robot.DH_A[i] * s], -1)
-        link[:, 2, 1:] = [sa, ca, robot.DH_D[i]]
-        link[:, 3, 3] = 1.0
-        pose = pose @ link
-    return pose
+def flange_f64(arm: robot.Robot, q: np.ndarray) -> np.ndarray:
+    """``arm.flange_pose`` by native MuJoCo's kinematics of the arm's model, float64: ``q``
+    (N, n) -> (N, 4, 4)."""
+    data, poses = mujoco.MjData(arm.model), np.tile(np.eye(4), (len(q), 1, 1))
+    for pose, x in zip(poses, q, strict=True):
+        data.qpos[: arm.joint_count] = x
+        mujoco.mj_kinematics(arm.model, data)
+        site = data.site(arm.arm.flange_site)
+        pose[:3, :3], pose[:3, 3] = site.xmat.reshape(3, 3), site.xpos
+    return poses
 
 
 def pose_errors(pose: np.ndarray, ref: np.ndarray) -> dict:
@@ -132,11 +130,13 @@ def pose_errors(pose: np.ndarray, ref: np.ndarray) -> dict:
 
 
 def kinematics_path(ctx: dict):
-    """``robot.flange_pose`` on random joint vectors within the limits, against float64."""
+    """The arm's ``flange_pose`` on random joint vectors within the limits, against native
+    MuJoCo's float64."""
     rng = np.random.default_rng(0)
-    q = (rng.uniform(-1, 1, (ctx["poses"], 6)) * robot.JOINT_LIMITS).astype(np.float32)
-    ref = flange_f64(q.astype(np.float64))
-    fk = jax.vmap(robot.flange_pose)
+    arm = robot.of(ctx["pair"].stroker.config.env)
+    q = rng.uniform(arm.lower, arm.upper, (ctx["poses"], arm.joint_count)).astype(np.float32)
+    ref = flange_f64(arm, q.astype(np.float64))
+    fk = jax.vmap(arm.flange_pose)
     yield "cpu", timed(lambda: pose_errors(run_on(CPU, fk, q), ref))
     yield from settings_of(lambda: pose_errors(run_on(ctx["device"], fk, q), ref))
 
@@ -144,11 +144,12 @@ def kinematics_path(ctx: dict):
 def ik_inputs(config, n: int):
     """(q, target) pairs as the Stroker meets them: near an initial pose, a goal in its square."""
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    poses = jnp.asarray(robot.INITIAL_POSES, jnp.float32)
+    arm = robot.of(config)
+    poses = jnp.asarray(arm.initial_poses, jnp.float32)
     q = poses[jax.random.randint(keys[0], (n,), 0, len(poses))]
     q = q + jax.random.uniform(keys[1], q.shape, minval=-0.1, maxval=0.1)
     goals = jax.random.uniform(keys[2], (n, 3))
-    starts = jax.vmap(lambda x: kinematic_tip(x)[0])(q)
+    starts = jax.vmap(lambda x: arm.kinematic_tip(x)[0])(q)
     return q, jax.vmap(lambda s, g: goal_position(s, g, config))(starts, goals)
 
 

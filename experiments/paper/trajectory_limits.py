@@ -1,5 +1,5 @@
-"""Would the arm's motion pass the export's checks? Sketches of pairs against the UR5e's limits
-(``ddhrl.deploy.trajectory.UR5E``).
+"""Would the arm's motion pass the export's checks? Sketches of pairs against their arm's limits
+(``ddhrl.deploy.trajectory.LIMITS``).
 
     python -m experiments.paper.trajectory_limits [--ckpt PAIR ...] [--stroker SPEC ...]
         [--commander pretrained] [--limit 16] [--substeps N] [--timestep S] [--integrator NAME]
@@ -12,7 +12,7 @@ targets in native physics (50 strokes, sync, the training scene; ``--substeps``,
 and ``--integrator`` change the physics as ``ddhrl.eval``'s do: fewer substeps shorten a stroke,
 a longer timestep with fewer substeps keeps its duration); each sketch is made a trajectory and
 replayed as ``python -m ddhrl.cli.export`` does (``ddhrl.deploy.trajectory``), and checked
-against the UR5e limits. A row per pair: how many sketches breach a limit (the export would
+against its arm's limits. A row per pair: how many sketches breach a limit (the export would
 refuse them) and which, and per joint the largest acceleration (rad/s^2, per substep) over the
 sketches, its median, and the limit.
 """
@@ -29,7 +29,6 @@ import numpy as np
 
 from ddhrl import data
 from ddhrl.deploy import policy, rollout, trajectory
-from ddhrl.stroker import robot
 from ddhrl.stroker.config import INTEGRATORS, integrator_name
 from experiments.common import machine_info, print_table, write_json
 from experiments.paper.strokers import load_stroker
@@ -53,16 +52,17 @@ def check_pair(name: str, commander: policy.Policy, stroker: policy.Policy, limi
         breaches.update(f"{v.what} {v.joint or ''}".strip() for v in found)
         worst.append(np.abs(trajectory.joint_motion(path, replayed)[2]).max(0))
     worst = np.asarray(worst)
+    arm = deployment.stroker_env.robot.arm
+    names = arm.joint_names
     return {
         "ckpt": name, "substeps": deployment.stroker_env.config.n_substeps,
         "timestep": float(deployment.stroker_env.mj_model.opt.timestep),
         "integrator": integrator_name(deployment.stroker_env.mj_model),
         "sketches": len(targets), "refused": refused, "breaches": dict(breaches),
-        "max_acceleration": dict(zip(robot.JOINT_NAMES, worst.max(0).round(1).tolist(),
-                                     strict=True)),
-        "median_max_acceleration": dict(zip(robot.JOINT_NAMES,
-                                            np.median(worst, 0).round(1).tolist(), strict=True)),
-        "acceleration_limit": trajectory.UR5E.joint_acceleration,
+        "max_acceleration": dict(zip(names, worst.max(0).round(1).tolist(), strict=True)),
+        "median_max_acceleration": dict(zip(names, np.median(worst, 0).round(1).tolist(),
+                                            strict=True)),
+        "acceleration_limit": dict(zip(names, arm.joint_acceleration, strict=True)),
     }
 
 
