@@ -128,7 +128,37 @@ UR5E = Arm(
     programs=("urscript",),
 )
 
-ARMS: dict[str, Arm] = {arm.name: arm for arm in (UR5E,)}
+PANDA = Arm(
+    name="panda",
+    title="Franka Emika Panda",
+    scene="panda_pen.xml",
+    joint_names=tuple(f"joint{i}" for i in range(1, 8)),
+    joint_lower=(-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973),
+    joint_upper=(2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973),
+    joint_speed=(2.175,) * 4 + (2.61,) * 3,
+    joint_acceleration=(15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0),
+    joint_jerk=(7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0),
+    tcp_speed=1.7,
+    limits_source="Franka Control Interface documentation, robot and interface "
+                  "specifications: joint position, velocity, acceleration and jerk limits, "
+                  "Cartesian translation 1.7 m/s",
+    # The pen holder's adapter and clamp reach 0.05 m, the pen case ends at 0.12 m and the pen
+    # sticks out of the case by PEN_TRAVEL (xml/panda_pen.xml).
+    tip_offset=0.135,
+    # The link radii around the upper arm's end, the elbow, the wrist (joints 5 and 6 share
+    # its origin), link 7 and the flange, and the holder's clamp.
+    safety=(("link3", 0.06), ("link4", 0.06), ("link5", 0.06), ("link7", 0.05),
+            ("flange", 0.045), ("holder_end", 0.02)),
+    preferred_pen_angles=UR5E.preferred_pen_angles,
+    # 0.6 m in front of the base axis along +y, the page's bottom edge towards the arm as the
+    # UR5e's: nearer, the elbow folds and the wrist bends towards their limits (0.5 m: 0.31 and
+    # 0.40 rad left at the initial poses; here 0.62 and 0.58, every other joint 1 rad or more).
+    drawing_centre=(0.0, 0.6),
+    # Joint 1 turned to face +y, elbow up, the flange's x axis along the page's x.
+    seed_pose=(math.pi / 2, 0.3, 0.0, -2.2, 0.0, 2.5, math.pi / 2),
+)
+
+ARMS: dict[str, Arm] = {arm.name: arm for arm in (UR5E, PANDA)}
 DEFAULT = UR5E.name
 """The arm of a Stroker whose config names none (every run saved before arms had names)."""
 
