@@ -28,6 +28,7 @@ from ddhrl.core.checkpoint import (
 from ddhrl.data import DataError
 from ddhrl.sac import NonFiniteError, SACConfig, TrainResult
 from ddhrl.sac.driver import RunOptions, Terminated, override
+from ddhrl.stroker.arms import ARMS
 from ddhrl.stroker.config import DEFAULT_SIM, SIMS, slow_sim_note
 
 EXPECTED_ERRORS = (DataError, CheckpointError, NonFiniteError, ValueError, OSError)
@@ -45,6 +46,12 @@ def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any]
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="set any config field, dotted, value as JSON or a bare word "
                          "(e.g. --set sac.encoder=ego --set sac.hidden=[256,256]); repeatable")
+
+def add_robot_argument(ap: argparse.ArgumentParser, help: str) -> None:
+    """``--robot``, an arm of ``ddhrl.stroker.arms``, as the trainers and deploying commands
+    take it."""
+    ap.add_argument("--robot", choices=sorted(ARMS), help=help)
+
 
 def add_sim_arguments(ap: argparse.ArgumentParser) -> None:
     """``--sim`` and its ``--kinematic`` shorthand, as the deploying commands take them."""

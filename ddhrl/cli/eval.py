@@ -1,13 +1,15 @@
 """Deploy a trained Commander + Stroker on target drawings (paper §III-E, §IV-B).
 
-    python -m ddhrl.eval --ckpt DIR --targets SPEC [--out DIR] [--no-sync]
+    python -m ddhrl.eval --ckpt DIR --targets SPEC [--robot ur5e|panda] [--out DIR] [--no-sync]
         [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
         [--timestep S] [--integrator NAME] [--solver-loop while|fixed] [--batch N]
         [--sim mjx|mujoco|kinematic] [--no-stop] [--refine N]
     python -m ddhrl.eval --ckpt DIR --targets SPEC --tiles K [--out DIR] [--limit N] [--seed S]
 
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
-shipped in ``checkpoints/pretrained``); ``SPEC`` is any
+shipped in ``checkpoints/pretrained``); ``--robot`` deploys the Commander with the pair's
+Stroker of that arm instead (``stroker/`` if it drives that arm, else ``stroker_<robot>/``:
+``ddhrl.deploy.policy.stroker_dir``); ``SPEC`` is any
 ``ddhrl.data.load`` spec (``--seed`` seeds the builtin set, ``--limit`` keeps that many
 targets). Every target is sketched by ``ddhrl.deploy.deployer`` (the composed rollout of
 ``ddhrl.deploy.rollout``) under a drawing condition of ``ddhrl.stroker.conditions``, simulated by
@@ -77,6 +79,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m ddhrl.eval", description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
     ap.add_argument("--targets", required=True, help="ddhrl.data.load spec, e.g. builtin:test")
+    common.add_robot_argument(ap, "deploy the pair's Stroker of this arm (default: stroker/'s)")
     ap.add_argument("--out", type=Path,
                     help="output dir (default runs/eval/<DIR name>/<settings>, e.g. "
                          "builtin-test_sim_sync_mujoco: named by every option that changes the "
@@ -169,7 +172,7 @@ def default_out(args: argparse.Namespace, ckpt: Path, config: rollout.RolloutCon
     each option given that changes the results (refinement, strokes, physics, protective stop,
     limit, seed), so that evaluations of other settings never replace each other."""
     parts = [slug(args.targets), args.condition, "sync" if args.sync else "nosync", config.sim]
-    optional = [("refine", args.refine or None), ("strokes", args.strokes),
+    optional = [("robot-", args.robot), ("refine", args.refine or None), ("strokes", args.strokes),
                 ("substeps", args.substeps), ("dt", args.timestep),
                 ("integrator-", args.integrator), ("loop-", args.solver_loop),
                 ("limit", args.limit), ("seed", args.seed or None)]
@@ -208,7 +211,7 @@ def evaluate(args: argparse.Namespace) -> int:
     config = rollout_config(args)
     out = deploy.check_out(args.out or default_out(args, ckpt, config))
     common.say_if_slow("eval", config.sim)
-    pair = policy.load_pair(ckpt)
+    pair = policy.load_pair(ckpt, args.robot)
     if args.video:
         video.check_renderer(pair.stroker.config.env)
     drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)

@@ -1,11 +1,12 @@
 """Export one deployed sketch for a real UR5e, a pen plotter or a page, checked first.
 
     python -m ddhrl.cli.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
-        [--source commander|robot] [--condition NAME] [--canvas-origin X,Y,Z]
-        [--paper SIZE [--margin MM] [--orientation portrait|landscape]] [--plotter NAME]
-        [--merge-tolerance MM] [--keep-order]
+        [--robot ur5e|panda] [--source commander|robot] [--condition NAME]
+        [--canvas-origin X,Y,Z] [--paper SIZE [--margin MM] [--orientation portrait|landscape]]
+        [--plotter NAME] [--merge-tolerance MM] [--keep-order]
 
-The pair in ``DIR`` (``pretrained``: the shipped one) sketches target ``I`` of ``SPEC`` (any
+The pair in ``DIR`` (``pretrained``: the shipped one; ``--robot``: its Stroker of that arm, as
+``ddhrl.eval`` picks it) sketches target ``I`` of ``SPEC`` (any
 ``ddhrl.data.load`` spec, e.g. an image file of your own drawing) in native MuJoCo physics,
 with sync, under ``--condition``. For the arm's formats the program then visits the sketch's
 pen-down runs in vpype's order (``ddhrl.deploy.trajectory.visit_in_order``; ``--keep-order``:
@@ -14,7 +15,7 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
 * ``trajectory``: JSON, one entry per executed stroke: time, servo targets and joints
   reached (rad), pen-down, the planned and the simulated tip (sheet mm); ``csv``: the same;
 * ``urscript``: a UR5e program (movej to the start pose, one servoj per stroke, stopj, movej
-  back) whose header states every assumption;
+  back) whose header states every assumption; refused for an arm that runs none (the Panda);
 * ``svg`` and ``gcode``: the Commander's strokes (``--source commander``, the default) or what
   the simulated pen drew (``robot``), merged and ordered by vpype, on the arm's 210 x 210 mm
   sheet at 1:1 or on ``--paper`` (``a4``, ``a3``, ``letter``, ``200x150mm``...) fitted
@@ -66,6 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--targets", required=True, help="ddhrl.data.load spec or an image file")
     ap.add_argument("--index", type=int, default=0, help="which target (default 0)")
     ap.add_argument("--format", required=True, choices=FORMATS)
+    common.add_robot_argument(ap, "export with the pair's Stroker of this arm "
+                                  "(default: stroker/'s)")
     ap.add_argument("--out", type=Path, required=True, help="the file to write")
     ap.add_argument("--source", choices=("commander", "robot"), default="commander",
                     help="svg/gcode: the Commander's strokes or the simulated pen's ink")
@@ -158,7 +161,9 @@ def export(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise ValueError(f"--out {args.out} is a directory, not a file")
     args.ckpt = policy.resolve_checkpoint(args.ckpt)
-    commander, stroker = policy.load_pair(args.ckpt)
+    commander, stroker = policy.load_pair(args.ckpt, args.robot)
+    if args.format in trajectory.PROGRAMS:
+        trajectory.check_program(stroker.config.env.arm, args.format)
     drawings = data.load(args.targets, size=commander.config.env.size, limit=args.index + 1,
                          seed=args.seed)
     if args.index >= len(drawings.images):

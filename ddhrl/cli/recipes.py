@@ -3,12 +3,13 @@
     python -m ddhrl.cli.recipes list
     python -m ddhrl.cli.recipes trainer NAME          # prints commander or stroker
     python -m ddhrl.cli.recipes train NAME --out RUN [--seed S] [--steps N] [--time-limit S]
-        [--resume]
+        [--robot ur5e|panda] [--resume]
     python -m ddhrl.cli.recipes reproduce PAIR --out DIR [--steps-scale F | --tiny]
         [--shipped-seeds]
 
 ``train`` trains one recipe (``ddhrl.recipes.registry``) into ``RUN/<trainer>``; ``--steps``
-stops it at N env steps in all instead of the recipe's, and a later ``--resume`` may extend it.
+stops it at N env steps in all instead of the recipe's, and a later ``--resume`` may extend it;
+``--robot`` trains a Stroker recipe on another arm, nothing else changed.
 The device scripts (``experiments/device/``) run it one time-limited chunk per call.
 ``reproduce`` runs every stage of a shipped pair (``ddhrl.recipes.pairs``) and leaves
 ``DIR/commander`` and ``DIR/stroker``, which ``--ckpt DIR`` loads; run it again after an
@@ -56,6 +57,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     train.add_argument("--seed", type=int, help="the recipe's seed otherwise (the preset's)")
     train.add_argument("--steps", type=int, help="env steps in all, the recipe's otherwise")
     train.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS")
+    common.add_robot_argument(train, "a Stroker recipe on this arm (default: the recipe's)")
     train.add_argument("--resume", action="store_true")
     rebuild = sub.add_parser(
         "reproduce", help="rebuild a shipped pair, every stage",
@@ -92,7 +94,7 @@ def main(argv=None) -> int:
             raise ValueError(f"--time-limit must be >= 0, got {args.time_limit}")
         options = driver.RunOptions(out=args.out, resume=args.resume, progress=False,
                                     time_limit=args.time_limit)
-        config = registry.recipe_config(args.name, args.seed, args.steps)
+        config = registry.recipe_config(args.name, args.seed, args.steps, args.robot)
         result = registry.TRAINERS[recipe.trainer].run(config, options)
         common.report_early_stop(args.name, result, config)
         return 0

@@ -1,7 +1,11 @@
-"""Train the Stroker (paper §III-D, §IV-A): SAC on the UR5e reaching the Commander's strokes.
+"""Train the Stroker (paper §III-D, §IV-A): SAC on an arm reaching the Commander's strokes.
 
-    python -m ddhrl.cli.train_stroker [--preset paper|residual|tiny] [--mode physics|kinematic]
-        [--steps N] [--envs N] [--seed S] [--out DIR (default runs/<preset>)] [--resume]
+    python -m ddhrl.cli.train_stroker [--preset paper|residual|tiny] [--robot ur5e|panda]
+        [--mode physics|kinematic] [--steps N] [--envs N] [--seed S]
+        [--out DIR (default runs/<preset>)] [--resume]
+
+``--robot`` picks the arm (``ddhrl.stroker.arms``; default the preset's, the UR5e): any preset
+trains any arm, the observation and action sized by its joints.
 
 Writes under ``<out>/stroker/``: orbax checkpoints + ``config.json``, ``metrics.jsonl`` /
 ``metrics.csv`` / ``tb/``, and ``best/`` (the best-validated actor). The training itself, its
@@ -28,15 +32,16 @@ from ddhrl.stroker.train import run
 
 def build_config(args: argparse.Namespace) -> StrokerTrainConfig:
     config = common.apply_common_arguments(PRESETS[args.preset], args)
-    if args.mode is not None:
-        config = dataclasses.replace(config, env=dataclasses.replace(config.env, mode=args.mode))
-    return config
+    env = {"mode": args.mode, "robot": args.robot}
+    return dataclasses.replace(config, env=dataclasses.replace(
+        config.env, **{k: v for k, v in env.items() if v is not None}))
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     common.add_common_arguments(ap, PRESETS)
     ap.add_argument("--mode", choices=("physics", "kinematic"), help="training simulation")
+    common.add_robot_argument(ap, "the arm that learns to stroke (default: the preset's)")
     return ap.parse_args(argv)
 
 

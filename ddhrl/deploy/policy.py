@@ -383,11 +383,36 @@ def resolve_checkpoint(ckpt: str | Path) -> Path:
     return path
 
 
-def load_pair(ckpt: str | Path) -> Pair:
-    """The Commander and Stroker from ``ckpt/commander`` and ``ckpt/stroker``, both on
+def stroker_dir(ckpt: Path, robot: str | None = None) -> Path:
+    """The folder of pair ``ckpt``'s Stroker for arm ``robot`` (``ddhrl.stroker.arms``):
+    ``ckpt/stroker`` where ``robot`` is None or the arm it drives, else ``ckpt/stroker_<robot>``
+    (a pair ships one Stroker an arm beside its Commander); ``CheckpointError`` where there is
+    none."""
+    default = ckpt / STROKER
+    if robot is None:
+        return default
+    arms.get(robot)  # ValueError for an arm that does not exist
+    if (default / CONFIG_FILE).is_file() and read_config(
+            default, StrokerTrainConfig, STROKER).env.robot == robot:
+        return default
+    own = ckpt / f"{STROKER}_{robot}"
+    if not own.is_dir():
+        raise CheckpointError(f"{ckpt} has no {robot} Stroker (it would be {own.name}/ or a "
+                              f"{STROKER}/ trained with --robot {robot})")
+    return own
+
+
+def load_pair(ckpt: str | Path, robot: str | None = None) -> Pair:
+    """The Commander from ``ckpt/commander`` and the Stroker of arm ``robot`` (``stroker_dir``;
+    None: ``ckpt/stroker``, whichever arm it drives), both on
     ``ddhrl.core.geometry.GEOMETRY`` (``ckpt = "pretrained"``: the shipped models, see
     ``resolve_checkpoint``)."""
     ckpt = resolve_checkpoint(ckpt)
     if not ckpt.is_dir():
         raise CheckpointError(f"no checkpoint directory at {ckpt}")
-    return Pair(load_commander(ckpt / COMMANDER), load_stroker(ckpt / STROKER))
+    where = stroker_dir(ckpt, robot)
+    stroker = load_stroker(where)
+    if robot is not None and stroker.config.env.robot != robot:
+        raise CheckpointError(f"{where / CONFIG_FILE}: env.robot is "
+                              f"{stroker.config.env.robot!r}, not {robot!r}")
+    return Pair(load_commander(ckpt / COMMANDER), stroker)

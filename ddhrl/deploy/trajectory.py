@@ -67,9 +67,8 @@ PROGRAMS = ("urscript",)
 def check_program(arm: arms.Arm, program: str) -> None:
     """Raises ``ValueError`` unless ``arm``'s controller runs ``program``."""
     if program not in arm.programs:
-        runs = f"runs only {', '.join(arm.programs)}" if arm.programs else "runs none of them"
-        raise ValueError(f"the {arm.title} has no {program} ({runs}); export its joint "
-                         "trajectory instead (trajectory or csv)")
+        raise ValueError(f"the {arm.title} runs no {program} program; export its joint "
+                         "trajectory (trajectory or csv) instead")
 
 
 class Trajectory(NamedTuple):

@@ -180,10 +180,18 @@ def get(name: str) -> Recipe:
     return RECIPES[name]
 
 
-def recipe_config(name: str, seed: int | None = None, steps: int | None = None):
-    """Recipe ``name``'s config, at ``seed`` and stopping at ``steps`` env steps in all where
-    given (a later resume may extend a run that way)."""
-    config = get(name).config()
+def recipe_config(name: str, seed: int | None = None, steps: int | None = None,
+                  robot: str | None = None):
+    """Recipe ``name``'s config, at ``seed``, stopping at ``steps`` env steps in all (a later
+    resume may extend a run that way) and, for a Stroker recipe, on arm ``robot``
+    (``ddhrl.stroker.arms``: the same recipe on another arm), where given."""
+    recipe = get(name)
+    config = recipe.config()
+    if robot is not None:
+        if recipe.trainer != "stroker":
+            raise ValueError(f"recipe {name} trains a {recipe.trainer}, which drives no arm: "
+                             "--robot is for Stroker recipes")
+        config = driver.override(config, "env.robot", json.dumps(robot))
     if seed is not None:
         config = dataclasses.replace(config, seed=seed)
     if steps is not None:
