@@ -17,8 +17,9 @@ UR5E = robot.get("ur5e")
 
 
 
-def test_ik_reaches_kinematic_goals():
-    row = stroker_ik.evaluate("kinematic", arms=8, strokes=10)
+@pytest.mark.parametrize("name", ["ur5e", "panda"])
+def test_ik_reaches_kinematic_goals(name):
+    row = stroker_ik.evaluate("kinematic", arms=8, strokes=10, robot=name)
     assert row["tip_error_mm"] < 0.5, row
     assert row["euler_error_deg"] < 1.0 and row["unsafe"] == 0.0, row
 

@@ -139,8 +139,10 @@ def test_a_commander_with_a_learned_surround_trains_and_reloads_its_pointwise_ma
 
 
 @pytest.mark.slow
-def test_tiny_stroker_improves_tip_error(tmp_path):
-    config = stroker_config.PRESETS["tiny"]
+@pytest.mark.parametrize("robot", ["ur5e", "panda"])
+def test_tiny_stroker_improves_tip_error(tmp_path, robot):
+    tiny = stroker_config.PRESETS["tiny"]
+    config = dataclasses.replace(tiny, env=dataclasses.replace(tiny.env, robot=robot))
     result = stroker.run(config, driver.RunOptions(out=tmp_path, progress=False))
     physics = stroker.physics_env(config)
     evaluate = stroker.make_stroke_evaluator(

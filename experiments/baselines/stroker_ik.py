@@ -52,18 +52,21 @@ def ik_policy(config: StrokerConfig, iterations: int = ik.ITERATIONS):
 
 
 def evaluate(sim: str, arms: int, strokes: int, seed: int = 0, iterations: int = ik.ITERATIONS,
-             max_joint_delta: float = StrokerConfig.max_joint_delta) -> dict:
-    """The IK Stroker's evaluation row, simulated by ``sim`` (``ddhrl.stroker.config.SIMS``);
-    ``over_half_px`` is the fraction of safe strokes that miss by more than half a pixel
-    (2.5 mm): goals the action box cannot reach."""
+             max_joint_delta: float = StrokerConfig.max_joint_delta,
+             robot: str = StrokerConfig.robot) -> dict:
+    """The IK Stroker's evaluation row for arm ``robot``, simulated by ``sim``
+    (``ddhrl.stroker.config.SIMS``); ``over_half_px`` is the fraction of safe strokes that miss
+    by more than half a pixel (2.5 mm): goals the action box cannot reach."""
     mode = "kinematic" if sim == "kinematic" else "physics"
-    env = StrokerEnv(StrokerConfig(mode=mode, max_joint_delta=max_joint_delta), sim=sim)
+    env = StrokerEnv(StrokerConfig(mode=mode, max_joint_delta=max_joint_delta, robot=robot),
+                     sim=sim)
     run = make_stroke_evaluator(env, ik_policy(env.config, iterations), arms, strokes)
     t0 = time.time()
     per_stroke = jax.device_get(run(None, jax.random.PRNGKey(seed + 1)))
     row = summarise_strokes(per_stroke)
     tips = per_stroke["tip_error_mm"][per_stroke["unsafe"] < 0.5]
-    return {"sim": sim, "arms": arms, "strokes_per_arm": strokes, "iterations": iterations,
+    return {"robot": robot, "sim": sim, "arms": arms, "strokes_per_arm": strokes,
+            "iterations": iterations,
             "max_joint_delta": max_joint_delta,
             **{k.removeprefix("eval/"): v for k, v in row.items()},
             "over_half_px": float(np.mean(tips > 0.5 * env.config.metres_per_px * 1000)),
