@@ -89,13 +89,14 @@ def test_a_tiled_sketch_is_finer_than_its_coarse_pass_and_its_seams_are_measured
         assert all(np.isfinite(v) and v > 0 for v in rel.values())
 
 
-def test_eval_tiles_refuses_the_arm_in_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("option", [["--sim", "mujoco"], ["--robot", "panda"]])
+def test_eval_tiles_refuses_the_arm_in_one_line(tmp_path, capsys, option):
     from ddhrl.cli import eval as evaluation
 
     code = evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2",
-                            "--sim", "mujoco", "--out", str(tmp_path / "out")])
+                            *option, "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "--sim" in err[0]
+    assert code == 2 and len(err) == 1 and option[0] in err[0]
     assert not (tmp_path / "out").exists()
 
 

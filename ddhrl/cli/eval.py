@@ -149,7 +149,8 @@ def check_args(args: argparse.Namespace) -> None:
 
 def arm_options(args: argparse.Namespace) -> list[str]:
     """The options given that only the arm's rollout or the refinement take."""
-    given = {"--sim": args.sim, "--video": args.video, "--refine": args.refine,
+    given = {"--robot": args.robot, "--sim": args.sim, "--video": args.video,
+             "--refine": args.refine,
              "--no-sync": not args.sync, "--no-stop": not args.stop,
              "--condition": args.condition != "sim", "--strokes": args.strokes,
              "--substeps": args.substeps, "--timestep": args.timestep,
