@@ -133,3 +133,23 @@ def test_the_export_refuses_urscript_for_the_panda_and_checks_its_csv(panda_pair
     assert lines and all(line.startswith("export: unsafe, nothing written: stroke ")
                          and " of joint" in line for line in lines), lines
     assert not script.exists() and not table.exists()
+
+
+def test_the_studio_sketches_with_a_panda_pair_and_offers_no_urscript(panda_pair, tmp_path,
+                                                                      monkeypatch):
+    from ddhrl.studio import engine
+
+    pair = tmp_path / "pair"  # the Panda Stroker as the pair's stroker/, as the studio loads it
+    shutil.copytree(panda_pair / "commander", pair / "commander")
+    shutil.copytree(panda_pair / "stroker_panda", pair / "stroker")
+    # Loose enough that the IK step's strokes pass, so the files are written.
+    loose = dataclasses.replace(trajectory.LIMITS["panda"], joint_acceleration=(1e9,) * 7,
+                                joint_jerk=(1e12,) * 7)
+    monkeypatch.setitem(trajectory.LIMITS, "panda", loose)
+    studio = engine.Studio({"panda": pair}, strokes=STROKES, log=lambda _: None)
+    target = data.load("builtin:test", size=studio.size, limit=1).images[0]
+    sketch = studio.sketch(engine.Request("panda", "sim", True, 0, target))
+    assert sketch.refused == (), sketch.refused
+    assert sorted(sketch.files) == sorted(set(engine.EXPORTS) - set(engine.PROGRAMS))
+    assert len(trajectory.from_sketches(sketch.result.sketches, 0, sketch.deployer.deployment
+                                        .stroker_env).servo_targets[0]) == 7

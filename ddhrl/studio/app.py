@@ -266,6 +266,9 @@ def create_app(studio: engine.Studio, limits: Limits = Limits(), *, video: bool 
         elif name in engine.EXPORTS:
             if sketch.refused:
                 raise Refused(409, "unsafe, nothing written: " + "; ".join(sketch.refused[:3]))
+            if name not in sketch.files:
+                raise Refused(404, f"the arm runs no {name} program; the formats: "
+                                   f"{', '.join(sketch.files)}, metrics")
             export = engine.EXPORTS[name]
             text, filename, media = sketch.files[name], export.filename, export.media_type
         else:

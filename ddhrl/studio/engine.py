@@ -5,8 +5,9 @@ refinement, each compiled for a batch of one (``warm`` compiles the first before
 listens: JAX's compile, not the physics, is what a first sketch would wait for). ``sketch``
 returns everything the page shows of one target: the stroke-by-stroke canvases as a GIF, the
 metrics ``metrics.json`` would hold, and the files ``python -m ddhrl.cli.export`` writes,
-made by the same library functions, or the export's refusal when the replayed motion breaks
-a UR5e limit. ``video`` renders the arm drawing it (slow on a CPU: seconds a sketch).
+made by the same library functions (a robot program only for an arm whose controller runs
+it), or the export's refusal when the replayed motion breaks a limit of the arm. ``video``
+renders the arm drawing it (slow on a CPU: seconds a sketch).
 """
 
 from __future__ import annotations
@@ -59,6 +60,10 @@ EXPORTS: dict[str, Export] = {
 }
 """The export's formats the page offers, in its order (``ddhrl.cli.export``'s writers, at its
 defaults; the arm's program in the Commander's order, as ``--keep-order`` writes it)."""
+
+PROGRAMS = ("urscript",)
+"""The formats of ``EXPORTS`` that are a controller's program: written only for an arm that runs
+them (``arms.Arm.programs``; the export refuses them for any other)."""
 
 METRICS = (
     ("rel_l2_imaginary", "rel-L2, imaginary canvas"),
@@ -194,7 +199,9 @@ class Studio:
         path = trajectory.from_sketches(result.sketches, 0, env)
         scene = {k: np.asarray(v) for k, v in setting.scene.items()}
         breaches = trajectory.violations(path, trajectory.replay(path, env, scene))
-        files = {} if breaches else {name: export.write(path) for name, export in EXPORTS.items()}
+        runs = env.config.arm.programs
+        files = {} if breaches else {name: export.write(path) for name, export in EXPORTS.items()
+                                     if name not in PROGRAMS or name in runs}
         return Sketch(frames=stroke_frames(result, env.config, setting), metrics=result.metrics,
                       files=files, refused=tuple(str(b) for b in breaches), seconds=seconds,
                       result=result, deployer=deployer, condition=request.condition)
