@@ -411,8 +411,9 @@ def load_pair(ckpt: str | Path, robot: str | None = None) -> Pair:
     if not ckpt.is_dir():
         raise CheckpointError(f"no checkpoint directory at {ckpt}")
     where = stroker_dir(ckpt, robot)
+    commander = load_commander(ckpt / COMMANDER)  # first, as before arms: its errors come first
     stroker = load_stroker(where)
     if robot is not None and stroker.config.env.robot != robot:
         raise CheckpointError(f"{where / CONFIG_FILE}: env.robot is "
                               f"{stroker.config.env.robot!r}, not {robot!r}")
-    return Pair(load_commander(ckpt / COMMANDER), stroker)
+    return Pair(commander, stroker)
