@@ -26,7 +26,7 @@ STROKES = 12
 @pytest.fixture(scope="module")
 def deployed():
     commander, stroker = policy.load_pair(policy.resolve_checkpoint("pretrained"))
-    # Target 3's first 12 strokes draw two runs between pen lifts (the ordering test's).
+    # Target 3's first 12 strokes draw runs between pen lifts (the ordering test's).
     targets = data.load("builtin:test", size=commander.config.env.size, limit=4).images
     deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(
         sim="mujoco", strokes=STROKES))
@@ -232,7 +232,10 @@ def test_the_arm_visits_its_runs_in_the_plots_order_and_draws_the_same_ink_safel
             assert len(touching) == 0 or np.ptp(touching, axis=0).max() < 5e-4
     vpypes = programs[True]
     assert trajectory.pen_up_travel_mm(vpypes) <= trajectory.pen_up_travel_mm(path)
-    assert len(vpypes.servo_targets) <= len(path.servo_targets)
+    # The Commander's pen-up strokes give way to travel, and each run ends on one lift more:
+    # the program is no longer than the Commander's by more than that lift a run (since the
+    # arm spec's kinematics, target 3's closed-loop sketch ends on a third, one-stroke run).
+    assert len(vpypes.servo_targets) <= len(path.servo_targets) + len(runs)
 
 
 @pytest.mark.parametrize("options, why", [
