@@ -186,6 +186,7 @@ def device_chunk_env() -> dict[str, str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT),
            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
     env.pop("OUT", None)
+    env.pop("ROBOT", None)
     return env
 
 
@@ -220,6 +221,19 @@ def test_device_chunks_continue_one_run(tmp_path):
     bad = subprocess.run([command[0], "painter", "1"], cwd=tmp_path, env=env,
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown recipe 'painter'" in bad.stderr
+
+
+@pytest.mark.slow
+def test_device_chunk_trains_a_stroker_recipe_on_the_robot_asked_for(tmp_path):
+    """ROBOT=panda: the recipe on the Panda, in its own run directory (seed 2 beside it)."""
+    done = subprocess.run([str(DEVICE_CHUNK), "smoke", "0", "2"], cwd=tmp_path,
+                          capture_output=True, text=True,
+                          env={**device_chunk_env(), "ROBOT": "panda"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "runs" / "smoke_panda_s2"
+    assert (run / "stroker.tar.gz.aa").is_file()
+    config = json.loads((run / "stroker" / "config.json").read_text())
+    assert config["env"]["robot"] == "panda" and config["seed"] == 2
 
 
 @pytest.mark.slow

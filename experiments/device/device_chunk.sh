@@ -6,17 +6,19 @@
 #
 # RECIPE names a recipe of `python -m ddhrl.cli.recipes list` (SEED: another seed than the
 # recipe's); SECONDS is the chunk's training time. RUN (default runs/RECIPE, or
-# runs/RECIPE_sSEED) is the run directory, so that several runs can share a machine. If
-# RUN/TRAINER.tar.gz.* exists (TRAINER: the recipe's, commander or stroker; the previous chunk's
-# pack, carried to this machine), it is unpacked and the run resumes, as it does from
-# RUN/TRAINER's own checkpoints (a machine that kept runs/ since the last chunk); then
-# `python -m ddhrl.cli.recipes train RECIPE --out RUN --time-limit SECONDS` trains until done or
-# out of time (checkpointed either way), and RUN/TRAINER (checkpoints, metrics, sketch PNGs) is
-# packed into $OUT/<basename of RUN>/TRAINER.tar.gz.aa, .ab, ... (RUN/ without $OUT) for the
-# next chunk. The trainer's exit status is this script's; a TERM (e.g. from an outer `timeout`)
+# runs/RECIPE_sSEED; runs/RECIPE_ROBOT[_sSEED] with $ROBOT) is the run directory, so that several
+# runs can share a machine. If RUN/TRAINER.tar.gz.* exists (TRAINER: the recipe's, commander or
+# stroker; the previous chunk's pack, carried to this machine), it is unpacked and the run
+# resumes, as it does from RUN/TRAINER's own checkpoints (a machine that kept runs/ since the
+# last chunk); then `python -m ddhrl.cli.recipes train RECIPE --out RUN --time-limit SECONDS`
+# (and `--robot $ROBOT`) trains until done or out of time (checkpointed either way), and
+# RUN/TRAINER (checkpoints, metrics, sketch PNGs) is packed into
+# $OUT/<basename of RUN>/TRAINER.tar.gz.aa, .ab, ... (RUN/ without $OUT) for the next chunk. The trainer's exit status is this script's; a TERM (e.g. from an outer `timeout`)
 # stops the trainer at its next chunk end, checkpointed, and the run is still packed.
 #
 # Environment:
+#   ROBOT=ARM     train a Stroker recipe on arm ARM (`recipes train --robot`, e.g. panda; the
+#                 recipe's arm otherwise; a Commander recipe refuses it);
 #   STEPS=N       stop the run at N env steps in all (the recipe's otherwise; `recipes train
 #                 --steps`), so that a later chunk resumes it at a chosen step;
 #   PART_SIZE=S   the pack's parts' size, as `split -b` reads it (default 1G: one part), for a
@@ -32,7 +34,8 @@ seconds=${2:?usage: device_chunk.sh RECIPE SECONDS [SEED]}
 seed=${3:-}
 part_size=${PART_SIZE:-1G}
 name=$(python3 -m ddhrl.cli.recipes trainer "$recipe") || exit 2
-run=${RUN:-runs/$recipe${seed:+_s$seed}}
+robot=${ROBOT:-}
+run=${RUN:-runs/$recipe${robot:+_$robot}${seed:+_s$seed}}
 pack=${OUT:+$OUT/$(basename "$run")}
 pack=${pack:-$run}
 mkdir -p "$run" "$pack"
@@ -45,7 +48,8 @@ elif compgen -G "$run/$name/[0-9]*" >/dev/null; then
   resume=(--resume)  # a machine kept warm since the last call still holds the run itself
 fi
 python3 -m ddhrl.cli.recipes train "$recipe" --out "$run" --time-limit "$seconds" \
-  ${seed:+--seed "$seed"} ${STEPS:+--steps "$STEPS"} "${resume[@]}" &
+  ${seed:+--seed "$seed"} ${robot:+--robot "$robot"} ${STEPS:+--steps "$STEPS"} \
+  "${resume[@]}" &
 trainer=$!
 # A TERM or INT here (e.g. an outer `timeout`) goes to the trainer, which stops at its next
 # chunk end with a checkpoint; the run is packed all the same.

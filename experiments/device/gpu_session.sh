@@ -3,8 +3,11 @@
 # (a phase fits a limited stretch of machine time; training continues from stretch to stretch
 # through experiments/device/device_chunk.sh).
 #
-#   experiments/device/gpu_session.sh train SECONDS RECIPE[:SEED]...  # recipes side by side
-#                                  # (`python -m ddhrl.cli.recipes list`; PACK: device_chunk.sh)
+#   experiments/device/gpu_session.sh train SECONDS RECIPE[@ROBOT][:SEED]...  # side by side
+#                                  # (`python -m ddhrl.cli.recipes list`; PACK: device_chunk.sh;
+#                                  # @ROBOT: a Stroker recipe on that arm, device_chunk.sh's
+#                                  # $ROBOT: scratchlinear@panda:1 trains into
+#                                  # runs/scratchlinear_panda_s1, logs scratchlinear_panda_s1.log)
 #   experiments/device/gpu_session.sh eval CKPT...        # deployments: sync, no sync, 1,024 UNIPEN
 #   experiments/device/gpu_session.sh figures CKPT...     # experiments/paper/figures.py
 #   experiments/device/gpu_session.sh throughput CKPT...  # 1,024 UNIPEN digits at each physics
@@ -68,12 +71,15 @@ throughput() {
 
 case $phase in
 train)
-  seconds=${2:?usage: gpu_session.sh train SECONDS RECIPE[:SEED]...}
+  seconds=${2:?usage: gpu_session.sh train SECONDS RECIPE[@ROBOT][:SEED]...}
   shift 2
   # Side by side on one GPU: each alone would leave it mostly idle (small batches).
   for job in "$@"; do
-    recipe=${job%%:*} seed=$([ "$job" = "$recipe" ] || echo "${job#*:}")
-    experiments/device/device_chunk.sh "$recipe" "$seconds" $seed >"$out/${job/:/_s}.log" 2>&1 &
+    name=${job%%:*} seed=$([ "$job" = "${job%%:*}" ] || echo "${job#*:}")
+    recipe=${name%%@*} robot=$([ "$name" = "$recipe" ] || echo "${name#*@}")
+    log=$recipe${robot:+_$robot}${seed:+_s$seed}
+    ROBOT=$robot experiments/device/device_chunk.sh "$recipe" "$seconds" $seed \
+      >"$out/$log.log" 2>&1 &
   done
   wait
   tail -n 3 "$out"/*.log
