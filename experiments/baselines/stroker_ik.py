@@ -26,18 +26,18 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ddhrl.stroker import ik
+from ddhrl.stroker import ik, robot
 from ddhrl.stroker.config import StrokerConfig, default_sim
-from ddhrl.stroker.env import StrokerEnv, goal_position, kinematic_tip
+from ddhrl.stroker.env import StrokerEnv, goal_position
 from ddhrl.stroker.train import make_stroke_evaluator, summarise_strokes
 from experiments.common import machine_info, print_table, write_json
 
 
 def ik_action(q: jax.Array, goal: jax.Array, config: StrokerConfig,
               iterations: int = ik.ITERATIONS) -> jax.Array:
-    """The action (6,) in [-1, 1] for the Commander's ``goal`` from joint angles ``q``."""
+    """The action (n,) in [-1, 1] for the Commander's ``goal`` from joint angles ``q``."""
     # The stroke starts where the pressed tip is: its xy, and (as the env) its height.
-    target = goal_position(kinematic_tip(q)[0], goal, config)
+    target = goal_position(robot.of(config).kinematic_tip(q)[0], goal, config)
     return ik.ik_dq(q, target, config, iterations) / config.max_joint_delta
 
 
@@ -45,24 +45,28 @@ def ik_policy(config: StrokerConfig, iterations: int = ik.ITERATIONS):
     """``policy(params, obs) -> actions`` for ``make_stroke_evaluator`` (``params`` unused)."""
 
     def policy(_, obs):
-        return jax.vmap(lambda o: ik_action(o[:6], o[6:9], config, iterations))(obs)
+        n, goal = config.joint_count, config.goal_slice
+        return jax.vmap(lambda o: ik_action(o[:n], o[goal], config, iterations))(obs)
 
     return policy
 
 
 def evaluate(sim: str, arms: int, strokes: int, seed: int = 0, iterations: int = ik.ITERATIONS,
-             max_joint_delta: float = StrokerConfig.max_joint_delta) -> dict:
-    """The IK Stroker's evaluation row, simulated by ``sim`` (``ddhrl.stroker.config.SIMS``);
-    ``over_half_px`` is the fraction of safe strokes that miss by more than half a pixel
-    (2.5 mm): goals the action box cannot reach."""
+             max_joint_delta: float = StrokerConfig.max_joint_delta,
+             robot: str = StrokerConfig.robot) -> dict:
+    """The IK Stroker's evaluation row for arm ``robot``, simulated by ``sim``
+    (``ddhrl.stroker.config.SIMS``); ``over_half_px`` is the fraction of safe strokes that miss
+    by more than half a pixel (2.5 mm): goals the action box cannot reach."""
     mode = "kinematic" if sim == "kinematic" else "physics"
-    env = StrokerEnv(StrokerConfig(mode=mode, max_joint_delta=max_joint_delta), sim=sim)
+    env = StrokerEnv(StrokerConfig(mode=mode, max_joint_delta=max_joint_delta, robot=robot),
+                     sim=sim)
     run = make_stroke_evaluator(env, ik_policy(env.config, iterations), arms, strokes)
     t0 = time.time()
     per_stroke = jax.device_get(run(None, jax.random.PRNGKey(seed + 1)))
     row = summarise_strokes(per_stroke)
     tips = per_stroke["tip_error_mm"][per_stroke["unsafe"] < 0.5]
-    return {"sim": sim, "arms": arms, "strokes_per_arm": strokes, "iterations": iterations,
+    return {"robot": robot, "sim": sim, "arms": arms, "strokes_per_arm": strokes,
+            "iterations": iterations,
             "max_joint_delta": max_joint_delta,
             **{k.removeprefix("eval/"): v for k, v in row.items()},
             "over_half_px": float(np.mean(tips > 0.5 * env.config.metres_per_px * 1000)),
