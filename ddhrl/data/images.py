@@ -62,7 +62,7 @@ def read_bitmap_npy(path: Path, size: int) -> tuple[np.ndarray, np.ndarray]:
     return images.astype(np.float32), np.full(len(images), path.stem)
 
 
-def _ink_from_grey(grey: np.ndarray) -> np.ndarray:
+def ink_from_grey(grey: np.ndarray) -> np.ndarray:
     """Grey levels in [0, 1] -> ink in [0, 1], inverted when the paper is light."""
     border = np.concatenate([grey[0], grey[-1], grey[:, 0], grey[:, -1]])
     return 1.0 - grey if np.median(border) >= 0.5 else grey
@@ -112,13 +112,14 @@ def _decoded_grey(source: Path | BinaryIO, name: str, max_pixels: int) -> np.nda
             return grey_levels(image)
 
 
-def read_image(source: Path | BinaryIO, size: int, *, max_pixels: int = MAX_PIXELS,
-               name: str | None = None) -> np.ndarray:
-    """A PNG/JPG drawing (a path or an open binary file) -> ``(size, size)`` float32 ink;
-    ``name`` is what its errors call it (default: the path)."""
+def decode_grey(source: Path | BinaryIO, *, name: str | None = None,
+                max_pixels: int = MAX_PIXELS) -> np.ndarray:
+    """A PNG/JPG (a path or an open binary file) -> its ``(h, w)`` float32 grey levels in
+    [0, 1] (``grey_levels``), decoded safely (the module docstring) or ``DataError`` in one
+    line; ``name`` is what its errors call it (default: the path)."""
     name = str(source) if name is None else name
     try:
-        grey = _decoded_grey(source, name, min(max_pixels, MAX_PIXELS))
+        return _decoded_grey(source, name, min(max_pixels, MAX_PIXELS))
     except DataError:
         raise
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
@@ -129,7 +130,15 @@ def read_image(source: Path | BinaryIO, size: int, *, max_pixels: int = MAX_PIXE
     except (OSError, ValueError, SyntaxError, EOFError, struct.error, IndexError,
             ZeroDivisionError) as e:
         raise DataError(f"{name}: unreadable image: {first_line(e)}") from None
-    return fit_square(_ink_from_grey(grey), size)
+
+
+def read_image(source: Path | BinaryIO, size: int, *, max_pixels: int = MAX_PIXELS,
+               name: str | None = None) -> np.ndarray:
+    """A PNG/JPG drawing (a path or an open binary file) -> ``(size, size)`` float32 ink;
+    ``name`` is what its errors call it (default: the path). ``ddhrl.data.preprocess`` adds
+    contrast, edges and a choice of inversion to the same steps."""
+    grey = decode_grey(source, name=name, max_pixels=max_pixels)
+    return fit_square(ink_from_grey(grey), size)
 
 
 def is_blank(images: np.ndarray) -> np.ndarray:
