@@ -112,3 +112,26 @@ def test_eval_tiles_writes_the_tiled_sketches_and_metrics(tmp_path):
     assert {"rel_l2", "plain_rel_l2", "chamfer_mm", "seam_rel_l2", "s_per_sketch"} <= set(metrics)
     assert (out / "sketches.png").is_file() and (out / "targets" / "0001.png").is_file()
     assert len((out / "per_target.csv").read_text().splitlines()) == 3
+
+
+def test_evaluate_reports_progress_over_sketches_and_tiles(commander):
+    env, actor, params = commander
+    k = 2
+    targets = data.load("builtin:test", size=k * SIZE, limit=3).images
+    calls = []
+    result = tiles.evaluate(tiles.make_tiled_sketcher(env, actor, k), params, targets, k, 5.0,
+                            batch=2, progress=lambda n, drawn: calls.append((n, drawn)))
+    assert [n for n, _ in calls] == [2, 1]
+    assert sum(d for _, d in calls) == int(result["sketches"].tiles_drawn.sum())
+
+
+def test_eval_tiles_progress_bar_is_shown_on_a_terminal_only(monkeypatch, capsys):
+    from ddhrl.cli import eval as evaluation
+
+    for tty in (False, True):
+        monkeypatch.setattr("sys.stderr.isatty", lambda tty=tty: tty)
+        with evaluation.tiles_progress(3, 2) as progress:
+            progress(2, 5)
+            progress(1, 2)
+        err = capsys.readouterr().err
+        assert ("eval 2x2 tiles" in err) == tty

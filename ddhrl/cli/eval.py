@@ -3,8 +3,11 @@
     python -m ddhrl.eval --ckpt DIR --targets SPEC [--out DIR] [--no-sync]
         [--condition NAME] [--limit N] [--seed S] [--video] [--strokes N] [--substeps N]
         [--timestep S] [--integrator NAME] [--solver-loop while|fixed] [--batch N]
-        [--sim mjx|mujoco|kinematic] [--no-stop] [--refine N]
+        [--sim mjx|mujoco|kinematic] [--no-stop] [--refine N] [IMAGE OPTIONS]
     python -m ddhrl.eval --ckpt DIR --targets SPEC --tiles K [--out DIR] [--limit N] [--seed S]
+        [IMAGE OPTIONS]
+    IMAGE OPTIONS: [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
+        [--invert auto|yes|no]
 
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
 shipped in ``checkpoints/pretrained``); ``SPEC`` is any
@@ -33,6 +36,13 @@ option of the arm or the refinement is refused in one line, exit 2. It writes
 sheet, strokes, tiles drawn, seams, seconds a sketch; those of the 42 px sketch upsampled as
 ``plain_*``), ``per_target.csv``, ``sketches.png`` and ``targets/NNNN.png`` (rows: target |
 plain | tiled) into ``--out`` (default ``runs/eval/<DIR's name>/<targets>_imaginary_tilesK``).
+On a terminal a progress bar on stderr counts the sketches and the tiles they drew.
+
+An image file as ``--targets`` (a photo or line art of any size and colour) is prepared by
+``ddhrl.data.preprocess`` at the size the sketch takes (42 px, or 42K with ``--tiles``):
+grey, ``--contrast``, ``--edges`` for a photo, ``--invert``, fitted to the canvas; the picture
+of each stage is written to ``--out``/``stages/NN_<stage>.png``. Those options with any other
+``--targets`` are refused, and so is a file that is not a PNG or JPEG (one line, exit 2).
 
 A missing, corrupt or mismatched checkpoint, or bad targets, is one line on stderr and exit 2.
 """
@@ -51,14 +61,19 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import dataclasses  # noqa: E402
 import hashlib  # noqa: E402
 import math  # noqa: E402
 import re  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from tqdm import tqdm  # noqa: E402
+
 from ddhrl import data  # noqa: E402
 from ddhrl.cli import common  # noqa: E402
+from ddhrl.cli import targets as image_targets  # noqa: E402
 from ddhrl.commander import refine, tiles  # noqa: E402
 from ddhrl.deploy import deployer as deploy  # noqa: E402
 from ddhrl.deploy import policy, rollout, video  # noqa: E402
@@ -109,18 +124,51 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--tiles", type=int, metavar="K",
                     help="sketch targets of 42K px as a coarse pass and K x K tiles, on the "
                          "imaginary canvas alone (ddhrl.commander.tiles; no --sim)")
+    image_targets.add_arguments(ap)
     return ap.parse_args(argv)
 
 
-def load_targets(spec: str, size: int, limit: int | None, seed: int) -> data.Drawings:
-    drawings = data.load(spec, size=size, limit=limit, seed=seed)
+STAGES = "stages"
+"""``--out``'s folder of an image target's preprocessing pictures."""
+
+
+def load_targets(args: argparse.Namespace, size: int):
+    """``(drawings, prepared)``: the targets of ``args`` at ``size`` px, and an image file's
+    preprocessing (``ddhrl.cli.targets``; None for any other spec)."""
+    image = image_targets.load_image(args, size)
+    if image is not None:
+        return image
+    spec = args.targets
+    drawings = data.load(spec, size=size, limit=args.limit, seed=args.seed)
     if drawings.dropped:
         print(f"eval: dropped {drawings.dropped} empty drawings of {spec}", file=sys.stderr)
     if drawings.skipped:
         names = ", ".join(drawings.skipped[:3]) + (", ..." if len(drawings.skipped) > 3 else "")
         print(f"eval: skipped {len(drawings.skipped)} files of {spec} that are not "
               f"drawings ({names})", file=sys.stderr)
-    return drawings
+    return drawings, None
+
+
+def stage_writer(prepared, then=None):
+    """``render(folder)`` writing the stage pictures into ``folder/STAGES``, then ``then``."""
+    if prepared is None:
+        return then
+
+    def render(folder: Path):
+        image_targets.write_stages(prepared, folder / STAGES)
+        return None if then is None else then(folder)
+
+    return render
+
+
+def image_parts(args: argparse.Namespace) -> list[str]:
+    """``default_out``'s name parts of the preprocessing options given."""
+    parts = [f"contrast{args.contrast:g}" if args.contrast is not None else None,
+             "edges" if args.edges else None,
+             f"sigma{args.edge_sigma:g}" if args.edge_sigma is not None else None,
+             f"thresholds{args.edge_thresholds}" if args.edge_thresholds else None,
+             f"invert-{args.invert}" if args.invert else None]
+    return [slug(part) for part in parts if part]
 
 
 BOUNDS = {"batch": (1, 65_536), "limit": (1, 10_000_000), "strokes": (1, 10_000),
@@ -142,6 +190,7 @@ def check_args(args: argparse.Namespace) -> None:
     if args.tiles is not None and arm_options(args):
         raise ValueError(f"--tiles sketches on the imaginary canvas only (the arm cannot draw "
                          f"tiles yet): drop {' '.join(arm_options(args))}")
+    image_targets.check(args)
 
 
 def arm_options(args: argparse.Namespace) -> list[str]:
@@ -177,6 +226,7 @@ def default_out(args: argparse.Namespace, ckpt: Path, config: rollout.RolloutCon
               for key, value in optional if value is not None]
     if not args.stop:
         parts.append("nostop")
+    parts += image_parts(args)
     return EVAL_ROOT / ckpt.name / "_".join(parts)
 
 
@@ -211,7 +261,7 @@ def evaluate(args: argparse.Namespace) -> int:
     pair = policy.load_pair(ckpt)
     if args.video:
         video.check_renderer(pair.stroker.config.env)
-    drawings = load_targets(args.targets, pair.commander.config.env.size, args.limit, args.seed)
+    drawings, prepared = load_targets(args, pair.commander.config.env.size)
     if config.refine is not None:
         config = deploy.with_ink_timing(pair, config, args.condition)
         print(f"eval: the arm's pen lands {config.refine.landing:.0%} of the way along a "
@@ -223,6 +273,7 @@ def evaluate(args: argparse.Namespace) -> int:
     metrics = result.metrics
     render = (lambda folder: deployer.video(result, folder / "video.gif", args.condition)
               ) if args.video else None
+    render = stage_writer(prepared, render)
     deploy.save(result, out, extra={
         "ckpt": str(ckpt), "targets": args.targets, "targets_dropped": drawings.dropped,
         "targets_skipped_files": len(drawings.skipped)}, render=render)
@@ -231,6 +282,7 @@ def evaluate(args: argparse.Namespace) -> int:
         f"{metrics['rel_l2_imaginary']:.4f} real {metrics['rel_l2_real']:.4f}, "
         f"{metrics['sketches_per_s']:.3g} sketches/s; wrote {out}"
         + (" with video.gif" if args.video else "")
+        + (f" and {STAGES}/" if prepared is not None else "")
     )
     return 0
 
@@ -240,23 +292,49 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
     parts = [slug(args.targets), "imaginary", f"tiles{args.tiles}"]
     parts += [f"{key}{value}" for key, value in (("limit", args.limit), ("seed", args.seed or None))
               if value is not None]
+    parts += image_parts(args)
     out = deploy.check_out(args.out or EVAL_ROOT / ckpt.name / "_".join(parts))
     commander = policy.load_pair(ckpt).commander
     cfg = commander.config.env
-    drawings = load_targets(args.targets, args.tiles * cfg.size, args.limit, args.seed)
+    drawings, prepared = load_targets(args, args.tiles * cfg.size)
     sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor,
                                        args.tiles)
-    evaluation = tiles.evaluate(sketch, commander.actor_params, drawings.images, args.tiles,
-                                cfg.geometry.metres_per_px * 1000)
+    with tiles_progress(len(drawings.images), args.tiles) as progress:
+        evaluation = tiles.evaluate(sketch, commander.actor_params, drawings.images, args.tiles,
+                                    cfg.geometry.metres_per_px * 1000, progress=progress)
     deploy.save_tiled(evaluation, drawings.images, out, extra={
         "ckpt": str(ckpt), "targets": args.targets, "tiles": args.tiles,
-        "targets_dropped": drawings.dropped, "targets_skipped_files": len(drawings.skipped)})
+        "targets_dropped": drawings.dropped, "targets_skipped_files": len(drawings.skipped),
+        **({"preprocess": dataclasses.asdict(image_targets.options(args)[0])}
+           if prepared is not None else {})},
+        render=stage_writer(prepared))
     summary = evaluation["summary"]
     print(f"eval: {len(drawings.images)} targets, {args.tiles} x {args.tiles} tiles, rel_l2 "
           f"{summary['rel_l2']:.4f} (plain {summary['plain_rel_l2']:.4f}), chamfer "
           f"{summary['chamfer_mm']:.3g} mm (plain {summary['plain_chamfer_mm']:.3g}), "
-          f"{summary['s_per_sketch']:.3g} s a sketch; wrote {out}")
+          f"{summary['s_per_sketch']:.3g} s a sketch; wrote {out}"
+          + (f" with {STAGES}/" if prepared is not None else ""))
     return 0
+
+
+@contextlib.contextmanager
+def tiles_progress(n_targets: int, k: int):
+    """A progress bar on stderr over the sketches and the tiles they drew (the first batch's
+    compiling included), shown only where stderr is a terminal; yields its ``progress``."""
+    bar = tqdm(total=n_targets, unit="sketch", desc=f"eval {k}x{k} tiles", file=sys.stderr,
+               dynamic_ncols=True, disable=not sys.stderr.isatty(), leave=False)
+    drawn = [0]
+
+    def progress(sketches: int, tiles_drawn: int) -> None:
+        drawn[0] += tiles_drawn
+        bar.set_postfix_str(f"{drawn[0]} of {n_targets * k * k if k > 1 else 0} tiles drawn",
+                            refresh=False)
+        bar.update(sketches)
+
+    try:
+        yield progress
+    finally:
+        bar.close()
 
 
 def main(argv=None) -> int:

@@ -4,6 +4,8 @@
         [--source commander|robot] [--condition NAME] [--canvas-origin X,Y,Z]
         [--paper SIZE [--margin MM] [--orientation portrait|landscape]] [--plotter NAME]
         [--merge-tolerance MM] [--keep-order]
+        [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
+        [--invert auto|yes|no]
 
 The pair in ``DIR`` (``pretrained``: the shipped one) sketches target ``I`` of ``SPEC`` (any
 ``ddhrl.data.load`` spec, e.g. an image file of your own drawing) in native MuJoCo physics,
@@ -21,6 +23,12 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
   ``--margin`` mm (default 10) inside its edges and centred. Pen-up distance and plot time
   (``--plotter``'s speeds, ``ddhrl.deploy.plotters``) before and after are in the file and on
   stdout; G-code uses the plotter's pen commands unless ``--pen-up`` / ``--pen-down`` say.
+
+An image file as ``--targets`` (a photo or line art of any size and colour) is prepared by
+``ddhrl.data.preprocess`` (grey, ``--contrast``, ``--edges`` for a photo, ``--invert``, fitted
+to the 42 px canvas), and the picture of each stage is written beside ``--out``, in the folder
+``<out's name>_stages/`` (``NN_<stage>.png``). Those options with any other ``--targets`` are
+refused, and so is a file that is not a PNG or JPEG (one line, exit 2).
 
 Before anything is written the servo targets are replayed in native MuJoCo and checked against
 ``ddhrl.deploy.trajectory.UR5E`` (joint range, 180 deg/s, acceleration, TCP 1 m/s, table clearance,
@@ -50,6 +58,7 @@ import numpy as np  # noqa: E402
 
 from ddhrl import data
 from ddhrl.cli import common
+from ddhrl.cli import targets as image_targets
 from ddhrl.core import outputs
 from ddhrl.deploy import plot, plotters, policy, rollout, trajectory
 from ddhrl.stroker import conditions, robot
@@ -95,6 +104,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                                      "plotter's)")
     ap.add_argument("--pen-down", help="gcode: the line that lowers it (default: the plotter's)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
+    image_targets.add_arguments(ap)
     return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
                                       ("--canvas-origin", "--pen-up", "--pen-down")))
 
@@ -152,13 +162,16 @@ def export(args: argparse.Namespace) -> int:
     page = parse_page(args)
     plotter = parse_plotter(args)
     plot.nonnegative_mm("--merge-tolerance", args.merge_tolerance)
+    image_targets.check(args)
     out = outputs.destination(args.out)
     if out.is_dir():
         raise ValueError(f"--out {args.out} is a directory, not a file")
     args.ckpt = policy.resolve_checkpoint(args.ckpt)
     commander, stroker = policy.load_pair(args.ckpt)
-    drawings = data.load(args.targets, size=commander.config.env.size, limit=args.index + 1,
-                         seed=args.seed)
+    image = image_targets.load_image(args, commander.config.env.size)
+    drawings, prepared = image if image is not None else (
+        data.load(args.targets, size=commander.config.env.size, limit=args.index + 1,
+                  seed=args.seed), None)
     if args.index >= len(drawings.images):
         raise ValueError(f"--index {args.index}: {args.targets} holds "
                          f"{len(drawings.images)} drawing(s)")
@@ -198,14 +211,20 @@ def export(args: argparse.Namespace) -> int:
                           args.merge_tolerance, optimise=not args.keep_order)
         text = plot.to_svg(drawn) if args.format == "svg" else plot.to_gcode(drawn)
         arm = plot.summary(drawn)
+    stages = stages_folder(out)
     try:
         outputs.write_file(out, text)
+        image_targets.write_stages(prepared, stages)
     except OSError as error:
-        raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
-                                  "it was") from None
+        raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}") from None
     print(f"export: {args.format}, {len(path.servo_targets)} strokes checked against the UR5e "
-          f"limits; {arm}; wrote {out}")
+          f"limits; {arm}; wrote {out}" + (f" and {stages}/" if prepared is not None else ""))
     return 0
+
+
+def stages_folder(out: Path) -> Path:
+    """Where an image target's preprocessing pictures go: ``<out's name>_stages/`` beside it."""
+    return out.with_name(out.stem + "_stages")
 
 
 def main(argv=None) -> int:

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -208,19 +209,26 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
 
-def evaluate(sketch, params, targets, k: int, mm_per_px: float, batch: int = 16) -> dict:
+def evaluate(sketch, params, targets, k: int, mm_per_px: float, batch: int = 16,
+             progress: Callable[[int, int], None] | None = None) -> dict:
     """Every measure of ``sketch`` (``make_tiled_sketcher``'s for ``K = k``) on ``targets``
     (``(N, 42K, 42K)`` host array): ``per_target`` (``KEYS`` of the tiled sketch and of the
     plain sketch upsampled, ``plain_*``, chamfer in mm on the sheet, strokes, tiles drawn),
     ``summary`` (their means, the seams' pooled rel-L2, tiles drawn on the sheet and pasted,
     and ``s_per_sketch``: the sketching alone, timed after one compiling call) and
     ``sketches`` (the ``Tiled`` of every target, host arrays). ``batch`` targets at a time:
-    the chamfer distance of a 168 px canvas holds 168^3 floats."""
+    the chamfer distance of a 168 px canvas holds 168^3 floats. ``progress(sketches, tiles)``,
+    if given, is called after each batch with its sketches and the tiles they drew (a
+    progress bar's; the sketching is jitted whole, so no finer step is seen)."""
     size = targets.shape[-1] // k
     chunks = [targets[i:i + batch] for i in range(0, len(targets), batch)]
     jax.block_until_ready(sketch(params, chunks[0]))  # compiles (a last, shorter chunk again)
     start = time.perf_counter()
-    parts = [jax.device_get(sketch(params, chunk)) for chunk in chunks]
+    parts = []
+    for chunk in chunks:
+        parts.append(jax.device_get(sketch(params, chunk)))
+        if progress is not None:
+            progress(len(chunk), int(np.sum(parts[-1].tiles_drawn)))
     seconds = time.perf_counter() - start
     tiled = Tiled(*(np.concatenate(field) for field in zip(*parts, strict=True)))
     measure = jax.jit(quality.sketch_quality)

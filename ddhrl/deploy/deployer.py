@@ -308,11 +308,13 @@ TILED_ROWS = ("target", "plain", "tiled")
 
 
 def save_tiled(evaluation: dict, targets: np.ndarray, out: str | Path,
-               extra: dict[str, Any] | None = None) -> Path:
+               extra: dict[str, Any] | None = None,
+               render: Callable[[Path], Any] | None = None) -> Path:
     """Write a tiled evaluation (``ddhrl.commander.tiles.evaluate``'s) as ``save`` writes a
     deployment's, staged and published at once: ``metrics.json`` (its summary, ``device`` and
     ``extra``), ``per_target.csv``, ``sketches.png`` (rows ``TILED_ROWS``, the first 16
-    targets) and ``targets/NNNN.png``."""
+    targets) and ``targets/NNNN.png``, then ``render(folder)`` for more files (the pictures
+    of an image target's preprocessing)."""
     out = check_out(out)
     metrics = {key: _finite_or_null(value) for key, value in
                {**evaluation["summary"], "n_targets": len(targets), "device": device_name(),
@@ -330,6 +332,8 @@ def save_tiled(evaluation: dict, targets: np.ndarray, out: str | Path,
             for i in range(len(targets)):
                 viz.save_grid(rows[:, i][None], staging / "targets" / f"{i:04d}.png",
                               scale=scale, labels=list(TILED_ROWS))
+            if render is not None:
+                render(staging)
     except OSError as error:
         raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
                                   "it was") from None
