@@ -135,3 +135,16 @@ def test_eval_tiles_progress_bar_is_shown_on_a_terminal_only(monkeypatch, capsys
             progress(1, 2)
         err = capsys.readouterr().err
         assert ("eval 2x2 tiles" in err) == tty
+
+
+def test_a_refined_player_of_no_steps_draws_the_policys_tiled_sketch(commander):
+    from ddhrl.commander import refine
+
+    env, actor, params = commander
+    k = 2
+    targets = data.load("builtin:test", size=k * SIZE, limit=2).images
+    policy = tiles.make_tiled_sketcher(env, actor, k)(params, targets)
+    player = tiles.refined_player(env, actor, refine.RefineConfig(steps=0))
+    refined = tiles.make_tiled_sketcher(env, actor, k, player=player)(params, targets)
+    np.testing.assert_allclose(refined.canvas, policy.canvas, atol=1e-4)
+    np.testing.assert_array_equal(refined.strokes, policy.strokes)

@@ -50,6 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ddhrl.commander import refine
 from ddhrl.commander.env import CommanderEnv, paper_action, play_episode
 from ddhrl.core import canvas, quality
 
@@ -169,20 +170,43 @@ def episode(env: CommanderEnv, actor, params, target: jax.Array):
     return state.pipeline_state.canvas, episode_strokes(env, actions, centre)
 
 
-def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int):
+def refined_player(env: CommanderEnv, actor, config: refine.RefineConfig):
+    """A ``player`` (``make_tiled_sketcher``'s): the policy's episode, its plan then refined by
+    ``config.steps`` Adam steps on the same target (``ddhrl.commander.refine.refine_plan``,
+    from the centre, the best iterate by rel-L2 kept, the policy's plan among them), drawn as
+    ``refine.draw_plan`` draws it (the env's canvas up to float rounding)."""
+    centre = jnp.full((2,), 0.5 * env.config.size, jnp.float32)
+
+    def play(params, target):
+        _, actions = play_episode(env, actor, params, target, centre)
+        plan = refine.refine_plan(env.config, config, target, centre, actions)
+        drawn = refine.draw_plan(env.config, centre, plan)[0]
+        return drawn, episode_strokes(env, plan, centre)
+
+    return play
+
+
+def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int, player=None):
     """``(tile canvases (K*K, 42, 42), p0, p1 (K*K, T, 2) on the sheet, down (K*K, T),
     drawn (K*K,))``: one episode per tile of ``residual`` (``(42K, 42K)``), batched; the
-    strokes of a tile that is not drawn are masked out (``down = 0``)."""
+    strokes of a tile that is not drawn are masked out (``down = 0``). ``player(params,
+    target)`` plays an episode (default: the policy's, ``episode``)."""
+    player = player or (lambda params, part: episode(env, actor, params, part))
     parts = split_tiles(residual, k)
     drawn = jnp.any(parts >= quality.INK, axis=(-2, -1))
-    canvases, (p0, p1, down) = jax.vmap(lambda part: episode(env, actor, params, part))(parts)
+    canvases, (p0, p1, down) = jax.vmap(lambda part: player(params, part))(parts)
     offset = tile_origins(k, env.config.size)[:, None]
     return canvases, p0 + offset, p1 + offset, down * drawn[:, None], drawn
 
 
-def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "tile"):
+def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "tile",
+                        player=None):
     """``sketch(actor_params, targets (N, 42K, 42K)) -> Tiled``, jitted (one compile per ``K``
-    and batch shape)."""
+    and batch shape). ``player(params, target (42, 42)) -> (canvas, (p0, p1, down))`` plays
+    the coarse pass's and every tile's episode (default: the policy's deterministic one,
+    ``episode``; ``refined_player`` refines its plan; a search baseline may take ``params``
+    for its random key, the same for every episode of a target)."""
+    player = player or (lambda params, target: episode(env, actor, params, target))
     if coarse_pen not in COARSE_PENS:
         raise ValueError(f"coarse_pen must be one of {COARSE_PENS}, got {coarse_pen!r}")
     if k < 1:
@@ -192,14 +216,14 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
     extent = cfg.half_size  # a stroke's end lies within half_size of its start along each axis
 
     def one(params, target):
-        coarse_canvas, (c0, c1, cdown) = episode(env, actor, params, downsample(target, k))
+        coarse_canvas, (c0, c1, cdown) = player(params, downsample(target, k))
         if k == 1:
             return Tiled(*[coarse_canvas] * 4, jnp.sum(cdown), jnp.int32(0))
         plain = upsample(coarse_canvas, k)
         coarse = (plain if coarse_pen == "sheet"
                   else draw_strokes(k * c0, k * c1, cdown, k * extent, width, sheet))
         canvases, p0, p1, down, drawn = tile_pass(env, actor, params,
-                                                  target * (1.0 - coarse), k)
+                                                  target * (1.0 - coarse), k, player)
         tiles = draw_strokes(p0.reshape(-1, 2), p1.reshape(-1, 2), down.ravel(), extent, width,
                              sheet)
         pasted = join_tiles(canvases * drawn[:, None, None], k)
