@@ -24,7 +24,9 @@ raises :class:`DataError` with a one-line message naming the file (and line) and
 Modules: ``base`` (the types and ``DataError``), ``builtin`` (the procedural set),
 ``quickdraw`` (the download cache), ``strokes`` (ndjson and stroke-3 parsing), ``npyfile``
 (``.npy``/``.npz`` read without trusting them), ``images`` (bitmaps and PNG/JPG), ``raster``
-(fitting and rasterising stroke drawings).
+(fitting and rasterising stroke drawings), ``preprocess`` (a photo or line art of any size as one
+target: contrast, edges, inversion, each stage pictured; ``ddhrl.eval`` and ``ddhrl.export``'s
+image options).
 """
 
 from __future__ import annotations
