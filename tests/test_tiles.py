@@ -148,3 +148,18 @@ def test_a_refined_player_of_no_steps_draws_the_policys_tiled_sketch(commander):
     refined = tiles.make_tiled_sketcher(env, actor, k, player=player)(params, targets)
     np.testing.assert_allclose(refined.canvas, policy.canvas, atol=1e-4)
     np.testing.assert_array_equal(refined.strokes, policy.strokes)
+
+
+def test_eval_tiles_refines_every_episode_when_asked(tmp_path):
+    import json
+
+    from ddhrl.cli import eval as evaluation
+
+    out = tmp_path / "out"
+    assert evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2",
+                            "--refine", "3", "--limit", "2", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["refine"] == 3 and metrics["n_targets"] == 2
+    args = evaluation.parse_args(["--ckpt", "pretrained", "--targets", "builtin:test",
+                                  "--tiles", "2", "--refine", "3"])
+    assert evaluation.check_args(args) is None

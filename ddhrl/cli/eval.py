@@ -5,7 +5,7 @@
         [--timestep S] [--integrator NAME] [--solver-loop while|fixed] [--batch N]
         [--sim mjx|mujoco|kinematic] [--no-stop] [--refine N] [IMAGE OPTIONS]
     python -m ddhrl.eval --ckpt DIR --targets SPEC --tiles K [--out DIR] [--limit N] [--seed S]
-        [IMAGE OPTIONS]
+        [--refine N] [IMAGE OPTIONS]
     IMAGE OPTIONS: [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
         [--invert auto|yes|no]
 
@@ -31,7 +31,9 @@ every option that changes them):
 ``--tiles K`` sketches the targets loaded at ``42K`` px on the imaginary canvas alone: a coarse
 42 px pass, then ``K x K`` tiles on its residual (``ddhrl.commander.tiles``). The arm cannot draw
 a tiled sketch yet, so ``--tiles`` with ``--sim`` (mujoco, mjx or kinematic) or any other
-option of the arm or the refinement is refused in one line, exit 2. It writes
+option of the arm is refused in one line, exit 2. ``--refine N`` with ``--tiles`` refines the
+plan of every episode (the coarse pass's and each tile's) by ``N`` Adam steps on its own target,
+the imaginary canvas's ink (``tiles.refined_player``). It writes
 ``metrics.json`` (``tiles.evaluate``'s summary: rel-L2, blurred rel-L2, chamfer in mm on the
 sheet, strokes, tiles drawn, seams, seconds a sketch; those of the 42 px sketch upsampled as
 ``plain_*``), ``per_target.csv``, ``sketches.png`` and ``targets/NNNN.png`` (rows: target |
@@ -120,7 +122,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                          "before the arm draws it, inking strokes as the arm's pen lands and "
                          "lifts, measured first on builtin targets; the policy's own sketch is "
                          "kept where the refined one is not better in simulation "
-                         "(ddhrl.commander.refine, ddhrl.deploy.rollout; default 0: no refinement)")
+                         "(ddhrl.commander.refine, ddhrl.deploy.rollout; default 0: no "
+                         "refinement); with --tiles, every episode's plan on the imaginary canvas")
     ap.add_argument("--tiles", type=int, metavar="K",
                     help="sketch targets of 42K px as a coarse pass and K x K tiles, on the "
                          "imaginary canvas alone (ddhrl.commander.tiles; no --sim)")
@@ -187,9 +190,10 @@ def check_args(args: argparse.Namespace) -> None:
     if args.timestep is not None and not (math.isfinite(args.timestep)
                                           and 0 < args.timestep <= MAX_TIMESTEP):
         raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
-    if args.tiles is not None and arm_options(args):
+    arm = [name for name in arm_options(args) if name != "--refine"]
+    if args.tiles is not None and arm:
         raise ValueError(f"--tiles sketches on the imaginary canvas only (the arm cannot draw "
-                         f"tiles yet): drop {' '.join(arm_options(args))}")
+                         f"tiles yet): drop {' '.join(arm)}")
     image_targets.check(args)
 
 
@@ -290,20 +294,25 @@ def evaluate(args: argparse.Namespace) -> int:
 def evaluate_tiled(args: argparse.Namespace) -> int:
     ckpt = policy.resolve_checkpoint(args.ckpt)
     parts = [slug(args.targets), "imaginary", f"tiles{args.tiles}"]
-    parts += [f"{key}{value}" for key, value in (("limit", args.limit), ("seed", args.seed or None))
+    parts += [f"{key}{value}" for key, value in (("refine", args.refine or None),
+                                                 ("limit", args.limit), ("seed", args.seed or None))
               if value is not None]
     parts += image_parts(args)
     out = deploy.check_out(args.out or EVAL_ROOT / ckpt.name / "_".join(parts))
     commander = policy.load_pair(ckpt).commander
     cfg = commander.config.env
     drawings, prepared = load_targets(args, args.tiles * cfg.size)
-    sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor,
-                                       args.tiles)
+    env = tiles.sketch_env(cfg)
+    player = (tiles.refined_player(env, commander.networks.actor,
+                                   refine.RefineConfig(steps=args.refine))
+              if args.refine else None)
+    sketch = tiles.make_tiled_sketcher(env, commander.networks.actor, args.tiles,
+                                       player=player)
     with tiles_progress(len(drawings.images), args.tiles) as progress:
         evaluation = tiles.evaluate(sketch, commander.actor_params, drawings.images, args.tiles,
                                     cfg.geometry.metres_per_px * 1000, progress=progress)
     deploy.save_tiled(evaluation, drawings.images, out, extra={
-        "ckpt": str(ckpt), "targets": args.targets, "tiles": args.tiles,
+        "ckpt": str(ckpt), "targets": args.targets, "tiles": args.tiles, "refine": args.refine,
         "targets_dropped": drawings.dropped, "targets_skipped_files": len(drawings.skipped),
         **({"preprocess": dataclasses.asdict(image_targets.options(args)[0])}
            if prepared is not None else {})},
