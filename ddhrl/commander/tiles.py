@@ -43,12 +43,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ddhrl.commander import refine
 from ddhrl.commander.env import CommanderEnv, paper_action, play_episode
 from ddhrl.core import canvas, quality
 
@@ -168,20 +170,43 @@ def episode(env: CommanderEnv, actor, params, target: jax.Array):
     return state.pipeline_state.canvas, episode_strokes(env, actions, centre)
 
 
-def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int):
+def refined_player(env: CommanderEnv, actor, config: refine.RefineConfig):
+    """A ``player`` (``make_tiled_sketcher``'s): the policy's episode, its plan then refined by
+    ``config.steps`` Adam steps on the same target (``ddhrl.commander.refine.refine_plan``,
+    from the centre, the best iterate by rel-L2 kept, the policy's plan among them), drawn as
+    ``refine.draw_plan`` draws it (the env's canvas up to float rounding)."""
+    centre = jnp.full((2,), 0.5 * env.config.size, jnp.float32)
+
+    def play(params, target):
+        _, actions = play_episode(env, actor, params, target, centre)
+        plan = refine.refine_plan(env.config, config, target, centre, actions)
+        drawn = refine.draw_plan(env.config, centre, plan)[0]
+        return drawn, episode_strokes(env, plan, centre)
+
+    return play
+
+
+def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int, player=None):
     """``(tile canvases (K*K, 42, 42), p0, p1 (K*K, T, 2) on the sheet, down (K*K, T),
     drawn (K*K,))``: one episode per tile of ``residual`` (``(42K, 42K)``), batched; the
-    strokes of a tile that is not drawn are masked out (``down = 0``)."""
+    strokes of a tile that is not drawn are masked out (``down = 0``). ``player(params,
+    target)`` plays an episode (default: the policy's, ``episode``)."""
+    player = player or (lambda params, part: episode(env, actor, params, part))
     parts = split_tiles(residual, k)
     drawn = jnp.any(parts >= quality.INK, axis=(-2, -1))
-    canvases, (p0, p1, down) = jax.vmap(lambda part: episode(env, actor, params, part))(parts)
+    canvases, (p0, p1, down) = jax.vmap(lambda part: player(params, part))(parts)
     offset = tile_origins(k, env.config.size)[:, None]
     return canvases, p0 + offset, p1 + offset, down * drawn[:, None], drawn
 
 
-def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "tile"):
+def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "tile",
+                        player=None):
     """``sketch(actor_params, targets (N, 42K, 42K)) -> Tiled``, jitted (one compile per ``K``
-    and batch shape)."""
+    and batch shape). ``player(params, target (42, 42)) -> (canvas, (p0, p1, down))`` plays
+    the coarse pass's and every tile's episode (default: the policy's deterministic one,
+    ``episode``; ``refined_player`` refines its plan; a search baseline may take ``params``
+    for its random key, the same for every episode of a target)."""
+    player = player or (lambda params, target: episode(env, actor, params, target))
     if coarse_pen not in COARSE_PENS:
         raise ValueError(f"coarse_pen must be one of {COARSE_PENS}, got {coarse_pen!r}")
     if k < 1:
@@ -191,14 +216,14 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
     extent = cfg.half_size  # a stroke's end lies within half_size of its start along each axis
 
     def one(params, target):
-        coarse_canvas, (c0, c1, cdown) = episode(env, actor, params, downsample(target, k))
+        coarse_canvas, (c0, c1, cdown) = player(params, downsample(target, k))
         if k == 1:
             return Tiled(*[coarse_canvas] * 4, jnp.sum(cdown), jnp.int32(0))
         plain = upsample(coarse_canvas, k)
         coarse = (plain if coarse_pen == "sheet"
                   else draw_strokes(k * c0, k * c1, cdown, k * extent, width, sheet))
         canvases, p0, p1, down, drawn = tile_pass(env, actor, params,
-                                                  target * (1.0 - coarse), k)
+                                                  target * (1.0 - coarse), k, player)
         tiles = draw_strokes(p0.reshape(-1, 2), p1.reshape(-1, 2), down.ravel(), extent, width,
                              sheet)
         pasted = join_tiles(canvases * drawn[:, None, None], k)
@@ -208,19 +233,26 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
 
-def evaluate(sketch, params, targets, k: int, mm_per_px: float, batch: int = 16) -> dict:
+def evaluate(sketch, params, targets, k: int, mm_per_px: float, batch: int = 16,
+             progress: Callable[[int, int], None] | None = None) -> dict:
     """Every measure of ``sketch`` (``make_tiled_sketcher``'s for ``K = k``) on ``targets``
     (``(N, 42K, 42K)`` host array): ``per_target`` (``KEYS`` of the tiled sketch and of the
     plain sketch upsampled, ``plain_*``, chamfer in mm on the sheet, strokes, tiles drawn),
     ``summary`` (their means, the seams' pooled rel-L2, tiles drawn on the sheet and pasted,
     and ``s_per_sketch``: the sketching alone, timed after one compiling call) and
     ``sketches`` (the ``Tiled`` of every target, host arrays). ``batch`` targets at a time:
-    the chamfer distance of a 168 px canvas holds 168^3 floats."""
+    the chamfer distance of a 168 px canvas holds 168^3 floats. ``progress(sketches, tiles)``,
+    if given, is called after each batch with its sketches and the tiles they drew (a
+    progress bar's; the sketching is jitted whole, so no finer step is seen)."""
     size = targets.shape[-1] // k
     chunks = [targets[i:i + batch] for i in range(0, len(targets), batch)]
     jax.block_until_ready(sketch(params, chunks[0]))  # compiles (a last, shorter chunk again)
     start = time.perf_counter()
-    parts = [jax.device_get(sketch(params, chunk)) for chunk in chunks]
+    parts = []
+    for chunk in chunks:
+        parts.append(jax.device_get(sketch(params, chunk)))
+        if progress is not None:
+            progress(len(chunk), int(np.sum(parts[-1].tiles_drawn)))
     seconds = time.perf_counter() - start
     tiled = Tiled(*(np.concatenate(field) for field in zip(*parts, strict=True)))
     measure = jax.jit(quality.sketch_quality)
