@@ -243,21 +243,37 @@ def markdown(groups: dict, meta: dict, out_name: str) -> str:
         "and p95 over sketches, and the mean signed drift); range: max - min over a sketch; "
         "margin: the smallest distance to either joint limit (`ddhrl/stroker/arms.py`) over every "
         "sketch and stroke (worst seed), and the mean over sketches of each one's smallest, "
-        "next to the start pose's. * marks the redundant joint reported (the Panda's joint 3).",
+        "next to the start pose's. Self-motion part: the mean |joint after the sketch minus the "
+        "same joint in the pose nearest the start that holds the flange where it ended| (the "
+        "joints the arm's null space moves; 0 on the UR5e). * marks the Panda's joint 3.",
+        "",
+        "Which redundancy parameter: Eq. 2 fixes the tip (3) and the pen's axis (2; the spin "
+        "about the pen is dropped), so the UR5e keeps 1 free direction (the pen's spin, "
+        "wrist_3) and the Panda 2: the pen's spin (joint 7) and the elbow's self-motion. The "
+        "Panda is not a spherical-shoulder-spherical-wrist arm (its 0.0825 m elbow and 0.088 m "
+        "wrist offsets), so the arm angle (the elbow's swivel about the shoulder-wrist line) "
+        "is only approximately its self-motion, and Franka's analytic IK (He and Liu 2021) "
+        "takes joint 7 as the free parameter, which here is the pen's spin as well. Reported "
+        "instead: joint 3 (the upper arm's roll, the single joint nearest the elbow's swivel), "
+        "and the self-motion itself, measured without any parameter: the elbow's offset from "
+        "the pose nearest the start that holds the flange where it ended, in metres, and the "
+        "joints that offset moves (the column below).",
         "",
         "| group | joint | limits | mean abs drift | p95 abs drift | mean drift | mean range | "
-        "max range | margin min (worst seed) | margin mean | margin at start |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "max range | margin min (worst seed) | margin mean | margin at start | self-motion part |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, group in groups.items():
         row0, means = group["rows"][0], group["joint_means"]
         redundant = REDUNDANT.get(row0["robot"])
+        null = np.mean([r["null_joint_offset"] for r in group["rows"]], axis=0)
         for j, joint in enumerate(row0["joint_names"]):
             star = "*" if j == redundant else ""
             cells = [f"{means[k][j] * deg:.2f}" for k in
                      ("drift_abs_mean", "drift_abs_p95", "drift_mean", "range_mean",
                       "range_max", "margin_min_worst", "margin_mean", "margin_start")]
             limits = f"[{row0['joint_lower'][j] * deg:.0f}, {row0['joint_upper'][j] * deg:.0f}]"
+            cells.append(f"{null[j] * deg:.2f}")
             lines.append(f"| {name} | {joint}{star} | {limits} | " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -282,12 +298,22 @@ def markdown(groups: dict, meta: dict, out_name: str) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.paper.arm_redundancy")
-    ap.add_argument("--group", action="append", required=True, metavar="NAME=RUN[,RUN...]")
+    ap.add_argument("--group", action="append", default=[], metavar="NAME=RUN[,RUN...]")
     ap.add_argument("--commander", default="pretrained", help="pair whose commander/ deploys")
     ap.add_argument("--targets", default=QUICKDRAW_TEST)
     ap.add_argument("--limit", type=int, default=64)
     ap.add_argument("--out", type=Path, default=Path("experiments/results/arm_redundancy.json"))
-    args = ap.parse_args(argv)
+    ap.add_argument("--table-only", action="store_true",
+                    help="only rewrite the .md from the JSON at --out")
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.table_only:
+        saved = json.loads(args.out.read_text())
+        table = markdown(saved["groups"], saved["meta"], args.out.name)
+        args.out.with_suffix(".md").write_text(table)
+        print(table)
+        return 0
+    if not args.group:
+        ap.error("give at least one --group")
     commander = policy.load_commander(policy.resolve_checkpoint(args.commander) / policy.COMMANDER)
     targets = data.load(args.targets, size=commander.config.env.size, limit=args.limit).images
     groups = {}
