@@ -112,7 +112,9 @@ def test_every_tracked_config_is_complete():
         pytest.skip("not a git checkout")
     for name in tracked:
         run = (ROOT / name).parent
-        cls = StrokerTrainConfig if run.name == "stroker" else CommanderTrainConfig
+        # A pair's Stroker of another arm is stroker_<arm>/ (policy.stroker_dir).
+        stroker = run.name == "stroker" or run.name.startswith("stroker_")
+        cls = StrokerTrainConfig if stroker else CommanderTrainConfig
         policy.read_config(run, cls, run.name)
 
 
