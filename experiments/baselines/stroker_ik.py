@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from ddhrl.stroker import ik, robot
+from ddhrl.stroker.arms import ARMS
 from ddhrl.stroker.config import StrokerConfig, default_sim
 from ddhrl.stroker.env import StrokerEnv, goal_position
 from ddhrl.stroker.train import make_stroke_evaluator, summarise_strokes
@@ -86,12 +87,15 @@ def main(argv=None) -> int:
     ap.add_argument("--boxes", default="0.1,0.12",
                     help="action boxes (max_joint_delta, rad) of the kinematic rows")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--robot", choices=sorted(ARMS), default=StrokerConfig.robot,
+                    help="the arm (ddhrl.stroker.arms)")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/stroker_ik.json"))
     args = ap.parse_args(argv)
     boxes = [float(b) for b in args.boxes.split(",")]
-    rows = [evaluate("kinematic", *args.kinematic, args.seed, max_joint_delta=b) for b in boxes]
-    rows.append(evaluate(default_sim(), *args.physics, args.seed))
-    print_table(rows, ["sim", "arms", "strokes_per_arm", "max_joint_delta", "tip_error_mm",
+    rows = [evaluate("kinematic", *args.kinematic, args.seed, max_joint_delta=b,
+                     robot=args.robot) for b in boxes]
+    rows.append(evaluate(default_sim(), *args.physics, args.seed, robot=args.robot))
+    print_table(rows, ["robot", "sim", "arms", "strokes_per_arm", "max_joint_delta", "tip_error_mm",
                        "tip_error_mm_p99", "over_half_px", "angle_error_deg", "euler_error_deg",
                        "unsafe", "wall_s"])
     write_json(args.out, {"meta": machine_info(), "rows": rows})
