@@ -41,6 +41,7 @@ from ddhrl.stroker import config as stroker_config
 from ddhrl.stroker import train as ts
 from ddhrl.stroker.config import XML_PATH, default_sim
 from ddhrl.stroker.env import StrokerEnv
+from experiments.paper import condition_probe
 
 UR5E = robot.get("ur5e")
 
@@ -734,3 +735,26 @@ def test_the_solver_loop_and_unroll_reach_the_stroker_and_bad_ones_are_refused()
         rollout.RolloutConfig(physics={"substep_unroll": 0})
     with pytest.raises(ValueError, match="substep_unroll"):
         PhysicsOptions(substep_unroll=0)
+
+
+def test_a_condition_is_named_or_given_whole(pair, targets):
+    deployer = deploy.Deployer(pair, rollout.RolloutConfig(sim="kinematic", strokes=4))
+    named = deployer.evaluate(targets, condition="sim").metrics
+    given = deployer.evaluate(targets, condition=conditions.get("sim")).metrics
+    assert given["condition"] == conditions.get("sim").description
+    apart = ("condition", "sketches_per_s")  # the label, and a timing
+    assert {k: v for k, v in given.items() if k not in apart} == {
+        k: v for k, v in named.items() if k not in apart}
+
+
+def test_the_condition_probe_changes_one_field_at_a_time():
+    variants = condition_probe.variants("marker_whiteboard")
+    whole = conditions.get("marker_whiteboard")
+    assert variants.pop("marker_whiteboard") == whole
+    assert len(variants) == len(condition_probe.PHYSICS_FIELDS)  # it changes all four
+    scene = conditions.get("sim")
+    for label, variant in variants.items():
+        changed = [f for f in condition_probe.PHYSICS_FIELDS
+                   if getattr(variant, f) != getattr(scene, f)]
+        assert len(changed) == 1 and label.startswith(f"only {changed[0]}=")
+        assert getattr(variant, changed[0]) == getattr(whole, changed[0])

@@ -140,16 +140,19 @@ class Deployer:
         seconds = time.perf_counter() - start
         return jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *outs), seconds
 
-    def evaluate(self, targets: Drawings | np.ndarray, *, condition: str = "sim",
-                 sync: bool = True, batch: int = 256) -> Result:
+    def evaluate(self, targets: Drawings | np.ndarray, *,
+                 condition: str | conditions.DrawingCondition = "sim", sync: bool = True,
+                 batch: int = 256) -> Result:
         """Sketch every target (``Drawings``, or ``(N, H, W)`` ink in [0, 1]) under the drawing
-        condition named ``condition`` (``ddhrl.stroker.conditions``), with or without sync. With
+        condition named ``condition`` (``ddhrl.stroker.conditions``; or a ``DrawingCondition``
+        itself, reported by its description), with or without sync. With
         refinement ``per_target`` and ``metrics`` also have ``refined``: 1 for (the share of)
         sketches whose refined candidate the rollout kept (``rollout.choose_sketch``)."""
         labels = targets.labels if isinstance(targets, Drawings) else None
         images = targets.images if isinstance(targets, Drawings) else targets
         images = check_targets(images, self.deployment.commander_env.config.size)
-        setting = self.deployment.setting(conditions.get(condition), sync)
+        drawing = conditions.get(condition) if isinstance(condition, str) else condition
+        setting = self.deployment.setting(drawing, sync)
         sketches, seconds = self.sketch(images, setting, batch)
         per_target = per_target_metrics(images, sketches)
         if "refined" in sketches.errors:
@@ -159,7 +162,7 @@ class Deployer:
             "n_targets": len(images),
             **summarise(per_target, np.asarray(sketches.executed)),
             "sync": sync,
-            "condition": condition,
+            "condition": condition if isinstance(condition, str) else condition.description,
             "sim": config.sim,
             "protective_stop": config.stop_on_unsafe,
             "refine_steps": config.refine.steps if config.refine else 0,
