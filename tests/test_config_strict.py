@@ -314,6 +314,8 @@ def _check_edit(kind: str, folder: Path, dotted: str, annotation: Any, edit: tup
         dotted = f"{parent}.{value}" if parent else value
         edited = _edit(saved, dotted, 1)
     else:
+        if action == "delete" and leaf not in _get_json(saved, parent):
+            return  # a legacy field the shipped file predates (e.g. env.robot): nothing to delete
         edited = _edit(saved, dotted, value, delete=action == "delete")
     (folder / CONFIG_FILE).write_text(json.dumps(edited))
     try:
