@@ -157,10 +157,6 @@ def test_the_native_evaluation_is_the_mjx_evaluation():
 
 @pytest.mark.skipif(not policy.PRETRAINED.is_dir(), reason="no checkpoints/pretrained")
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known regression since the arm-spec refactor (ddhrl.stroker.arms): the native rollout's "
-    "first Commander command differs from MJX's before any physics runs (rel-L2 0.017 apart "
-    "on 2 targets); strict, so a fix shows up as XPASS"))
 def test_the_shipped_pair_sketches_alike_in_mjx_and_native_mujoco():
     commander, stroker = policy.load_pair("pretrained")
     targets = data.load("builtin:test", size=commander.config.env.size, limit=2).images

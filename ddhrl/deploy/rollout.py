@@ -74,6 +74,9 @@ from ddhrl.stroker.config import SIMS, PhysicsOptions, StrokerConfig, default_si
 from ddhrl.stroker.env import StrokerEnv
 from ddhrl.stroker.native import NativeStrokes
 
+START_NOISE_PX = 1e-3
+"""How far (px; 5 um on the sheet) the start pose's tip may lie from the Commander's start pen
+and still count as there: the poses are solved to ~1e-5 px."""
 ERROR_KEYS = ("tip_error_mm", "angle_error_deg", "euler_error_deg", "unsafe",
               "unsafe/joint_limit", "unsafe/pen_travel", "unsafe/clearance", "unsafe/nonfinite")
 """Per-stroke Stroker metrics kept from its env (paper Fig. 4b-d, and unsafe strokes by
@@ -338,7 +341,11 @@ def make_rollout(
         c_state = cenv.reset_to(target)
         tip_px = jnp.clip(to_px(env.pen_tip(s_state.pipeline_state)), 0.0, size)
         sketch = c_state.pipeline_state
-        sketch = sketch.replace(pen=jnp.where(setting.sync, tip_px, sketch.pen))
+        # The start pose is solved to hover over the Commander's start pen: where the tip is
+        # there to within float noise, the Commander's own pen is kept, so that MJX's and
+        # MuJoCo's last digits cannot put the pen on different sides of a pixel's edge.
+        noise = jnp.all(jnp.abs(tip_px - sketch.pen) < START_NOISE_PX)
+        sketch = sketch.replace(pen=jnp.where(setting.sync & ~noise, tip_px, sketch.pen))
         c_state = c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
         if refined:
             _, actions = play_episode(cenv, c_actor, c_params, target, sketch.pen)
