@@ -1,4 +1,4 @@
-"""An image of any size and colour as a target (ddhrl.data.preprocess, issue 57), and its
+"""An image of any size and colour as a target (ddhrl.data.preprocess), and its
 options on ddhrl.eval and ddhrl.export."""
 
 import json

@@ -28,6 +28,7 @@ from ddhrl.core.quality import relative_l2
 from ddhrl.sac import Auxiliary
 from ddhrl.sac import buffer as buffer_lib
 from ddhrl.sac.losses import Transition
+from ddhrl.sac.train import sampler
 
 MIN_GOAL_NORM = 0.5
 """A relabelled target's L2 norm, at least, as a share of the original target's: rewards then
@@ -75,10 +76,5 @@ def sample(buffer: buffer_lib.ReplayBuffer, key: jax.Array, shape: tuple[int, ..
 
 
 def auxiliary(fraction: float, episode_length: int) -> Auxiliary:
-    """Hindsight targets as SAC's sampler: no state, nothing to train."""
-    return Auxiliary(
-        init=lambda key: jnp.zeros(()),
-        relabel=lambda state, batch, key: batch,
-        update=lambda state, batch, key: (state, {}),
-        sample=lambda buffer, key, shape: sample(buffer, key, shape, fraction, episode_length),
-    )
+    """Hindsight targets as SAC's sampler."""
+    return sampler(lambda buffer, key, shape: sample(buffer, key, shape, fraction, episode_length))

@@ -1,4 +1,4 @@
-"""Tiled sketches (issue 57): a target of ``42K x 42K`` px drawn as a coarse whole-canvas pass
+"""Tiled sketches: a target of ``42K x 42K`` px drawn as a coarse whole-canvas pass
 followed by ``K x K`` tiles, each one 42 px Commander episode on its part of the residual.
 
 The sheet stays the 21 cm square: a sheet pixel is ``5 / K`` mm and every tile's pixel is a

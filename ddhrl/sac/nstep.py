@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from ddhrl.sac import buffer as buffer_lib
 from ddhrl.sac.losses import Transition
-from ddhrl.sac.train import Auxiliary
+from ddhrl.sac.train import Auxiliary, sampler
 
 
 def sample(buffer: buffer_lib.ReplayBuffer, key: jax.Array, shape: tuple[int, ...], n: int,
@@ -46,10 +46,5 @@ def sample(buffer: buffer_lib.ReplayBuffer, key: jax.Array, shape: tuple[int, ..
 
 
 def auxiliary(n: int, gamma: float) -> Auxiliary:
-    """n-step returns as SAC's sampler: no state, nothing to train."""
-    return Auxiliary(
-        init=lambda key: jnp.zeros(()),
-        relabel=lambda state, batch, key: batch,
-        update=lambda state, batch, key: (state, {}),
-        sample=lambda buffer, key, shape: sample(buffer, key, shape, n, gamma),
-    )
+    """n-step returns as SAC's sampler."""
+    return sampler(lambda buffer, key, shape: sample(buffer, key, shape, n, gamma))

@@ -91,6 +91,13 @@ class Auxiliary(NamedTuple):
         None)
 
 
+def sampler(sample: Callable[[buffer_lib.ReplayBuffer, jax.Array, tuple[int, ...]], Transition]
+            ) -> Auxiliary:
+    """An ``Auxiliary`` that only draws the batches (``sample``): no state, nothing to train."""
+    return Auxiliary(init=lambda key: jnp.zeros(()), relabel=lambda state, batch, key: batch,
+                     update=lambda state, batch, key: (state, {}), sample=sample)
+
+
 AuxiliaryFn = Callable[[str], Auxiliary | None]
 EvalFn = Callable[[int, "TrainingState"], Mapping[str, float]]
 

@@ -1,4 +1,4 @@
-"""The README's picture of tiled sketches (issue 57): one photo and one line drawing sketched by a
+"""The README's picture of tiled sketches: one photo and one line drawing sketched by a
 Commander at ``K = 1`` (the plain 42 px sketch) and ``K = 4`` (168 px: a coarse pass and 4 x 4
 tiles, ``ddhrl.commander.tiles``), on the imaginary canvas, as one figure.
 

@@ -1,4 +1,4 @@
-"""Tiled sketches against the plain one (issue 57): for each ``K`` and target set, the
+"""Tiled sketches against the plain one: for each ``K`` and target set, the
 Commander's tiled sketch (``ddhrl.commander.tiles``) of targets rendered at ``42K`` px from
 their strokes, beside its single 42 px sketch upsampled, on the imaginary canvas.
 
