@@ -140,6 +140,9 @@ RECIPES: dict[str, Recipe] = {
     "scratchnstep": Recipe("commander", "ego", {**_SCRATCH_COMMANDER, "n_step": 5},
                            "scratch with 5-step returns (ddhrl.sac.nstep): a stroke's worth "
                            "reaches the critic in a fifth of the updates"),
+    "scratch10m": Recipe("commander", "ego", {**_SCRATCH_COMMANDER,
+                                              "sac.num_timesteps": 10_000_000},
+                         "scratch for 10M steps: its validation error still falls at 3M"),
     "scratchstroker": Recipe("stroker", "paper", _SCRATCH_STROKER,
                              "the paper's observation and action at the tiny recipe's learning "
                              "rates, decayed, trained in forward kinematics, with the tilt band"),
