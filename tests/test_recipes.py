@@ -188,7 +188,7 @@ def test_the_shipped_scratch_pair_is_trained_by_rl_alone():
     assert stroker.env.goal_linear_head and stroker.env.goal_action_critic
     # The configs are the recipes' (the Commander's steps are where its run stopped).
     assert comparable(commander) == comparable(dataclasses.replace(
-        registry.recipe_config("scratch"), seed=commander.seed))
+        registry.recipe_config("scratch10m"), seed=commander.seed))
     assert comparable(stroker) == comparable(dataclasses.replace(
         registry.recipe_config("scratchlinear"), seed=stroker.seed))
     # The Panda's Stroker is the same recipe with only the arm changed.
