@@ -1,10 +1,10 @@
 """What the command lines share: the trainers' common flags, and ``cli``, which runs a command.
 
 ``add_common_arguments`` / ``apply_common_arguments`` / ``run_options`` turn ``--preset``,
-``--set``, ``--steps``, ``--envs``, ``--seed``, ``--out``, ``--resume`` and ``--time-limit`` into
-a trainer's config and ``RunOptions`` (``ddhrl.sac.driver``). ``cli(name, main)`` runs a command
-so that every expected failure is one line on stderr and exit 2, and an interrupt one line and
-exit 130 (Ctrl-C) or 143 (SIGTERM).
+``--set``, ``--steps``, ``--envs``, ``--seed``, ``--out``, ``--resume``, ``--time-limit`` and
+``--trace`` into a trainer's config and ``RunOptions`` (``ddhrl.sac.driver``). ``cli(name,
+main)`` runs a command so that every expected failure is one line on stderr and exit 2, and an
+interrupt one line and exit 130 (Ctrl-C) or 143 (SIGTERM).
 """
 
 from __future__ import annotations
@@ -43,9 +43,17 @@ def add_common_arguments(ap: argparse.ArgumentParser, presets: Mapping[str, Any]
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     ap.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS",
                     help="stop (checkpointed) after about this long; continue with --resume")
+    add_trace_argument(ap)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="set any config field, dotted, value as JSON or a bare word "
                          "(e.g. --set sac.encoder=ego --set sac.hidden=[256,256]); repeatable")
+
+def add_trace_argument(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--trace", type=Path, metavar="DIR",
+                    help="write a jax.profiler trace of the second training chunk (the first "
+                         "after compilation) into DIR; python -m experiments.bench.profile "
+                         "summarises it")
+
 
 def add_robot_argument(ap: argparse.ArgumentParser, help: str) -> None:
     """``--robot``, an arm of ``ddhrl.stroker.arms``, as the trainers and deploying commands
@@ -89,7 +97,16 @@ def run_options(args: argparse.Namespace) -> RunOptions:
         raise ValueError(f"--time-limit must be >= 0, got {args.time_limit}")
     out = args.out if args.out is not None else Path("runs") / args.preset
     return RunOptions(out=out, resume=args.resume, progress=args.progress,
-                      time_limit=args.time_limit)
+                      time_limit=args.time_limit, trace=args.trace)
+
+def report_times(name: str, result: TrainResult) -> None:
+    """One line on stderr: where this process's training seconds went (``time/*``)."""
+    times = {k.removeprefix("time/"): v for k, v in result.metrics.items()
+             if k.startswith("time/")}
+    if times:
+        parts = ", ".join(f"{phase} {seconds:.1f}" for phase, seconds in times.items())
+        print(f"{name}: {sum(times.values()):.1f} s in training: {parts}", file=sys.stderr)
+
 
 def report_early_stop(name: str, result: TrainResult, config) -> None:
     """One line when a run stopped before its last step (``--time-limit``)."""

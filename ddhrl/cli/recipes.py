@@ -59,6 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     train.add_argument("--time-limit", dest="time_limit", type=float, metavar="SECONDS")
     common.add_robot_argument(train, "a Stroker recipe on this arm (default: the recipe's)")
     train.add_argument("--resume", action="store_true")
+    common.add_trace_argument(train)
     rebuild = sub.add_parser(
         "reproduce", help="rebuild a shipped pair, every stage",
         description="Run every stage of a shipped pair into DIR (DIR/commander, DIR/stroker: "
@@ -93,9 +94,10 @@ def main(argv=None) -> int:
         if args.time_limit is not None and args.time_limit < 0:
             raise ValueError(f"--time-limit must be >= 0, got {args.time_limit}")
         options = driver.RunOptions(out=args.out, resume=args.resume, progress=False,
-                                    time_limit=args.time_limit)
+                                    time_limit=args.time_limit, trace=args.trace)
         config = registry.recipe_config(args.name, args.seed, args.steps, args.robot)
         result = registry.TRAINERS[recipe.trainer].run(config, options)
+        common.report_times(args.name, result)
         common.report_early_stop(args.name, result, config)
         return 0
 

@@ -72,6 +72,7 @@ def main(argv=None) -> int:
     def go() -> int:
         config, options = build_config(args), common.run_options(args)
         result = run(config, options)
+        common.report_times("train_commander", result)
         common.report_early_stop("train_commander", result, config)
         rel = result.metrics.get("eval/rel_l2", float("nan"))
         print(final_line(args.preset, rel, options.out / "commander"))

@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     def go() -> int:
         config, options = build_config(args), common.run_options(args)
         result = run(config, options)
+        common.report_times("train_stroker", result)
         common.report_early_stop("train_stroker", result, config)
         tip = result.metrics.get("eval/tip_error_mm", float("nan"))
         print(f"train_stroker: eval/tip_error_mm {tip:.3f}; run in {options.out / 'stroker'}")

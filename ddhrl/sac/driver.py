@@ -71,6 +71,9 @@ class RunOptions:
     time_limit: float | None = None
     """Seconds after which training stops at the next chunk end, checkpointed (see
     ``ddhrl.sac.make_train``); ``--resume`` continues."""
+    trace: Path | None = None
+    """A ``jax.profiler`` trace of the run's second chunk (its first without compilation)
+    into this folder (``experiments.bench.profile`` summarises it)."""
 
 
 def override(config, key: str, text: str, _whole: str | None = None):
@@ -163,7 +166,8 @@ def train_sac(
             try:
                 with stop_on_sigterm() as stopped:
                     result = train(jax.random.PRNGKey(config.seed), resume=options.resume,
-                                   time_limit=options.time_limit, stop=stopped)
+                                   time_limit=options.time_limit, stop=stopped,
+                                   trace_dir=None if options.trace is None else str(options.trace))
             finally:
                 checkpointer.close()
             if stopped():

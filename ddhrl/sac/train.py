@@ -25,7 +25,9 @@ runs on 1 device. Same seed + same devices => same numbers.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from functools import partial
@@ -42,6 +44,7 @@ from jax.sharding import PartitionSpec as P
 from ddhrl.core.checkpoint import Checkpointer, CheckpointError
 from ddhrl.core.protocol import Env, State
 from ddhrl.sac import buffer as buffer_lib
+from ddhrl.sac import timing
 from ddhrl.sac.config import SACConfig
 from ddhrl.sac.losses import Transition, make_losses
 from ddhrl.sac.networks import (
@@ -602,31 +605,42 @@ def make_train(
         return restored["state"].replace(buffer=buffer_fn() if replay is None else replay)
 
     def train(key: jax.Array, resume: bool = False, time_limit: float | None = None,
-              stop: Callable[[], bool] | None = None) -> TrainResult:
+              stop: Callable[[], bool] | None = None,
+              trace_dir: str | None = None) -> TrainResult:
         deadline = None if time_limit is None else time.monotonic() + time_limit
+        timer = timing.PhaseTimer()
         if checkpointer is not None and not resume and checkpointer.latest_step() is not None:
             raise CheckpointError(
                 f"{checkpointer.directory} already holds checkpoints up to step "
                 f"{checkpointer.latest_step()}; pass resume=True or use a new directory"
             )
-        if resume:
-            if checkpointer is None or checkpointer.latest_step() is None:
-                where = "no checkpointer given" if checkpointer is None else checkpointer.directory
-                raise CheckpointError(f"resume=True but there is no checkpoint to resume ({where})")
-            state = restore()
-        else:
-            state = init_fn(key)
-        stored = int(buffer_lib.size(state.buffer))
-        state = prefill_fn(state, sac.prefill_iterations(stored))
-        step = int(state.env_steps)
+        with timer.phase("startup"):
+            if resume:
+                if checkpointer is None or checkpointer.latest_step() is None:
+                    where = ("no checkpointer given" if checkpointer is None
+                             else checkpointer.directory)
+                    raise CheckpointError(
+                        f"resume=True but there is no checkpoint to resume ({where})")
+                state = restore()
+            else:
+                state = init_fn(key)
+            stored = int(buffer_lib.size(state.buffer))
+            state = prefill_fn(state, sac.prefill_iterations(stored))
+            step = int(state.env_steps)
         last_eval = step // config.eval_every
         walltime = 0.0
         metrics: Metrics = {}
+        chunk = 0
         while step < config.num_timesteps:
-            start = time.perf_counter()
-            state, summary = run_fn(state, iterations_per_chunk)
-            summary = jax.device_get(summary)
-            seconds = time.perf_counter() - start
+            # The second chunk is the first without compilation: the one worth a trace.
+            tracing = trace_dir is not None and chunk == 1
+            with timer.phase("train"), (jax.profiler.trace(trace_dir) if tracing
+                                        else contextlib.nullcontext()):
+                start = time.perf_counter()
+                state, summary = run_fn(state, iterations_per_chunk)
+                summary = jax.device_get(summary)
+                seconds = time.perf_counter() - start
+            chunk += 1
             walltime += seconds
             step = int(summary["env_steps"])
             if not summary["finite"]:
@@ -639,16 +653,24 @@ def make_train(
             done = step >= config.num_timesteps or out_of_time
             if done or step // config.eval_every > last_eval:
                 last_eval = step // config.eval_every
-                eval_key = jax.random.fold_in(state.eval_key, step)
-                evaluation = evaluate_fn(state.learner.actor_params, eval_key)
-                metrics |= {k: float(v) for k, v in evaluation.items()}
-                if eval_hook is not None:
-                    metrics |= {k: float(v) for k, v in eval_hook(step, state).items()}
-            progress_fn(step, metrics)
+                with timer.phase("eval"):
+                    eval_key = jax.random.fold_in(state.eval_key, step)
+                    evaluation = evaluate_fn(state.learner.actor_params, eval_key)
+                    metrics |= {k: float(v) for k, v in evaluation.items()}
+                    if eval_hook is not None:
+                        metrics |= {k: float(v) for k, v in eval_hook(step, state).items()}
+            metrics |= timer.metrics()
+            with timer.phase("log"):
+                progress_fn(step, metrics)
             if checkpointer is not None:
-                checkpointer.save(step, checkpoint_items(state), force=done)
+                with timer.phase("checkpoint"):
+                    checkpointer.save(step, checkpoint_items(state), force=done)
             if out_of_time:
                 break
-        return TrainResult(state=state, metrics=metrics, sac=sac)
+        if trace_dir is not None and chunk < 2:
+            print(f"trace: training ended after {chunk} chunk(s), before a second one to trace; "
+                  f"nothing written to {trace_dir}", file=sys.stderr)
+        # The returned metrics' times include the last log and checkpoint.
+        return TrainResult(state=state, metrics=metrics | timer.metrics(), sac=sac)
 
     return train

@@ -15,6 +15,9 @@
 #   experiments/device/gpu_session.sh rollout CKPT...     # the same batch timed over $REPEATS
 #                                  # repeats at each setting of $SUBSTEPS and without physics
 #   experiments/device/gpu_session.sh bench               # SAC vs Brax, MJX vs native MuJoCo
+#   experiments/device/gpu_session.sh profile RECIPE...   # each recipe's whole process timed,
+#                                  # its phases (time/* metrics), a trace of its second chunk
+#                                  # summarised (experiments.bench.profile); $STEPS shortens it
 #
 # CKPT: pretrained (the shipped pair) or a recipe's run under runs/ (e.g. ego, s5m, or ego_pair:
 # the ego Commander with the s5m Stroker). Everything worth keeping goes under $OUT.
@@ -146,6 +149,27 @@ bench)
     --query-gpu=name --format=csv,noheader | head -n1)" --out "$out/bench_sac_gpu.json" 2>&1 | tail -n 12
   limited python3 -m experiments.bench.mjx --envs 4096,16384 --substeps 100 --no-variants \
     --compile-cache /tmp/jaxcache --out "$out/bench_mjx_gpu.json" 2>&1 | tail -n 20
+  ;;
+profile)  # each recipe as one whole process: its seconds, its phases' (time/*), a trace summary
+  shift
+  for recipe in "$@"; do
+    dir=$out/profile/$recipe
+    mkdir -p "$dir"
+    rm -rf "runs/profile_$recipe"
+    start=$EPOCHREALTIME
+    limited python3 -m ddhrl.cli.recipes train "$recipe" --out "runs/profile_$recipe" \
+      --trace "$dir/trace" ${STEPS:+--steps "$STEPS"} >"$dir/train.log" 2>&1
+    python3 -c 'import json, sys; r, steps, rc, t0, t1 = sys.argv[1:]; print(json.dumps({
+      "recipe": r, "steps": steps, "exit": int(rc), "process_s": float(t1) - float(t0)}))' \
+      "$recipe" "${STEPS:-recipe}" "$?" "$start" "$EPOCHREALTIME" >"$dir/process.json"
+    tail -n 2 "$dir/train.log"
+    cat "$dir/process.json"
+    cp runs/"profile_$recipe"/*/metrics.jsonl "$dir/" 2>/dev/null
+    python3 -m experiments.bench.profile "$dir/trace" --top 15 --out "$dir/summary.json" | head -n 12
+    # The summary stays; the raw trace only where small enough to come back.
+    find "$dir/trace" -name '*.xplane.pb' -delete
+    find "$dir/trace" -name '*.trace.json.gz' -size +30M -delete
+  done
   ;;
 *) echo "gpu_session.sh: unknown phase $phase" >&2; exit 2 ;;
 esac
