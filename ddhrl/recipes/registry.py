@@ -143,6 +143,9 @@ RECIPES: dict[str, Recipe] = {
     "scratch10m": Recipe("commander", "ego", {**_SCRATCH_COMMANDER,
                                               "sac.num_timesteps": 10_000_000},
                          "scratch for 10M steps: its validation error still falls at 3M"),
+    "scratchb256": Recipe("commander", "ego", {**_SCRATCH_COMMANDER, "sac.batch_size": 256},
+                          "scratch with batches of 256 for 64: each update of the end-point "
+                          "head averages four times the strokes (budget flattens by 10M)"),
     "scratchstroker": Recipe("stroker", "paper", _SCRATCH_STROKER,
                              "the paper's observation and action at the tiny recipe's learning "
                              "rates, decayed, trained in forward kinematics, with the tilt band"),
