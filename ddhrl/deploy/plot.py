@@ -112,6 +112,24 @@ class Plot(NamedTuple):
     after: PlotStats  # merged and ordered
 
 
+def pen_down_lines(starts, ends, down) -> list[np.ndarray]:
+    """Polylines ``(P, 2)`` of strokes from ``starts`` to ``ends`` (``(S, 2)``, any unit), one
+    per run of pen-down strokes (``down > 0.5``), what is drawn between two pen lifts: the
+    run's first start, then each stroke's start where it is not the previous end (a synced
+    tip, a tracking error from the plan), and its end."""
+    lines: list[list[np.ndarray]] = []
+    was_down = False
+    for at, end, pen in zip(np.asarray(starts), np.asarray(ends), np.asarray(down), strict=True):
+        if pen > 0.5:
+            if not was_down:
+                lines.append([at])
+            elif not np.allclose(lines[-1][-1], at, atol=1e-6):
+                lines[-1].append(at)
+            lines[-1].append(end)
+        was_down = pen > 0.5
+    return [np.asarray(line) for line in lines]
+
+
 def _lines(document: vp.Document) -> vp.LineCollection:
     return document.layers.get(1, vp.LineCollection())
 

@@ -372,32 +372,22 @@ def strokes_mm(trajectory: Trajectory, source: str) -> list[np.ndarray]:
     strokes, what is drawn between two pen lifts: each stroke from where its pen was, the
     synced tip, to its planned end) or ``robot`` (the simulated tip's trace where it touched
     the sheet)."""
-    lines: list[list[np.ndarray]] = []
     if source == "commander":
-        was_down = False
-        for at, end, down in zip(trajectory.pen_mm, trajectory.planned_mm, trajectory.pen_down,
-                                 strict=True):
-            if down > 0.5:
-                if not was_down:
-                    lines.append([at])
-                elif not np.allclose(lines[-1][-1], at, atol=1e-6):
-                    lines[-1].append(at)  # the synced tip, a tracking error from the plan
-                lines[-1].append(end)
-            was_down = down > 0.5
-    elif source == "robot":
-        points = sheet_mm(trajectory.trace_m.reshape(-1, 3)[:, :2], trajectory.robot)
-        touching = trajectory.contact.reshape(-1) > 0.5
-        current: list[np.ndarray] = []
-        for point, touch in zip(points, touching, strict=True):
-            if touch:
-                current.append(point)
-            elif current:
-                lines.append(current)
-                current = []
-        if current:
-            lines.append(current)
-    else:
+        return plot.pen_down_lines(trajectory.pen_mm, trajectory.planned_mm, trajectory.pen_down)
+    if source != "robot":
         raise ValueError(f"source must be 'commander' or 'robot', got {source!r}")
+    points = sheet_mm(trajectory.trace_m.reshape(-1, 3)[:, :2], trajectory.robot)
+    touching = trajectory.contact.reshape(-1) > 0.5
+    lines: list[list[np.ndarray]] = []
+    current: list[np.ndarray] = []
+    for point, touch in zip(points, touching, strict=True):
+        if touch:
+            current.append(point)
+        elif current:
+            lines.append(current)
+            current = []
+    if current:
+        lines.append(current)
     return [np.asarray(line) for line in lines if len(line) >= 2]
 
 
