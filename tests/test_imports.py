@@ -26,8 +26,9 @@ ALLOWED = {
 commands and the studio are the two front ends: neither imports the other."""
 TRAINERS = {"ddhrl.commander.train", "ddhrl.stroker.train", "ddhrl.sac.driver"}
 """What only training needs: deployment (loading actors, sketching, exporting) never imports it."""
-ENTRY_POINTS = {"ddhrl.eval"}
-"""Thin ``__main__`` modules outside ``ddhrl.cli``, kept for the names the design card uses."""
+ENTRY_POINTS = {"ddhrl.eval", "ddhrl.export"}
+"""Thin ``__main__`` modules outside ``ddhrl.cli``, kept for the names the design card and the
+docs use."""
 
 
 def module_name(path: Path) -> str:
