@@ -1,5 +1,6 @@
 """Tiled sketches (``ddhrl.commander.tiles``): K = 1 is the plain sketch, a residual that
-repeats one tile's drawing is drawn the same in every tile, and seams are measured."""
+repeats one tile's drawing is drawn the same in every tile, seams are measured, and the tiled
+plot (``ddhrl.export --tiles``) lies on its page with strokes in every tile."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -127,11 +128,11 @@ def test_evaluate_reports_progress_over_sketches_and_tiles(commander):
 
 
 def test_eval_tiles_progress_bar_is_shown_on_a_terminal_only(monkeypatch, capsys):
-    from ddhrl.cli import eval as evaluation
+    from ddhrl.cli import common
 
     for tty in (False, True):
         monkeypatch.setattr("sys.stderr.isatty", lambda tty=tty: tty)
-        with evaluation.tiles_progress(3, 2) as progress:
+        with common.tiles_progress("eval", 3, 2) as progress:
             progress(2, 5)
             progress(1, 2)
         err = capsys.readouterr().err
@@ -164,3 +165,91 @@ def test_eval_tiles_refines_every_episode_when_asked(tmp_path):
     args = evaluation.parse_args(["--ckpt", "pretrained", "--targets", "builtin:test",
                                   "--tiles", "2", "--refine", "3"])
     assert evaluation.check_args(args) is None
+
+
+def _grid_png(path, size=168, step=14):
+    """Dark lines every ``step`` px both ways on white paper: ink in every part of the sheet."""
+    from PIL import Image
+
+    picture = np.full((size, size), 255, np.uint8)
+    picture[step // 2::step, :] = 0
+    picture[:, step // 2::step] = 0
+    Image.fromarray(picture).save(path)
+    return path
+
+
+def _pen_up_mm(lines):
+    return float(sum(np.linalg.norm(b[0] - a[-1]) for a, b in zip(lines[:-1], lines[1:],
+                                                                  strict=True)))
+
+
+def test_export_tiles_plots_in_mm_inside_the_margins_ordered_never_longer(tmp_path, capsys):
+    import xml.etree.ElementTree as ET
+
+    from plot_files import svg_page_and_lines
+
+    from ddhrl.cli import export
+
+    grid = _grid_png(tmp_path / "grid.png")
+    args = ["--ckpt", "pretrained", "--targets", str(grid), "--tiles", "2", "--paper", "a4",
+            "--margin", "15", "--format", "svg"]
+    parsed = {}
+    for name, extra in (("ordered", []), ("kept", ["--keep-order"])):
+        out = tmp_path / f"{name}.svg"
+        assert export.main([*args, "--out", str(out), *extra]) == 0
+        said = capsys.readouterr().out
+        assert "2 x 2 tiles (4 drawn)" in said and "210 x 297 mm page" in said
+        text = out.read_text()
+        size, lines = svg_page_and_lines(text)
+        assert size == (210, 297) and lines
+        points = np.concatenate(lines)
+        assert np.all(points >= 15 - 1e-6) and np.all(points <= np.array(size) - 15 + 1e-6)
+        assert 'stroke-width="0.375"' in text  # the plain sketch's pen over K
+        meta = ET.fromstring(text).find(".//{urn:ddhrl:plot}plot")
+        assert float(meta.get("pen_up_mm_after")) <= float(meta.get("pen_up_mm_before"))
+        parsed[name] = lines
+    assert _pen_up_mm(parsed["ordered"]) <= _pen_up_mm(parsed["kept"]) + 1e-6
+    assert (tmp_path / "ordered_stages").is_dir()
+
+
+def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
+    from ddhrl.cli import export
+    from ddhrl.deploy import plot
+
+    env, actor, params = commander
+    k, mm = 2, env.config.geometry.metres_per_px * 1000
+    target = np.ones((1, k * SIZE, k * SIZE), np.float32)
+    target[:, :, ::7] = 0.0  # ink everywhere but for thin gaps
+    sketch = tiles.make_tiled_sketcher(env, actor, k)(params, target)
+    episodes = tiles.plan_mm(sketch, 0, k, mm)
+    assert len(episodes) == 1 + k * k
+    side = SIZE * mm / k  # a tile's side on the sheet, mm
+    for tile, (starts, ends, down) in enumerate(episodes[1:]):
+        lines = plot.pen_down_lines(starts, ends, down)
+        assert lines, f"tile {tile} drew nothing"
+        corner = np.array([tile % k, tile // k]) * side  # row-major
+        points = np.concatenate(lines)  # a tile's pen stays on its canvas
+        assert np.all(points >= corner - 1e-4) and np.all(points <= corner + side + 1e-4)
+    lines, strokes, drawn = export.tiled_lines(load_pair("pretrained").commander, target, k)
+    assert drawn == k * k and strokes == int(sketch.strokes[0])
+    flat = [line for s, e, d in episodes for line in plot.pen_down_lines(s, e, d)]
+    assert len(lines) == len(flat)
+    for got, want in zip(lines, flat, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-3)
+
+
+@pytest.mark.parametrize("options, said", [
+    (["--tiles", "0", "--format", "svg"], "--tiles must be in 1..16"),
+    (["--tiles", "2", "--format", "urscript"], "--format urscript"),
+    (["--tiles", "2", "--format", "gcode", "--source", "robot"], "drop --source robot"),
+    (["--tiles", "2", "--format", "svg", "--canvas-origin", "0.5,0.1,0"], "--canvas-origin"),
+])
+def test_export_tiles_refuses_what_it_cannot_plot_in_one_line(tmp_path, capsys, options, said):
+    from ddhrl.cli import export
+
+    out = tmp_path / "out.file"
+    assert export.main(["--ckpt", "pretrained", "--targets", "builtin:test", *options,
+                        "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and said in err[0], err
+    assert not out.exists()

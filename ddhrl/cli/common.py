@@ -4,12 +4,14 @@
 ``--set``, ``--steps``, ``--envs``, ``--seed``, ``--out``, ``--resume`` and ``--time-limit`` into
 a trainer's config and ``RunOptions`` (``ddhrl.sac.driver``). ``cli(name, main)`` runs a command
 so that every expected failure is one line on stderr and exit 2, and an interrupt one line and
-exit 130 (Ctrl-C) or 143 (SIGTERM).
+exit 130 (Ctrl-C) or 143 (SIGTERM). ``tiles_progress`` is the progress bar of ``ddhrl.eval``'s
+and ``ddhrl.export``'s tiled sketches.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import signal
@@ -21,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+from tqdm import tqdm
 
 from ddhrl.core.checkpoint import (
     CheckpointError,
@@ -164,3 +167,25 @@ def _exit_now(code: int) -> typing.NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+@contextlib.contextmanager
+def tiles_progress(name: str, n_targets: int, k: int):
+    """Command ``name``'s progress bar on stderr over ``n_targets`` tiled sketches of ``K x K``
+    tiles and the tiles they drew (the first batch's compiling included), shown only where
+    stderr is a terminal; yields its ``progress(sketches, tiles_drawn)``
+    (``ddhrl.commander.tiles.evaluate``'s)."""
+    bar = tqdm(total=n_targets, unit="sketch", desc=f"{name} {k}x{k} tiles", file=sys.stderr,
+               dynamic_ncols=True, disable=not sys.stderr.isatty(), leave=False)
+    drawn = [0]
+
+    def progress(sketches: int, tiles_drawn: int) -> None:
+        drawn[0] += tiles_drawn
+        bar.set_postfix_str(f"{drawn[0]} of {n_targets * k * k if k > 1 else 0} tiles drawn",
+                            refresh=False)
+        bar.update(sketches)
+
+    try:
+        yield progress
+    finally:
+        bar.close()

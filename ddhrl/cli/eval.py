@@ -40,7 +40,9 @@ the imaginary canvas's ink (``tiles.refined_player``). It writes
 sheet, strokes, tiles drawn, seams, seconds a sketch; those of the 42 px sketch upsampled as
 ``plain_*``), ``per_target.csv``, ``sketches.png`` and ``targets/NNNN.png`` (rows: target |
 plain | tiled) into ``--out`` (default ``runs/eval/<DIR's name>/<targets>_imaginary_tilesK``).
-On a terminal a progress bar on stderr counts the sketches and the tiles they drew.
+On a terminal a progress bar on stderr counts the sketches and the tiles they drew
+(``ddhrl.cli.common.tiles_progress``, the export's too). ``python -m ddhrl.export --tiles K``
+writes one tiled sketch as an SVG or G-code plot.
 
 An image file as ``--targets`` (a photo or line art of any size and colour) is prepared by
 ``ddhrl.data.preprocess`` at the size the sketch takes (42 px, or 42K with ``--tiles``):
@@ -65,15 +67,12 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
-import contextlib  # noqa: E402
 import dataclasses  # noqa: E402
 import hashlib  # noqa: E402
 import math  # noqa: E402
 import re  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
-
-from tqdm import tqdm  # noqa: E402
 
 from ddhrl import data  # noqa: E402
 from ddhrl.cli import common  # noqa: E402
@@ -178,7 +177,7 @@ def image_parts(args: argparse.Namespace) -> list[str]:
 
 
 BOUNDS = {"batch": (1, 65_536), "limit": (1, 10_000_000), "strokes": (1, 10_000),
-          "substeps": (1, 10_000), "refine": (0, 100_000), "tiles": (1, 16)}
+          "substeps": (1, 10_000), "refine": (0, 100_000), "tiles": (1, tiles.MAX_TILES)}
 """Inclusive ranges of the integer options: past them a run would only exhaust the machine."""
 MAX_TIMESTEP = 0.1
 """s: the longest physics timestep accepted (the scene's is 2 ms)."""
@@ -312,7 +311,7 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
               if args.refine else None)
     sketch = tiles.make_tiled_sketcher(env, commander.networks.actor, args.tiles,
                                        player=player)
-    with tiles_progress(len(drawings.images), args.tiles) as progress:
+    with common.tiles_progress("eval", len(drawings.images), args.tiles) as progress:
         evaluation = tiles.evaluate(sketch, commander.actor_params, drawings.images, args.tiles,
                                     cfg.geometry.metres_per_px * 1000, progress=progress)
     deploy.save_tiled(evaluation, drawings.images, out, extra={
@@ -328,26 +327,6 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
           f"{summary['s_per_sketch']:.3g} s a sketch; wrote {out}"
           + (f" with {STAGES}/" if prepared is not None else ""))
     return 0
-
-
-@contextlib.contextmanager
-def tiles_progress(n_targets: int, k: int):
-    """A progress bar on stderr over the sketches and the tiles they drew (the first batch's
-    compiling included), shown only where stderr is a terminal; yields its ``progress``."""
-    bar = tqdm(total=n_targets, unit="sketch", desc=f"eval {k}x{k} tiles", file=sys.stderr,
-               dynamic_ncols=True, disable=not sys.stderr.isatty(), leave=False)
-    drawn = [0]
-
-    def progress(sketches: int, tiles_drawn: int) -> None:
-        drawn[0] += tiles_drawn
-        bar.set_postfix_str(f"{drawn[0]} of {n_targets * k * k if k > 1 else 0} tiles drawn",
-                            refresh=False)
-        bar.update(sketches)
-
-    try:
-        yield progress
-    finally:
-        bar.close()
 
 
 def main(argv=None) -> int:

@@ -1,11 +1,16 @@
 """Export one deployed sketch for a real UR5e, a pen plotter or a page, checked first.
 
-    python -m ddhrl.cli.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
+    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
         [--robot ur5e|panda] [--source commander|robot] [--condition NAME]
-        [--canvas-origin X,Y,Z] [--paper SIZE [--margin MM] [--orientation portrait|landscape]]
-        [--plotter NAME] [--merge-tolerance MM] [--keep-order]
-        [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
+        [--canvas-origin X,Y,Z] [PLOT OPTIONS] [IMAGE OPTIONS]
+    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --tiles K --format svg|gcode
+        --out FILE [PLOT OPTIONS] [IMAGE OPTIONS]
+    PLOT OPTIONS: [--paper SIZE [--margin MM] [--orientation portrait|landscape]]
+        [--plotter NAME] [--merge-tolerance MM] [--keep-order] [--pen-up CMD] [--pen-down CMD]
+    IMAGE OPTIONS: [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
         [--invert auto|yes|no]
+
+(``python -m ddhrl.cli.export`` is the same command.)
 
 The pair in ``DIR`` (``pretrained``: the shipped one; ``--robot``: its Stroker of that arm, as
 ``ddhrl.eval`` picks it) sketches target ``I`` of ``SPEC`` (any
@@ -25,19 +30,30 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
   (``--plotter``'s speeds, ``ddhrl.deploy.plotters``) before and after are in the file and on
   stdout; G-code uses the plotter's pen commands unless ``--pen-up`` / ``--pen-down`` say.
 
+``--tiles K`` plots a finer sketch: the target loaded at ``42K`` px is sketched on the imaginary
+canvas as a coarse 42 px pass and ``K x K`` tile episodes on its residual
+(``ddhrl.commander.tiles``; ``K`` up to ``tiles.MAX_TILES``), and the Commander's strokes of
+every episode, in sheet millimetres (a tile's pixel is ``1 / K`` of the plain sketch's), go
+through the same layout, merging and ordering as above, pen-up distance and plot time before
+and after included. The SVG's pen and the default ``--merge-tolerance`` are ``1 / K`` of the
+plain sketch's, as the tiles' pen on the sheet is. No arm draws it: ``--tiles`` with an arm
+format, ``--source robot``, ``--canvas-origin``, ``--condition`` or ``--robot`` is refused (one
+line, exit 2), and nothing is simulated or checked against an arm's limits. On a terminal a
+progress bar on stderr counts the tiles drawn.
+
 An image file as ``--targets`` (a photo or line art of any size and colour) is prepared by
 ``ddhrl.data.preprocess`` (grey, ``--contrast``, ``--edges`` for a photo, ``--invert``, fitted
-to the 42 px canvas), and the picture of each stage is written beside ``--out``, in the folder
-``<out's name>_stages/`` (``NN_<stage>.png``). Those options with any other ``--targets`` are
-refused, and so is a file that is not a PNG or JPEG (one line, exit 2).
+to the 42 px canvas, or 42K with ``--tiles``), and the picture of each stage is written beside
+``--out``, in the folder ``<out's name>_stages/`` (``NN_<stage>.png``). Those options with any
+other ``--targets`` are refused, and so is a file that is not a PNG or JPEG (one line, exit 2).
 
-Before anything is written the servo targets are replayed in native MuJoCo and checked against
-the arm's limits, ``ddhrl.deploy.trajectory.LIMITS`` (the UR5e's: joint range, 180 deg/s,
-acceleration, TCP 1 m/s; then table clearance, spring travel, ink on the sheet): any breach
-writes nothing, exits 2 and names the stroke, the joint and the limit. ``--canvas-origin``
-moves the sheet on the table: the joints are solved again (inverse kinematics of every flange
-pose moved with it) and replayed there. Bad input is one line on stderr and exit 2, before any
-work.
+Before anything of a deployed sketch is written the servo targets are replayed in native MuJoCo
+and checked against the arm's limits, ``ddhrl.deploy.trajectory.LIMITS`` (the UR5e's: joint
+range, 180 deg/s, acceleration, TCP 1 m/s; then table clearance, spring travel, ink on the
+sheet): any breach writes nothing, exits 2 and names the stroke, the joint and the limit.
+``--canvas-origin`` moves the sheet on the table: the joints are solved again (inverse
+kinematics of every flange pose moved with it) and replayed there. Bad input is one line on
+stderr and exit 2, before any work.
 """
 
 from __future__ import annotations
@@ -56,11 +72,13 @@ import dataclasses  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ddhrl import data
 from ddhrl.cli import common
 from ddhrl.cli import targets as image_targets
+from ddhrl.commander import tiles
 from ddhrl.core import outputs
 from ddhrl.deploy import plot, plotters, policy, rollout, trajectory
 from ddhrl.stroker import arms, conditions
@@ -70,7 +88,7 @@ FORMATS = (*ARM_FORMATS, "svg", "gcode")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="python -m ddhrl.cli.export",
+    ap = argparse.ArgumentParser(prog="python -m ddhrl.export",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
     ap.add_argument("--targets", required=True, help="ddhrl.data.load spec or an image file")
@@ -96,9 +114,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--plotter", default="generic",
                     help=f"svg/gcode: the plotter's speeds and pen commands, one of "
                          f"{', '.join(plotters.PLOTTERS)} (default generic)")
-    ap.add_argument("--merge-tolerance", type=float, default=plot.MERGE_TOLERANCE_MM,
-                    metavar="MM", help="svg/gcode: lines whose ends are this close on the page "
-                                       f"are joined (default {plot.MERGE_TOLERANCE_MM:g})")
+    ap.add_argument("--merge-tolerance", type=float, metavar="MM",
+                    help="svg/gcode: lines whose ends are this close on the page are joined "
+                         f"(default {plot.MERGE_TOLERANCE_MM:g}, with --tiles K that over K)")
     ap.add_argument("--keep-order", action="store_true",
                     help="the Commander's stroke order for the arm and the plot: no merging, "
                          "no reordering")
@@ -106,6 +124,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                                      "plotter's)")
     ap.add_argument("--pen-down", help="gcode: the line that lowers it (default: the plotter's)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
+    ap.add_argument("--tiles", type=int, metavar="K",
+                    help="svg/gcode: plot the Commander's tiled sketch of the target at 42K px, "
+                         "a coarse pass and K x K tiles (ddhrl.commander.tiles; no arm)")
     image_targets.add_arguments(ap)
     return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
                                       ("--canvas-origin", "--pen-up", "--pen-down")))
@@ -160,29 +181,92 @@ def parse_plotter(args: argparse.Namespace) -> plotters.Plotter:
     return dataclasses.replace(plotter, **commands)
 
 
+def check_tiles(args: argparse.Namespace) -> None:
+    """``--tiles`` and what it cannot go with, checked before any work."""
+    if args.tiles is None:
+        return
+    if not 1 <= args.tiles <= tiles.MAX_TILES:
+        raise ValueError(f"--tiles must be in 1..{tiles.MAX_TILES}, got {args.tiles}")
+    if args.format in ARM_FORMATS:
+        raise ValueError(f"--tiles with --format {args.format}: the arm does not draw a tiled "
+                         "sketch yet; --tiles plots one (svg or gcode)")
+    arm = [name for name, given in (("--source robot", args.source == "robot"),
+                                    ("--canvas-origin", args.canvas_origin is not None),
+                                    ("--condition", args.condition != "sim"),
+                                    ("--robot", args.robot is not None)) if given]
+    if arm:
+        raise ValueError(f"--tiles plots the Commander's plan, which no arm draws: drop "
+                         f"{' '.join(arm)}")
+
+
+def load_target(args: argparse.Namespace, size: int):
+    """``(target (1, size, size), prepared)``: target ``--index`` of ``--targets`` at ``size``
+    px, and an image file's preprocessing stages (None for any other spec)."""
+    image = image_targets.load_image(args, size)
+    drawings, prepared = image if image is not None else (
+        data.load(args.targets, size=size, limit=args.index + 1, seed=args.seed), None)
+    if args.index >= len(drawings.images):
+        raise ValueError(f"--index {args.index}: {args.targets} holds "
+                         f"{len(drawings.images)} drawing(s)")
+    return drawings.images[args.index:args.index + 1], prepared
+
+
+def tiled_lines(commander, target: np.ndarray, k: int) -> tuple[list[np.ndarray], int, int]:
+    """``(polylines in sheet mm, pen-down strokes, tiles drawn)`` of the tiled sketch of
+    ``target`` (``(1, 42K, 42K)``; ``ddhrl.commander.tiles``): every episode's pen-down runs,
+    the coarse pass's first, then the tiles' in row-major order."""
+    cfg = commander.config.env
+    sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor, k)
+    with common.tiles_progress("export", 1, k) as progress:
+        tiled = jax.device_get(sketch(commander.actor_params, target))
+        progress(1, int(tiled.tiles_drawn[0]))
+    episodes = tiles.plan_mm(tiled, 0, k, cfg.geometry.metres_per_px * 1000)
+    lines = [line for starts, ends, down in episodes
+             for line in plot.pen_down_lines(starts, ends, down)]
+    return lines, int(tiled.strokes[0]), int(tiled.tiles_drawn[0])
+
+
+def plotted(args: argparse.Namespace, lines_mm, page: plot.Page, plotter: plotters.Plotter
+            ) -> tuple[str, str]:
+    """``(the svg or gcode text, its summary line)`` of polylines in sheet mm, merged and
+    ordered by ``plot.plan`` unless ``--keep-order``; with ``--tiles K`` the pen and the
+    default merge tolerance are ``1 / K`` of the plain sketch's, as its pen on the sheet is."""
+    k = args.tiles or 1
+    tolerance = (plot.MERGE_TOLERANCE_MM / k if args.merge_tolerance is None
+                 else args.merge_tolerance)
+    drawn = plot.plan(lines_mm, page, plotter, tolerance, optimise=not args.keep_order)
+    text = (plot.to_svg(drawn, pen_mm=plot.PEN_MM / k) if args.format == "svg"
+            else plot.to_gcode(drawn))
+    return text, plot.summary(drawn)
+
+
 def export(args: argparse.Namespace) -> int:
     origin = parse_origin(args.canvas_origin)
     if args.index < 0:
         raise ValueError(f"--index must be >= 0, got {args.index}")
     page = parse_page(args)
     plotter = parse_plotter(args)
-    plot.nonnegative_mm("--merge-tolerance", args.merge_tolerance)
+    if args.merge_tolerance is not None:
+        plot.nonnegative_mm("--merge-tolerance", args.merge_tolerance)
+    check_tiles(args)
     image_targets.check(args)
     out = outputs.destination(args.out)
     if out.is_dir():
         raise ValueError(f"--out {args.out} is a directory, not a file")
     args.ckpt = policy.resolve_checkpoint(args.ckpt)
     commander, stroker = policy.load_pair(args.ckpt, args.robot)
+    if args.tiles is not None:
+        target, prepared = load_target(args, args.tiles * commander.config.env.size)
+        lines, strokes, drawn = tiled_lines(commander, target, args.tiles)
+        text, order = plotted(args, lines, page, plotter)
+        write(out, text, prepared)
+        print(f"export: {args.format}, {args.tiles} x {args.tiles} tiles ({drawn} drawn), "
+              f"{strokes} pen-down strokes of the Commander's plan; {order}; wrote {out}"
+              + (f" and {stages_folder(out)}/" if prepared is not None else ""))
+        return 0
     if args.format in trajectory.PROGRAMS:
         trajectory.check_program(stroker.config.env.arm, args.format)
-    image = image_targets.load_image(args, commander.config.env.size)
-    drawings, prepared = image if image is not None else (
-        data.load(args.targets, size=commander.config.env.size, limit=args.index + 1,
-                  seed=args.seed), None)
-    if args.index >= len(drawings.images):
-        raise ValueError(f"--index {args.index}: {args.targets} holds "
-                         f"{len(drawings.images)} drawing(s)")
-    target = drawings.images[args.index:args.index + 1]
+    target, prepared = load_target(args, commander.config.env.size)
     deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
     arm = deployment.stroker_env.robot
     scene_origin = (*arm.drawing_centre.tolist(), arms.SURFACE_Z)
@@ -217,21 +301,23 @@ def export(args: argparse.Namespace) -> int:
     elif args.format == "urscript":
         text = trajectory.to_urscript(path, sheet_centre=origin)
     else:
-        drawn = plot.plan(trajectory.strokes_mm(path, args.source), page, plotter,
-                          args.merge_tolerance, optimise=not args.keep_order)
-        text = plot.to_svg(drawn) if args.format == "svg" else plot.to_gcode(drawn)
-        order = plot.summary(drawn)
-    stages = stages_folder(out)
+        text, order = plotted(args, trajectory.strokes_mm(path, args.source), page, plotter)
+    write(out, text, prepared)
+    print(f"export: {args.format}, {len(path.servo_targets)} strokes checked against the "
+          f"{arm.arm.title} limits; {order}; wrote {out}"
+          + (f" and {stages_folder(out)}/" if prepared is not None else ""))
+    return 0
+
+
+def write(out: Path, text: str, prepared) -> None:
+    """``text`` to ``out`` and an image target's stage pictures beside it
+    (``stages_folder``); an OSError leaves ``out`` as it was."""
     try:
         outputs.write_file(out, text)
-        image_targets.write_stages(prepared, stages)
+        image_targets.write_stages(prepared, stages_folder(out))
     except OSError as error:
         raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
                                   "it was") from None
-    print(f"export: {args.format}, {len(path.servo_targets)} strokes checked against the "
-          f"{arm.arm.title} limits; {order}; wrote {out}"
-          + (f" and {stages}/" if prepared is not None else ""))
-    return 0
 
 
 def stages_folder(out: Path) -> Path:

@@ -56,6 +56,9 @@ from ddhrl.core import canvas, quality
 
 SEAM_BAND = 3.0
 """Sheet pixels: a pixel whose centre lies this close to an inner tile border is in the seam."""
+MAX_TILES = 16
+"""The largest ``K`` the command lines take (a 672 px sheet; past it a run only exhausts the
+machine)."""
 COARSE_PENS = ("sheet", "tile")
 """How the coarse pass's strokes are drawn on the sheet (module docstring)."""
 
@@ -69,6 +72,12 @@ class Tiled(NamedTuple):
     coarse: jax.Array  # (N, 42K, 42K) the coarse pass alone on the sheet
     strokes: jax.Array  # (N,) pen-down strokes drawn, coarse pass and tiles
     tiles_drawn: jax.Array  # (N,) tiles whose residual held ink
+    # The plan, sheet px: E = 1 + K * K episodes (1 for K = 1), the coarse pass's first (its
+    # strokes scaled by K), then the tiles' in row-major order; T strokes each. A tile that is
+    # not drawn has every stroke pen-up.
+    starts: jax.Array  # (N, E, T, 2) each stroke's start
+    ends: jax.Array  # (N, E, T, 2) each stroke's end
+    down: jax.Array  # (N, E, T) 1 where the stroke inks
 
 
 def downsample(image: jax.Array, k: int) -> jax.Array:
@@ -124,6 +133,17 @@ def draw_strokes(p0: jax.Array, p1: jax.Array, down: jax.Array, extent: float, w
 
     origins, alphas = jax.vmap(alpha)(p0, p1, down)
     return canvas.overlay_windows(origins, alphas, shape)
+
+
+def plan_mm(tiled: Tiled, index: int, k: int, mm_per_px: float
+            ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``(starts, ends (T, 2), down (T,))`` of each episode of sketch ``index`` of ``tiled``
+    (``make_tiled_sketcher``'s for ``K = k``), in sheet millimetres (``mm_per_px`` a 42 px
+    canvas's pixel; a sheet pixel is ``1 / K`` of it): the coarse pass's, then each tile's."""
+    scale = mm_per_px / k
+    return [(np.asarray(s, np.float64) * scale, np.asarray(e, np.float64) * scale,
+             np.asarray(d)) for s, e, d in zip(tiled.starts[index], tiled.ends[index],
+                                               tiled.down[index], strict=True)]
 
 
 def seam_mask(k: int, size: int, band: float = SEAM_BAND) -> jax.Array:
@@ -218,7 +238,8 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
     def one(params, target):
         coarse_canvas, (c0, c1, cdown) = player(params, downsample(target, k))
         if k == 1:
-            return Tiled(*[coarse_canvas] * 4, jnp.sum(cdown), jnp.int32(0))
+            return Tiled(*[coarse_canvas] * 4, jnp.sum(cdown), jnp.int32(0),
+                         c0[None], c1[None], cdown[None])
         plain = upsample(coarse_canvas, k)
         coarse = (plain if coarse_pen == "sheet"
                   else draw_strokes(k * c0, k * c1, cdown, k * extent, width, sheet))
@@ -228,7 +249,9 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
                              sheet)
         pasted = join_tiles(canvases * drawn[:, None, None], k)
         return Tiled(canvas.composite(coarse, tiles), plain, canvas.composite(coarse, pasted),
-                     coarse, jnp.sum(cdown) + jnp.sum(down), jnp.sum(drawn).astype(jnp.int32))
+                     coarse, jnp.sum(cdown) + jnp.sum(down), jnp.sum(drawn).astype(jnp.int32),
+                     jnp.concatenate([k * c0[None], p0]), jnp.concatenate([k * c1[None], p1]),
+                     jnp.concatenate([cdown[None], down]))
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
