@@ -244,6 +244,8 @@ def test_the_arm_visits_its_runs_in_the_plots_order_and_draws_the_same_ink_safel
     (["--margin", "5"], "place the sketch on a --paper"),
     (["--plotter", "plotomatic"], "unknown plotter 'plotomatic'"),
     (["--merge-tolerance", "-1"], "--merge-tolerance"),
+    (["--hpgl-device", "hp7475a"], "--hpgl-device is for --format hpgl"),
+    (["--format", "hpgl"], "--format hpgl needs --paper"),
 ])
 def test_a_bad_page_or_plotter_is_one_line_exit_2_and_leaves_the_file(tmp_path, capsys, options,
                                                                       why):

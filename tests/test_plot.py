@@ -124,3 +124,27 @@ def test_a_bad_page_is_refused_in_one_line(paper, margin, why):
 def test_an_unknown_plotter_names_the_known_ones():
     with pytest.raises(ValueError, match="known: generic, axidraw"):
         plotters.get("plotomatic")
+
+
+def test_hpgl_is_vpypes_on_the_devices_paper_and_refuses_what_it_would_crop():
+    lines = chain()
+    drawn = plot.plan(lines, plot.page("a4", 15.0), plotters.get("generic"))
+    text, note = plot.to_hpgl(drawn, "hp7475a")
+    assert text.startswith("IN;") and "SP1;" in text and "Metric" in note
+    unit_mm = vp_unit_mm("hp7475a")
+    # Relative moves on the plotter's grid: the pen-down length is the plot's, to rounding.
+    assert plot._hpgl_pen_down(text) * unit_mm == pytest.approx(drawn.after.pen_down_mm,
+                                                                rel=1e-3)
+    for page, why in ((plot.page("a4", 0.0), "plottable area"),
+                      (plot.SHEET, "takes its papers only"),
+                      (plot.page("200x150mm", 15.0), "takes its papers only")):
+        with pytest.raises(ValueError, match=why):
+            plot.to_hpgl(plot.plan(lines, page, plotters.get("generic")), "hp7475a")
+    with pytest.raises(ValueError, match="expected one of"):
+        plot.to_hpgl(drawn, "no-such-plotter")
+
+
+def vp_unit_mm(device: str) -> float:
+    import vpype as vp
+
+    return vp.config_manager.get_plotter_config(device).plotter_unit_length / plot.PX_PER_MM

@@ -253,3 +253,32 @@ def test_export_tiles_refuses_what_it_cannot_plot_in_one_line(tmp_path, capsys, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and said in err[0], err
     assert not out.exists()
+
+
+def test_export_tiles_writes_gcode_and_hpgl_through_the_same_plan(tmp_path, capsys):
+    from plot_files import gcode_lines
+
+    from ddhrl.cli import export
+    from ddhrl.deploy import plot, plotters
+
+    grid = _grid_png(tmp_path / "grid.png")
+    args = ["--ckpt", "pretrained", "--targets", str(grid), "--tiles", "2", "--paper", "a4",
+            "--margin", "15"]
+    said = {}
+    for fmt in ("gcode", "hpgl"):
+        assert export.main([*args, "--format", fmt, "--out", str(tmp_path / f"grid.{fmt}")]) == 0
+        said[fmt] = capsys.readouterr().out
+        assert "2 x 2 tiles (4 drawn)" in said[fmt]
+    summary = said["gcode"].split("; ")[1]
+    assert summary in said["hpgl"] and "HPGL for the hp7475a" in said["hpgl"]
+    generic = plotters.get("generic")
+    lines, _ = gcode_lines((tmp_path / "grid.gcode").read_text(), generic.pen_up,
+                           generic.pen_down, 297.0)
+    points = np.concatenate(lines)
+    assert np.all(points >= 15 - 1e-3) and np.all(points <= np.array([210, 297]) - 15 + 1e-3)
+    down_mm = sum(float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()) for line in lines)
+    import vpype as vp
+
+    unit_mm = vp.config_manager.get_plotter_config("hp7475a").plotter_unit_length / plot.PX_PER_MM
+    hpgl_mm = plot._hpgl_pen_down((tmp_path / "grid.hpgl").read_text()) * unit_mm
+    assert hpgl_mm == pytest.approx(down_mm, rel=1e-2)

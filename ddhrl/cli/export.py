@@ -3,10 +3,11 @@
     python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
         [--robot ur5e|panda] [--source commander|robot] [--condition NAME]
         [--canvas-origin X,Y,Z] [PLOT OPTIONS] [IMAGE OPTIONS]
-    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --tiles K --format svg|gcode
+    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --tiles K --format svg|gcode|hpgl
         --out FILE [PLOT OPTIONS] [IMAGE OPTIONS]
     PLOT OPTIONS: [--paper SIZE [--margin MM] [--orientation portrait|landscape]]
         [--plotter NAME] [--merge-tolerance MM] [--keep-order] [--pen-up CMD] [--pen-down CMD]
+        [--hpgl-device NAME]
     IMAGE OPTIONS: [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
         [--invert auto|yes|no]
 
@@ -28,7 +29,12 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
   sheet at 1:1 or on ``--paper`` (``a4``, ``a3``, ``letter``, ``200x150mm``...) fitted
   ``--margin`` mm (default 10) inside its edges and centred. Pen-up distance and plot time
   (``--plotter``'s speeds, ``ddhrl.deploy.plotters``) before and after are in the file and on
-  stdout; G-code uses the plotter's pen commands unless ``--pen-up`` / ``--pen-down`` say.
+  stdout (HPGL's on stdout only); G-code uses the plotter's pen commands unless ``--pen-up`` /
+  ``--pen-down`` say;
+* ``hpgl``: the same plot written by vpype's ``write_hpgl`` for ``--hpgl-device`` (one of
+  vpype's HPGL plotters, default the HP 7475A), on its paper that ``--paper`` names (required)
+  and in its orientation; a sketch that would reach past that paper's plottable area (which
+  vpype would crop) is refused: raise ``--margin``.
 
 ``--tiles K`` plots a finer sketch: the target loaded at ``42K`` px is sketched on the imaginary
 canvas as a coarse 42 px pass and ``K x K`` tile episodes on its residual
@@ -84,7 +90,10 @@ from ddhrl.deploy import plot, plotters, policy, rollout, trajectory
 from ddhrl.stroker import arms, conditions
 
 ARM_FORMATS = ("trajectory", "csv", "urscript")
-FORMATS = (*ARM_FORMATS, "svg", "gcode")
+HPGL_DEVICE = "hp7475a"
+"""``--hpgl-device``'s default."""
+PLOT_FORMATS = ("svg", "gcode", "hpgl")
+FORMATS = (*ARM_FORMATS, *PLOT_FORMATS)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -98,13 +107,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                                   "(default: stroker/'s)")
     ap.add_argument("--out", type=Path, required=True, help="the file to write")
     ap.add_argument("--source", choices=("commander", "robot"), default="commander",
-                    help="svg/gcode: the Commander's strokes or the simulated pen's ink")
+                    help="plots: the Commander's strokes or the simulated pen's ink")
     ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
     ap.add_argument("--canvas-origin",
                     help="the sheet's centre in the robot's base frame, x,y,z in m, its edges "
                          "along the base axes (default: the scene's; another x,y moves the "
                          "joints by inverse kinematics, z must be the table's)")
-    ap.add_argument("--paper", help="svg/gcode: the page, a4, a3, letter, ... or WxH with a "
+    ap.add_argument("--paper", help="plots: the page, a4, a3, letter, ... or WxH with a "
                                     "unit (200x150mm); default: the arm's sheet at 1:1")
     ap.add_argument("--margin", type=float, metavar="MM",
                     help="with --paper: the sketch is fitted this far inside every edge "
@@ -112,10 +121,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--orientation", choices=plot.ORIENTATIONS,
                     help="with --paper: turn the page (default: as named)")
     ap.add_argument("--plotter", default="generic",
-                    help=f"svg/gcode: the plotter's speeds and pen commands, one of "
+                    help=f"plots: the plotter's speeds and pen commands, one of "
                          f"{', '.join(plotters.PLOTTERS)} (default generic)")
     ap.add_argument("--merge-tolerance", type=float, metavar="MM",
-                    help="svg/gcode: lines whose ends are this close on the page are joined "
+                    help="plots: lines whose ends are this close on the page are joined "
                          f"(default {plot.MERGE_TOLERANCE_MM:g}, with --tiles K that over K)")
     ap.add_argument("--keep-order", action="store_true",
                     help="the Commander's stroke order for the arm and the plot: no merging, "
@@ -123,9 +132,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--pen-up", help="gcode: the line that lifts the pen (default: the "
                                      "plotter's)")
     ap.add_argument("--pen-down", help="gcode: the line that lowers it (default: the plotter's)")
+    ap.add_argument("--hpgl-device", choices=plot.HPGL_DEVICES, metavar="NAME",
+                    help=f"hpgl: the plotter, one of vpype's {', '.join(plot.HPGL_DEVICES)} "
+                         f"(default {HPGL_DEVICE}); --paper must be one of its papers")
     ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
     ap.add_argument("--tiles", type=int, metavar="K",
-                    help="svg/gcode: plot the Commander's tiled sketch of the target at 42K px, "
+                    help="plots: plot the Commander's tiled sketch of the target at 42K px, "
                          "a coarse pass and K x K tiles (ddhrl.commander.tiles; no arm)")
     image_targets.add_arguments(ap)
     return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
@@ -189,7 +201,7 @@ def check_tiles(args: argparse.Namespace) -> None:
         raise ValueError(f"--tiles must be in 1..{tiles.MAX_TILES}, got {args.tiles}")
     if args.format in ARM_FORMATS:
         raise ValueError(f"--tiles with --format {args.format}: the arm does not draw a tiled "
-                         "sketch yet; --tiles plots one (svg or gcode)")
+                         f"sketch yet; --tiles plots one ({', '.join(PLOT_FORMATS)})")
     arm = [name for name, given in (("--source robot", args.source == "robot"),
                                     ("--canvas-origin", args.canvas_origin is not None),
                                     ("--condition", args.condition != "sim"),
@@ -228,16 +240,30 @@ def tiled_lines(commander, target: np.ndarray, k: int) -> tuple[list[np.ndarray]
 
 def plotted(args: argparse.Namespace, lines_mm, page: plot.Page, plotter: plotters.Plotter
             ) -> tuple[str, str]:
-    """``(the svg or gcode text, its summary line)`` of polylines in sheet mm, merged and
+    """``(the svg, gcode or hpgl text, its summary line)`` of polylines in sheet mm, merged and
     ordered by ``plot.plan`` unless ``--keep-order``; with ``--tiles K`` the pen and the
     default merge tolerance are ``1 / K`` of the plain sketch's, as its pen on the sheet is."""
     k = args.tiles or 1
     tolerance = (plot.MERGE_TOLERANCE_MM / k if args.merge_tolerance is None
                  else args.merge_tolerance)
     drawn = plot.plan(lines_mm, page, plotter, tolerance, optimise=not args.keep_order)
-    text = (plot.to_svg(drawn, pen_mm=plot.PEN_MM / k) if args.format == "svg"
-            else plot.to_gcode(drawn))
-    return text, plot.summary(drawn)
+    if args.format == "svg":
+        return plot.to_svg(drawn, pen_mm=plot.PEN_MM / k), plot.summary(drawn)
+    if args.format == "gcode":
+        return plot.to_gcode(drawn), plot.summary(drawn)
+    text, note = plot.to_hpgl(drawn, args.hpgl_device or HPGL_DEVICE)
+    return text, f"{plot.summary(drawn)}; HPGL for the {args.hpgl_device or HPGL_DEVICE}" + (
+        f" ({note.strip().rstrip('.')})" if note else "")
+
+
+def check_plot_format(args: argparse.Namespace) -> None:
+    """The hpgl options, checked before any work: a device only for hpgl, which needs a
+    ``--paper`` (the device's papers are checked once the plot is laid out)."""
+    if args.hpgl_device is not None and args.format != "hpgl":
+        raise ValueError(f"--hpgl-device is for --format hpgl, not {args.format}")
+    if args.format == "hpgl" and args.paper is None:
+        raise ValueError("--format hpgl needs --paper: one of the HPGL plotter's papers "
+                         "(a4, a3, letter...)")
 
 
 def export(args: argparse.Namespace) -> int:
@@ -248,6 +274,7 @@ def export(args: argparse.Namespace) -> int:
     plotter = parse_plotter(args)
     if args.merge_tolerance is not None:
         plot.nonnegative_mm("--merge-tolerance", args.merge_tolerance)
+    check_plot_format(args)
     check_tiles(args)
     image_targets.check(args)
     out = outputs.destination(args.out)

@@ -7,7 +7,8 @@ frame) go on a ``Page``: the arm's 210 x 210 mm sheet at 1:1 (``SHEET``), or a p
 ``linemerge`` joins lines whose ends lie within a tolerance and ``linesort --two-opt`` orders
 (and reverses) them to shorten the pen-up travel. ``PlotStats`` of the layout before and after
 give the pen-up distance and a plot-time estimate from a ``plotters.Plotter``; ``to_svg`` and
-``to_gcode`` (vpype-gcode's ``gwrite``) write the optimised plot with them. ``order`` is the
+``to_gcode`` (vpype-gcode's ``gwrite``) write the optimised plot with them, ``to_hpgl``
+(vpype's ``write_hpgl``) for one of vpype's HPGL plotters, on that plotter's paper. ``order`` is the
 same ordering without merging or reversing, for the arm (``trajectory.visit_in_order``).
 
 The document is in vpype's unit, the CSS pixel (``PX_PER_MM`` a millimetre); page y points
@@ -270,3 +271,56 @@ def to_gcode(plot: Plot) -> str:
         path = Path(folder) / "plot.gcode"
         vpype_cli.execute(f"gwrite --profile {name} {shlex.quote(str(path))}", plot.document)
         return path.read_text()
+
+
+HPGL_DEVICES = tuple(vp.config_manager.get_plotter_list())
+"""The HPGL plotters vpype has a configuration of (paper sizes, origin, plottable area)."""
+
+
+def _hpgl_pen_down(text: str) -> float:
+    """Plotter units drawn by an HPGL program of relative moves (``write_hpgl``'s: ``PR``, then
+    ``PD dx,dy,...`` pen-down)."""
+    total = 0.0
+    for command in text.split(";"):
+        if command.startswith("PD") and len(command) > 2:
+            steps = np.array([float(x) for x in command[2:].split(",")]).reshape(-1, 2)
+            total += float(np.linalg.norm(steps, axis=1).sum())
+    return total
+
+
+def to_hpgl(plot: Plot, device: str) -> tuple[str, str]:
+    """``(program, note)``: the plot through vpype's ``write_hpgl`` for ``device`` (one of
+    ``HPGL_DEVICES``) on its paper of the plot's page size (either orientation), the sketch
+    where it lies on the page; ``note`` is the paper's configuration note (the mode the
+    plotter must be in). A ``ValueError`` for another device, a page that is none of its
+    papers, or a sketch past the paper's plottable area (which vpype would crop)."""
+    config = vp.config_manager.get_plotter_config(device) if device in HPGL_DEVICES else None
+    if config is None:
+        raise ValueError(f"HPGL device {device!r}: expected one of {', '.join(HPGL_DEVICES)}")
+    size = sorted((plot.page.width_mm, plot.page.height_mm))
+    papers = [p for p in config.paper_configs if p.paper_size is None or np.allclose(
+        sorted(x / PX_PER_MM for x in p.paper_size), size, atol=1.0)]
+    if not papers:
+        names = ", ".join(p.name for p in config.paper_configs)
+        raise ValueError(f"HPGL for the {device} takes its papers only ({names}), not a "
+                         f"{plot.page} page: pass one as --paper")
+    paper = papers[0]
+    landscape = plot.page.width_mm > plot.page.height_mm
+
+    def program(document: vp.Document) -> str:
+        out = io.StringIO()
+        vp.write_hpgl(out, document, paper.name, landscape, center=False, device=device,
+                      velocity=None, quiet=True)
+        return out.getvalue()
+
+    bounds = plot.document.bounds()
+    if bounds is not None:  # the sketch's bounding box, drawn: cropped, it comes out shorter
+        x0, y0, x1, y1 = bounds
+        box = vp.Document(vp.LineCollection([[x0 + y0 * 1j, x1 + y0 * 1j, x1 + y1 * 1j,
+                                              x0 + y1 * 1j, x0 + y0 * 1j]]),
+                          page_size=plot.document.page_size)
+        drawn = _hpgl_pen_down(program(box)) * config.plotter_unit_length
+        if drawn < 2 * ((x1 - x0) + (y1 - y0)) - 4 * config.plotter_unit_length:
+            raise ValueError(f"the sketch reaches past the {device}'s plottable area on "
+                             f"{paper.name} paper; raise --margin")
+    return program(plot.document), paper.info
