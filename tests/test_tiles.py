@@ -213,8 +213,7 @@ def test_export_tiles_plots_in_mm_inside_the_margins_ordered_never_longer(tmp_pa
 
 
 def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
-    from ddhrl.cli import export
-    from ddhrl.deploy import plot
+    from ddhrl.deploy import deployer, plot
 
     env, actor, params = commander
     k, mm = 2, env.config.geometry.metres_per_px * 1000
@@ -230,7 +229,7 @@ def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
         corner = np.array([tile % k, tile // k]) * side  # row-major
         points = np.concatenate(lines)  # a tile's pen stays on its canvas
         assert np.all(points >= corner - 1e-4) and np.all(points <= corner + side + 1e-4)
-    lines, strokes, drawn = export.tiled_lines(load_pair("pretrained").commander, target, k)
+    lines, strokes, drawn = deployer.tiled_lines(load_pair("pretrained").commander, target, k)
     assert drawn == k * k and strokes == int(sketch.strokes[0])
     flat = [line for s, e, d in episodes for line in plot.pen_down_lines(s, e, d)]
     assert len(lines) == len(flat)
@@ -240,7 +239,7 @@ def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
 
 @pytest.mark.parametrize("options, said", [
     (["--tiles", "0", "--format", "svg"], "--tiles must be in 1..16"),
-    (["--tiles", "2", "--format", "urscript"], "--format urscript"),
+    (["--tiles", "2", "--format", "svg", "--robot", "panda"], "drop --robot"),
     (["--tiles", "2", "--format", "gcode", "--source", "robot"], "drop --source robot"),
     (["--tiles", "2", "--format", "svg", "--canvas-origin", "0.5,0.1,0"], "--canvas-origin"),
 ])
@@ -282,3 +281,66 @@ def test_export_tiles_writes_gcode_and_hpgl_through_the_same_plan(tmp_path, caps
     unit_mm = vp.config_manager.get_plotter_config("hp7475a").plotter_unit_length / plot.PX_PER_MM
     hpgl_mm = plot._hpgl_pen_down((tmp_path / "grid.hpgl").read_text()) * unit_mm
     assert hpgl_mm == pytest.approx(down_mm, rel=1e-2)
+
+
+def test_a_tracking_plan_cuts_every_move_into_strokes_a_goal_can_reach():
+    from ddhrl.deploy import rollout
+
+    lines = [np.array([[30.0, 30.0], [31.0, 30.0], [31.0, 40.0]]), np.array([[2.0, 2.0],
+                                                                              [3.0, 3.0]])]
+    ends, downs = rollout.tracking_plan(lines, [21.0, 21.0], 4.0)
+    steps = np.abs(np.diff(np.concatenate([[[21.0, 21.0]], ends]), axis=0))
+    assert steps.max() <= 4.0 + 1e-5
+    # Up to each line's start, then down along it; every point of every line is an end.
+    for line in lines:
+        for point in line:
+            assert np.min(np.abs(ends - point).max(axis=1)) < 1e-5
+    starts = [int(np.argmin(np.abs(ends - line[0]).max(axis=1))) for line in lines]
+    assert all(downs[i] == 0 for i in starts) and downs[starts[0] + 1] == 1
+    assert downs.sum() == 1 + 3 + 1  # (31, 30); (31, 40) in three strokes; (3, 3)
+
+
+def test_the_arm_draws_given_lines_as_tracked_strokes(commander):
+    from ddhrl.deploy import deployer, rollout
+
+    pair = load_pair("pretrained")
+    deployment = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="kinematic"))
+    square = np.array([[95.0, 95.0], [115.0, 95.0], [115.0, 115.0], [95.0, 115.0], [95.0, 95.0]])
+    target = np.zeros((1, SIZE, SIZE), np.float32)
+    target[0, 19:23, 19:23] = 1.0
+    sketches = deployer.draw_lines(deployment, *pair, [square, square[:2] + 40], target)
+    cfg = deployment.commander_env.config
+    mm = cfg.geometry.metres_per_px * 1000
+    ends, downs = rollout.tracking_plan([square / mm, (square[:2] + 40) / mm], [21, 21],
+                                        cfg.half_size)
+    assert sketches.pen_down.shape == (1, len(downs))
+    np.testing.assert_array_equal(sketches.pen_down[0], downs)
+    assert sketches.executed.all()
+    np.testing.assert_allclose(sketches.commanded[0], ends, atol=1e-4)  # the plan, as aimed
+    error_mm = mm * np.linalg.norm(sketches.reached[0] - ends, axis=1)
+    assert error_mm.mean() < 2.0, error_mm  # the Stroker tracks it
+    assert float(sketches.real.sum()) > 0
+
+
+@pytest.mark.slow
+def test_the_ur5e_program_of_a_tiled_sketch_passes_its_limits_in_vpypes_order(tmp_path, capsys):
+    import json
+    import re
+
+    from ddhrl.cli import export
+
+    args = ["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2"]
+    script, path = tmp_path / "tiled.script", tmp_path / "tiled.json"
+    assert export.main([*args, "--format", "urscript", "--out", str(script)]) == 0
+    said = capsys.readouterr().out
+    assert "2 x 2 tiles" in said and "checked against the UR5e limits" in said
+    assert "lines in vpype's order, tracked open loop" in said
+    assert script.read_text().count("servoj(") > 0
+    assert export.main([*args, "--format", "trajectory", "--keep-order", "--out",
+                        str(path)]) == 0
+    said = capsys.readouterr().out
+    assert "in the Commander's order" in said
+    # Every pen-down stroke of the plan is one of the arm's: none is longer than a goal reaches.
+    planned = int(re.search(r"(\d+) pen-down strokes of the Commander's plan", said).group(1))
+    strokes = json.loads(path.read_text())["strokes"]
+    assert sum(stroke["pen_down"] for stroke in strokes) == planned > 0

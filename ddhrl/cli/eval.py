@@ -31,9 +31,11 @@ every option that changes them):
 * with ``--video``: ``video.gif``, the arm drawing the first target (``ddhrl.deploy.video``).
 
 ``--tiles K`` sketches the targets loaded at ``42K`` px on the imaginary canvas alone: a coarse
-42 px pass, then ``K x K`` tiles on its residual (``ddhrl.commander.tiles``). The arm cannot draw
-a tiled sketch yet, so ``--tiles`` with ``--sim`` (mujoco, mjx or kinematic) or any other
-option of the arm is refused in one line, exit 2. ``--refine N`` with ``--tiles`` refines the
+42 px pass, then ``K x K`` tiles on its residual (``ddhrl.commander.tiles``). The measures
+here are of the imaginary canvas: the arm draws a tiled sketch only open loop on its plan
+(``ddhrl.export --tiles`` with an arm format), and its ink is not measured at the tiles' pen
+width, so ``--tiles`` with ``--sim`` (mujoco, mjx or kinematic) or any other option of the arm
+is refused in one line, exit 2. ``--refine N`` with ``--tiles`` refines the
 plan of every episode (the coarse pass's and each tile's) by ``N`` Adam steps on its own target,
 the imaginary canvas's ink (``tiles.refined_player``). It writes
 ``metrics.json`` (``tiles.evaluate``'s summary: rel-L2, blurred rel-L2, chamfer in mm on the
@@ -194,8 +196,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
     arm = [name for name in arm_options(args) if name != "--refine"]
     if args.tiles is not None and arm:
-        raise ValueError(f"--tiles sketches on the imaginary canvas only (the arm cannot draw "
-                         f"tiles yet): drop {' '.join(arm)}")
+        raise ValueError(f"--tiles measures sketches on the imaginary canvas only (the arm "
+                         f"draws them through ddhrl.export): drop {' '.join(arm)}")
     image_targets.check(args)
 
 

@@ -3,8 +3,9 @@
     python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
         [--robot ur5e|panda] [--source commander|robot] [--condition NAME]
         [--canvas-origin X,Y,Z] [PLOT OPTIONS] [IMAGE OPTIONS]
-    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --tiles K --format svg|gcode|hpgl
-        --out FILE [PLOT OPTIONS] [IMAGE OPTIONS]
+    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --tiles K --format FORMAT
+        --out FILE [--robot ur5e|panda] [--condition NAME] [--canvas-origin X,Y,Z]
+        [PLOT OPTIONS] [IMAGE OPTIONS]
     PLOT OPTIONS: [--paper SIZE [--margin MM] [--orientation portrait|landscape]]
         [--plotter NAME] [--merge-tolerance MM] [--keep-order] [--pen-up CMD] [--pen-down CMD]
         [--hpgl-device NAME]
@@ -36,16 +37,22 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
   and in its orientation; a sketch that would reach past that paper's plottable area (which
   vpype would crop) is refused: raise ``--margin``.
 
-``--tiles K`` plots a finer sketch: the target loaded at ``42K`` px is sketched on the imaginary
-canvas as a coarse 42 px pass and ``K x K`` tile episodes on its residual
+``--tiles K`` exports a finer sketch: the target loaded at ``42K`` px is sketched on the
+imaginary canvas as a coarse 42 px pass and ``K x K`` tile episodes on its residual
 (``ddhrl.commander.tiles``; ``K`` up to ``tiles.MAX_TILES``), and the Commander's strokes of
-every episode, in sheet millimetres (a tile's pixel is ``1 / K`` of the plain sketch's), go
-through the same layout, merging and ordering as above, pen-up distance and plot time before
-and after included. The SVG's pen and the default ``--merge-tolerance`` are ``1 / K`` of the
-plain sketch's, as the tiles' pen on the sheet is. No arm draws it: ``--tiles`` with an arm
-format, ``--source robot``, ``--canvas-origin``, ``--condition`` or ``--robot`` is refused (one
-line, exit 2), and nothing is simulated or checked against an arm's limits. On a terminal a
-progress bar on stderr counts the tiles drawn.
+every episode, in sheet millimetres (a tile's pixel is ``1 / K`` of the plain sketch's), are
+the plan. A plot format lays that plan out, merged and ordered as above (pen-up distance and
+plot time before and after included; the SVG's pen and the default ``--merge-tolerance`` are
+``1 / K`` of the plain sketch's, as the tiles' pen on the sheet is); nothing is simulated, so
+``--source robot``, ``--canvas-origin``, ``--condition`` and ``--robot`` are refused with it.
+An arm format has the arm draw the plan open loop (``ddhrl.deploy.deployer.draw_lines``): its
+polylines in vpype's order from the start pen (``plot.order``; ``--keep-order``: the coarse
+pass's, then the tiles'), each stroke's goal the offset from the synced pen to the plan's next
+point, in native MuJoCo under ``--condition``; a tile's strokes are ``K`` times shorter, each in
+one control period. The Commander does not re-plan on what the arm drew (a closed loop per
+tile is not built); stdout reports the tip's distance to the plan, and the program is checked
+against the arm's limits as any other. On a terminal a progress bar on stderr counts the tiles
+drawn.
 
 An image file as ``--targets`` (a photo or line art of any size and colour) is prepared by
 ``ddhrl.data.preprocess`` (grey, ``--contrast``, ``--edges`` for a photo, ``--invert``, fitted
@@ -78,7 +85,6 @@ import dataclasses  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ddhrl import data
@@ -86,6 +92,7 @@ from ddhrl.cli import common
 from ddhrl.cli import targets as image_targets
 from ddhrl.commander import tiles
 from ddhrl.core import outputs
+from ddhrl.deploy import deployer as deploy
 from ddhrl.deploy import plot, plotters, policy, rollout, trajectory
 from ddhrl.stroker import arms, conditions
 
@@ -137,8 +144,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                          f"(default {HPGL_DEVICE}); --paper must be one of its papers")
     ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
     ap.add_argument("--tiles", type=int, metavar="K",
-                    help="plots: plot the Commander's tiled sketch of the target at 42K px, "
-                         "a coarse pass and K x K tiles (ddhrl.commander.tiles; no arm)")
+                    help="export the Commander's tiled sketch of the target at 42K px, a "
+                         "coarse pass and K x K tiles (ddhrl.commander.tiles): plotted as "
+                         "planned, or drawn by the arm open loop on the plan")
     image_targets.add_arguments(ap)
     return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
                                       ("--canvas-origin", "--pen-up", "--pen-down")))
@@ -199,14 +207,12 @@ def check_tiles(args: argparse.Namespace) -> None:
         return
     if not 1 <= args.tiles <= tiles.MAX_TILES:
         raise ValueError(f"--tiles must be in 1..{tiles.MAX_TILES}, got {args.tiles}")
-    if args.format in ARM_FORMATS:
-        raise ValueError(f"--tiles with --format {args.format}: the arm does not draw a tiled "
-                         f"sketch yet; --tiles plots one ({', '.join(PLOT_FORMATS)})")
-    arm = [name for name, given in (("--source robot", args.source == "robot"),
-                                    ("--canvas-origin", args.canvas_origin is not None),
+    if args.source == "robot":
+        raise ValueError("--tiles plots the Commander's plan: drop --source robot")
+    arm = [name for name, given in (("--canvas-origin", args.canvas_origin is not None),
                                     ("--condition", args.condition != "sim"),
                                     ("--robot", args.robot is not None)) if given]
-    if arm:
+    if args.format in PLOT_FORMATS and arm:
         raise ValueError(f"--tiles plots the Commander's plan, which no arm draws: drop "
                          f"{' '.join(arm)}")
 
@@ -221,21 +227,6 @@ def load_target(args: argparse.Namespace, size: int):
         raise ValueError(f"--index {args.index}: {args.targets} holds "
                          f"{len(drawings.images)} drawing(s)")
     return drawings.images[args.index:args.index + 1], prepared
-
-
-def tiled_lines(commander, target: np.ndarray, k: int) -> tuple[list[np.ndarray], int, int]:
-    """``(polylines in sheet mm, pen-down strokes, tiles drawn)`` of the tiled sketch of
-    ``target`` (``(1, 42K, 42K)``; ``ddhrl.commander.tiles``): every episode's pen-down runs,
-    the coarse pass's first, then the tiles' in row-major order."""
-    cfg = commander.config.env
-    sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor, k)
-    with common.tiles_progress("export", 1, k) as progress:
-        tiled = jax.device_get(sketch(commander.actor_params, target))
-        progress(1, int(tiled.tiles_drawn[0]))
-    episodes = tiles.plan_mm(tiled, 0, k, cfg.geometry.metres_per_px * 1000)
-    lines = [line for starts, ends, down in episodes
-             for line in plot.pen_down_lines(starts, ends, down)]
-    return lines, int(tiled.strokes[0]), int(tiled.tiles_drawn[0])
 
 
 def plotted(args: argparse.Namespace, lines_mm, page: plot.Page, plotter: plotters.Plotter
@@ -282,32 +273,51 @@ def export(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {args.out} is a directory, not a file")
     args.ckpt = policy.resolve_checkpoint(args.ckpt)
     commander, stroker = policy.load_pair(args.ckpt, args.robot)
-    if args.tiles is not None:
-        target, prepared = load_target(args, args.tiles * commander.config.env.size)
-        lines, strokes, drawn = tiled_lines(commander, target, args.tiles)
-        text, order = plotted(args, lines, page, plotter)
-        write(out, text, prepared)
-        print(f"export: {args.format}, {args.tiles} x {args.tiles} tiles ({drawn} drawn), "
-              f"{strokes} pen-down strokes of the Commander's plan; {order}; wrote {out}"
-              + (f" and {stages_folder(out)}/" if prepared is not None else ""))
-        return 0
     if args.format in trajectory.PROGRAMS:
         trajectory.check_program(stroker.config.env.arm, args.format)
-    target, prepared = load_target(args, commander.config.env.size)
+    size = commander.config.env.size
+    tiled = ""
+    if args.tiles is not None:
+        target, prepared = load_target(args, args.tiles * size)
+        with common.tiles_progress("export", 1, args.tiles) as progress:
+            lines, strokes, drawn = deploy.tiled_lines(commander, target, args.tiles, progress)
+        tiled = (f"{args.tiles} x {args.tiles} tiles ({drawn} drawn), {strokes} pen-down "
+                 f"strokes of the Commander's plan; ")
+        if args.format in PLOT_FORMATS:
+            text, order = plotted(args, lines, page, plotter)
+            write(out, text, prepared)
+            print(f"export: {args.format}, {tiled}{order}; wrote {out}"
+                  + (f" and {stages_folder(out)}/" if prepared is not None else ""))
+            return 0
+    else:
+        target, prepared = load_target(args, size)
     deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
     arm = deployment.stroker_env.robot
     scene_origin = (*arm.drawing_centre.tolist(), arms.SURFACE_Z)
     origin = origin or scene_origin
     condition = conditions.get(args.condition)
-    sketches = deployment.sketch(commander, stroker, target, condition)
-    path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
     scene = {k: np.asarray(v) for k, v in deployment.setting(condition).scene.items()}
     order = "in the Commander's order"
-    if args.format in ARM_FORMATS and not args.keep_order:
-        ordered = trajectory.visit_in_order(path, deployment.stroker_env, scene,
-                                            surface_z=conditions.surface_z(condition))
-        order = f"runs reordered: {trajectory.order_summary(path, ordered)}"
-        path = ordered
+    if args.tiles is not None:
+        if not args.keep_order:
+            centre_mm = np.full(2, plot.SHEET_MM / 2)  # the Commander's start pen
+            lines = [lines[i] for i in plot.order(lines, centre_mm)]
+            order = "lines in vpype's order"
+        sketches = deploy.draw_lines(deployment, commander, stroker, lines,
+                                     np.asarray(tiles.downsample(target, args.tiles)),
+                                     condition)
+        path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
+        tip = np.linalg.norm(path.tip_mm - path.planned_mm, axis=1)
+        order += (f", tracked open loop: tip to plan {tip.mean():.2f} mm mean, "
+                  f"{tip.max():.2f} max")
+    else:
+        sketches = deployment.sketch(commander, stroker, target, condition)
+        path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
+        if args.format in ARM_FORMATS and not args.keep_order:
+            ordered = trajectory.visit_in_order(path, deployment.stroker_env, scene,
+                                                surface_z=conditions.surface_z(condition))
+            order = f"runs reordered: {trajectory.order_summary(path, ordered)}"
+            path = ordered
     offset = np.subtract(origin[:2], scene_origin[:2])
     if np.any(np.abs(offset) > 1e-6):
         path, error = trajectory.retarget(path, offset)
@@ -330,8 +340,8 @@ def export(args: argparse.Namespace) -> int:
     else:
         text, order = plotted(args, trajectory.strokes_mm(path, args.source), page, plotter)
     write(out, text, prepared)
-    print(f"export: {args.format}, {len(path.servo_targets)} strokes checked against the "
-          f"{arm.arm.title} limits; {order}; wrote {out}"
+    print(f"export: {args.format}, {tiled}{len(path.servo_targets)} strokes checked against "
+          f"the {arm.arm.title} limits; {order}; wrote {out}"
           + (f" and {stages_folder(out)}/" if prepared is not None else ""))
     return 0
 

@@ -25,6 +25,10 @@ strokes; ``strokes_executed`` and ``stopped`` (fraction of sketches ended early 
 stop: the first unsafe stroke halts the arm, unless the rollout keeps going), and
 ``stopped_by_<cause>`` (``STOP_CAUSES``); ``sync``, ``condition``, ``sketches_per_s`` (compile
 excluded), ``device`` and the rollout's settings.
+
+``tiled_lines`` is a tiled sketch's plan (``ddhrl.commander.tiles``) as polylines in sheet mm;
+``draw_lines`` has the arm draw any such polylines open loop, tracked from the synced pen
+(``rollout.Deployment.track``): how ``ddhrl.export --tiles`` puts a tiled sketch on the arm.
 """
 
 from __future__ import annotations
@@ -43,12 +47,13 @@ import numpy as np
 from PIL import Image
 
 from ddhrl import data
+from ddhrl.commander import tiles
 from ddhrl.commander.env import check_targets
 from ddhrl.core import outputs, quality, viz
 from ddhrl.core.quality import l2_distance
 from ddhrl.data import Drawings
-from ddhrl.deploy import rollout
-from ddhrl.deploy.policy import Pair
+from ddhrl.deploy import plot, rollout
+from ddhrl.deploy.policy import Pair, Policy
 from ddhrl.deploy.video import render_sketch
 from ddhrl.stroker import conditions
 from ddhrl.stroker.config import integrator_name
@@ -192,6 +197,48 @@ class Deployer:
             one.tip_trace, one.tip_contact, one.executed, one.pen, one.pen_down,
             pen_width=self.commander.config.env.pen_width, **options,
         )
+
+
+def tiled_lines(commander: Policy, target: np.ndarray, k: int,
+                progress: Callable[[int, int], None] | None = None
+                ) -> tuple[list[np.ndarray], int, int]:
+    """``(polylines in sheet mm, pen-down strokes, tiles drawn)`` of the tiled sketch of
+    ``target`` (``(1, 42K, 42K)``; ``ddhrl.commander.tiles``, the policy's episodes on the
+    imaginary canvas): every episode's pen-down runs, the coarse pass's first, then the tiles'
+    in row-major order. ``progress(sketches, tiles_drawn)`` is called once it is drawn."""
+    cfg = commander.config.env
+    sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor, k)
+    tiled = jax.device_get(sketch(commander.actor_params, target))
+    if progress is not None:
+        progress(1, int(tiled.tiles_drawn[0]))
+    episodes = tiles.plan_mm(tiled, 0, k, cfg.geometry.metres_per_px * 1000)
+    lines = [line for starts, ends, down in episodes
+             for line in plot.pen_down_lines(starts, ends, down)]
+    return lines, int(tiled.strokes[0]), int(tiled.tiles_drawn[0])
+
+
+def draw_lines(deployment: rollout.Deployment, commander: Policy, stroker: Policy,
+               lines_mm, target: np.ndarray,
+               condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"],
+               sync: bool = True) -> rollout.Sketches:
+    """The arm draws polylines given in sheet mm (a tiled sketch's, ``tiled_lines``), in their
+    order, open loop on the plan: each stroke's goal is the offset from the synced pen to the
+    plan's next end point (``rollout.tracking_plan``, ``Deployment.track``), in the
+    deployment's physics; a stroke is as long as the plan's segment, at most the stroke
+    square, so a tile's are ``K`` times shorter than the plain sketch's, each in one control
+    period as every stroke. ``target`` ``(1, 42, 42)``: what the sketch's rel-L2s are
+    measured against."""
+    cfg = deployment.commander_env.config
+    to_px = 1.0 / (1000.0 * cfg.geometry.metres_per_px)
+    ends, downs = rollout.tracking_plan([np.asarray(line) * to_px for line in lines_mm],
+                                        np.full(2, 0.5 * cfg.size), cfg.half_size)
+    if not len(downs):
+        raise ValueError("the plan has no line to draw")
+    setting = deployment.setting(condition, sync)
+    return jax.device_get(deployment.track(
+        commander.actor_params, stroker.actor_params,
+        jnp.asarray(check_targets(target, cfg.size)), jnp.asarray(ends[None]),
+        jnp.asarray(downs[None]), setting))
 
 
 def with_ink_timing(pair: Pair, config: rollout.RolloutConfig, condition: str = "sim",

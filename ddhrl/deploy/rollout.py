@@ -48,6 +48,10 @@ closed-loop one (exactly the unrefined rollout's) and the refined plan's, and ke
 ``choose_sketch`` picks: the refined plan is open loop, and where the Commander's closed-loop
 corrections on its synced canvas beat it, refinement must not undo them.
 
+``Deployment.track`` has the Stroker draw a plan given from outside (end points and pen-down
+flags, ``tracking_plan`` of polylines), tracked as the refined candidate tracks its plan: the
+Commander does not act.
+
 The drawing condition (its MJX scene fields, surface height, line width and ink) and sync are
 arrays given to the compiled rollout (a ``Setting``), not constants compiled into it: one
 compile serves every condition, with and without sync.
@@ -195,6 +199,14 @@ class Deployment(NamedTuple):
     """``run(commander_params, stroker_params, targets (N, H, W), setting) -> Sketches``:
     jitted, except for native MuJoCo (``config.sim == "mujoco"``), whose host loop also takes
     ``strokes_`` (a shorter sketch, e.g. 1 to compile its pieces)."""
+    track: Callable[..., Sketches]
+    """``track(commander_params, stroker_params, targets (N, H, W), ends (N, P, 2), downs
+    (N, P), setting) -> Sketches``: the Stroker draws a given plan of ``P`` strokes (end points
+    in canvas px, pen-down flags; the pen up before the first), each goal the offset from the
+    Commander's pen, synced or not as ``setting`` says, to the plan's next end
+    (``refine.tracking_goal``), as the refined candidate tracks its plan; the Commander does
+    not act, and its imaginary canvas holds the plan's ink as the robot sees it. No
+    candidate is chosen (the plan is drawn as given) and the protective stop is ``run``'s."""
 
     def setting(
         self, condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"],
@@ -332,9 +344,9 @@ def make_rollout(
     def to_px(tip: jax.Array) -> jax.Array:
         return arm.world_to_canvas(tip[..., :2], s_cfg.canvas_px, s_cfg.metres_per_px)
 
-    def start(env, c_params, setting, target, refined):
+    def start(env, c_params, setting, target, refined, given=None):
         """The first carry, joints and pen; ``refined`` (static): the carry holds the refined
-        plan, which ``plan`` then tracks."""
+        plan, which ``plan`` then tracks; ``given``: ``(ends, downs)``, a plan to track."""
         s_state = env.reset(jax.random.PRNGKey(0))
         # The block's pose is ours to choose; the env's reset picks one at random.
         s_state = s_state.replace(pipeline_state=env.init_pipeline(q_start))
@@ -347,7 +359,10 @@ def make_rollout(
         noise = jnp.all(jnp.abs(tip_px - sketch.pen) < START_NOISE_PX)
         sketch = sketch.replace(pen=jnp.where(setting.sync & ~noise, tip_px, sketch.pen))
         c_state = c_state.replace(pipeline_state=sketch, obs=cenv.observe(sketch))
-        if refined:
+        if given is not None:
+            c_state = c_state.replace(info={**c_state.info, "plan_end": given[0],
+                                            "plan_down": given[1]})
+        elif refined:
             _, actions = play_episode(cenv, c_actor, c_params, target, sketch.pen)
             actions = refine.refine_plan(c_cfg, config.refine, target, sketch.pen, actions)
             _, ends, downs = refine.draw_plan(c_cfg, sketch.pen, actions)
@@ -454,10 +469,12 @@ def make_rollout(
         )
 
     if sim == "mujoco":
-        return Deployment(config, cenv, senv, _native_run(
+        return Deployment(config, cenv, senv, *_native_run(
             senv, strokes, candidates, start, plan, advance, finish))
 
-    def one(c_params, s_params, target, setting):
+    def candidate(c_params, s_params, target, setting, refined, given=None):
+        # A scan of its own, shaped as the unrefined rollout's: the closed-loop candidate is
+        # the sketch ``refine=None`` draws, not a slice of a wider batch.
         env = senv.with_scene(setting.scene) if sim == "mjx" else senv
 
         def body(carry, _):
@@ -465,17 +482,39 @@ def make_rollout(
             result = env.execute(s_posed.pipeline_state, command.q_target)
             return advance(env, setting, carry, goal, s_posed, command, result)
 
-        def candidate(refined):
-            # A scan of its own, shaped as the unrefined rollout's: the closed-loop candidate
-            # is the sketch ``refine=None`` draws, not a slice of a wider batch.
-            carry, q0, pen0 = start(env, c_params, setting, target, refined)
-            carry, out = jax.lax.scan(body, carry, length=strokes)
-            return finish(target, carry, q0, pen0, out)
+        carry, q0, pen0 = start(env, c_params, setting, target, refined, given)
+        length = strokes if given is None else given[1].shape[0]
+        carry, out = jax.lax.scan(body, carry, length=length)
+        return finish(target, carry, q0, pen0, out)
 
-        return _chosen([candidate(refined) for refined in candidates])
+    def one(c_params, s_params, target, setting):
+        return _chosen([candidate(c_params, s_params, target, setting, refined)
+                        for refined in candidates])
+
+    def tracked(c_params, s_params, target, ends, downs, setting):
+        return candidate(c_params, s_params, target, setting, False, (ends, downs))
 
     run = jax.jit(jax.vmap(one, in_axes=(None, None, 0, None)))
-    return Deployment(config=config, commander_env=cenv, stroker_env=senv, run=run)
+    track = jax.jit(jax.vmap(tracked, in_axes=(None, None, 0, 0, 0, None)))
+    return Deployment(config=config, commander_env=cenv, stroker_env=senv, run=run,
+                      track=track)
+
+
+def tracking_plan(lines_px, start_px, reach_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(ends (P, 2), downs (P,))``: a plan for ``Deployment.track`` that draws the polylines
+    ``lines_px`` (each ``(L, 2)`` canvas px) in their order from ``start_px``: a pen-up travel
+    to each line's start, then its segments pen-down, every move cut into equal strokes of at
+    most ``reach_px`` along each axis (the stroke square's half-size: what a goal can say)."""
+    ends, downs = [], []
+    at = np.asarray(start_px, np.float64)
+    for line in lines_px:
+        line = np.asarray(line, np.float64)
+        for point, down in zip(line, [0.0] + [1.0] * (len(line) - 1), strict=True):
+            pieces = max(1, int(np.ceil(np.abs(point - at).max() / reach_px - 1e-9)))
+            ends += [at + (point - at) * (i / pieces) for i in range(1, pieces + 1)]
+            downs += [down] * pieces
+            at = point
+    return (np.asarray(ends, np.float32).reshape(-1, 2), np.asarray(downs, np.float32))
 
 
 def _chosen(sketches: list[Sketches]) -> Sketches:
@@ -493,13 +532,17 @@ def _part(tree, i: int, n: int) -> object:
 
 def _native_run(env: StrokerEnv, strokes: int, candidates: tuple[bool, ...], start, plan,
                 advance, finish):
-    """``run`` for native MuJoCo: the rollout's pieces jitted and vmapped, the physics of each
-    stroke on the host (``ddhrl.stroker.native``), the loop over strokes in Python; the candidates'
-    strokes are simulated as one batch. ``strokes`` may be overridden per call (``strokes=1``
-    compiles every piece at the cost of one stroke)."""
+    """``(run, track)`` for native MuJoCo: the rollout's pieces jitted and vmapped, the physics
+    of each stroke on the host (``ddhrl.stroker.native``), the loop over strokes in Python; the
+    candidates' strokes are simulated as one batch. ``strokes`` may be overridden per call
+    (``strokes=1`` compiles every piece at the cost of one stroke)."""
     start_ = {refined: jax.jit(jax.vmap(
         lambda c, target, setting, refined=refined: start(env, c, setting, target, refined),
         in_axes=(None, 0, None))) for refined in candidates}
+    given_ = jax.jit(jax.vmap(
+        lambda c, target, setting, ends, downs: start(env, c, setting, target, False,
+                                                      (ends, downs)),
+        in_axes=(None, 0, None, 0, 0)))
     plan_ = jax.jit(jax.vmap(lambda c, s, carry: plan(env, c, s, carry), in_axes=(None, None, 0)))
     advance_ = jax.jit(jax.vmap(
         lambda setting, carry, goal, posed, command, result: advance(
@@ -509,16 +552,15 @@ def _native_run(env: StrokerEnv, strokes: int, candidates: tuple[bool, ...], sta
     chosen_ = jax.jit(jax.vmap(lambda *sketches: _chosen(list(sketches))))
     simulators: dict[tuple, NativeStrokes] = {}
 
-    def run(c_params, s_params, targets, setting: Setting, strokes_: int | None = None):
+    def execute(c_params, s_params, targets, setting: Setting, starts, n_strokes: int):
         scene = {k: np.asarray(v) for k, v in setting.scene.items()}
         key = tuple((k, v.tobytes()) for k, v in sorted(scene.items()))
         if key not in simulators:
             simulators[key] = NativeStrokes(env, scene)
         physics, n = simulators[key], len(targets)
-        starts = [start_[refined](c_params, targets, setting) for refined in candidates]
         carries = [carry for carry, _, _ in starts]
-        outs: list[list] = [[] for _ in candidates]
-        for _ in range(strokes_ or strokes):
+        outs: list[list] = [[] for _ in starts]
+        for _ in range(n_strokes):
             planned = [plan_(c_params, s_params, carry) for carry in carries]
             result = physics.execute(
                 _concat([posed.pipeline_state for _, posed, _ in planned]),
@@ -528,9 +570,17 @@ def _native_run(env: StrokerEnv, strokes: int, candidates: tuple[bool, ...], sta
                 carries[i], out = advance_(setting, carries[i], goal, posed, command,
                                            _part(result, i, n))
                 outs[i].append(out)
-        sketches = [finish_(targets, carry, q0, pen0,
-                            jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *out))
-                    for carry, (_, q0, pen0), out in zip(carries, starts, outs, strict=True)]
-        return chosen_(*sketches)
+        return [finish_(targets, carry, q0, pen0,
+                        jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *out))
+                for carry, (_, q0, pen0), out in zip(carries, starts, outs, strict=True)]
 
-    return run
+    def run(c_params, s_params, targets, setting: Setting, strokes_: int | None = None):
+        starts = [start_[refined](c_params, targets, setting) for refined in candidates]
+        return chosen_(*execute(c_params, s_params, targets, setting, starts,
+                                strokes_ or strokes))
+
+    def track(c_params, s_params, targets, ends, downs, setting: Setting):
+        starts = [given_(c_params, targets, setting, ends, downs)]
+        return execute(c_params, s_params, targets, setting, starts, downs.shape[1])[0]
+
+    return run, track
