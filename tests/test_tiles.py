@@ -1,5 +1,6 @@
 """Tiled sketches (``ddhrl.commander.tiles``): K = 1 is the plain sketch, a residual that
-repeats one tile's drawing is drawn the same in every tile, and seams are measured."""
+repeats one tile's drawing is drawn the same in every tile, seams are measured, and the tiled
+plot (``ddhrl.export --tiles``) lies on its page with strokes in every tile."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -127,11 +128,11 @@ def test_evaluate_reports_progress_over_sketches_and_tiles(commander):
 
 
 def test_eval_tiles_progress_bar_is_shown_on_a_terminal_only(monkeypatch, capsys):
-    from ddhrl.cli import eval as evaluation
+    from ddhrl.cli import common
 
     for tty in (False, True):
         monkeypatch.setattr("sys.stderr.isatty", lambda tty=tty: tty)
-        with evaluation.tiles_progress(3, 2) as progress:
+        with common.tiles_progress("eval", 3, 2) as progress:
             progress(2, 5)
             progress(1, 2)
         err = capsys.readouterr().err
@@ -164,3 +165,182 @@ def test_eval_tiles_refines_every_episode_when_asked(tmp_path):
     args = evaluation.parse_args(["--ckpt", "pretrained", "--targets", "builtin:test",
                                   "--tiles", "2", "--refine", "3"])
     assert evaluation.check_args(args) is None
+
+
+def _grid_png(path, size=168, step=14):
+    """Dark lines every ``step`` px both ways on white paper: ink in every part of the sheet."""
+    from PIL import Image
+
+    picture = np.full((size, size), 255, np.uint8)
+    picture[step // 2::step, :] = 0
+    picture[:, step // 2::step] = 0
+    Image.fromarray(picture).save(path)
+    return path
+
+
+def _pen_up_mm(lines):
+    return float(sum(np.linalg.norm(b[0] - a[-1]) for a, b in zip(lines[:-1], lines[1:],
+                                                                  strict=True)))
+
+
+def test_export_tiles_plots_in_mm_inside_the_margins_ordered_never_longer(tmp_path, capsys):
+    import xml.etree.ElementTree as ET
+
+    from plot_files import svg_page_and_lines
+
+    from ddhrl.cli import export
+
+    grid = _grid_png(tmp_path / "grid.png")
+    args = ["--ckpt", "pretrained", "--targets", str(grid), "--tiles", "2", "--paper", "a4",
+            "--margin", "15", "--format", "svg"]
+    parsed = {}
+    for name, extra in (("ordered", []), ("kept", ["--keep-order"])):
+        out = tmp_path / f"{name}.svg"
+        assert export.main([*args, "--out", str(out), *extra]) == 0
+        said = capsys.readouterr().out
+        assert "2 x 2 tiles (4 drawn)" in said and "210 x 297 mm page" in said
+        text = out.read_text()
+        size, lines = svg_page_and_lines(text)
+        assert size == (210, 297) and lines
+        points = np.concatenate(lines)
+        assert np.all(points >= 15 - 1e-6) and np.all(points <= np.array(size) - 15 + 1e-6)
+        assert 'stroke-width="0.375"' in text  # the plain sketch's pen over K
+        meta = ET.fromstring(text).find(".//{urn:ddhrl:plot}plot")
+        assert float(meta.get("pen_up_mm_after")) <= float(meta.get("pen_up_mm_before"))
+        parsed[name] = lines
+    assert _pen_up_mm(parsed["ordered"]) <= _pen_up_mm(parsed["kept"]) + 1e-6
+    assert (tmp_path / "ordered_stages").is_dir()
+
+
+def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
+    from ddhrl.deploy import deployer, plot
+
+    env, actor, params = commander
+    k, mm = 2, env.config.geometry.metres_per_px * 1000
+    target = np.ones((1, k * SIZE, k * SIZE), np.float32)
+    target[:, :, ::7] = 0.0  # ink everywhere but for thin gaps
+    sketch = tiles.make_tiled_sketcher(env, actor, k)(params, target)
+    episodes = tiles.plan_mm(sketch, 0, k, mm)
+    assert len(episodes) == 1 + k * k
+    side = SIZE * mm / k  # a tile's side on the sheet, mm
+    for tile, (starts, ends, down) in enumerate(episodes[1:]):
+        lines = plot.pen_down_lines(starts, ends, down)
+        assert lines, f"tile {tile} drew nothing"
+        corner = np.array([tile % k, tile // k]) * side  # row-major
+        points = np.concatenate(lines)  # a tile's pen stays on its canvas
+        assert np.all(points >= corner - 1e-4) and np.all(points <= corner + side + 1e-4)
+    lines, strokes, drawn = deployer.tiled_lines(load_pair("pretrained").commander, target, k)
+    assert drawn == k * k and strokes == int(sketch.strokes[0])
+    flat = [line for s, e, d in episodes for line in plot.pen_down_lines(s, e, d)]
+    assert len(lines) == len(flat)
+    for got, want in zip(lines, flat, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-3)
+
+
+@pytest.mark.parametrize("options, said", [
+    (["--tiles", "0", "--format", "svg"], "--tiles must be in 1..16"),
+    (["--tiles", "2", "--format", "svg", "--robot", "panda"], "drop --robot"),
+    (["--tiles", "2", "--format", "gcode", "--source", "robot"], "drop --source robot"),
+    (["--tiles", "2", "--format", "svg", "--canvas-origin", "0.5,0.1,0"], "--canvas-origin"),
+])
+def test_export_tiles_refuses_what_it_cannot_plot_in_one_line(tmp_path, capsys, options, said):
+    from ddhrl.cli import export
+
+    out = tmp_path / "out.file"
+    assert export.main(["--ckpt", "pretrained", "--targets", "builtin:test", *options,
+                        "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and said in err[0], err
+    assert not out.exists()
+
+
+def test_export_tiles_writes_gcode_and_hpgl_through_the_same_plan(tmp_path, capsys):
+    from plot_files import gcode_lines
+
+    from ddhrl.cli import export
+    from ddhrl.deploy import plot, plotters
+
+    grid = _grid_png(tmp_path / "grid.png")
+    args = ["--ckpt", "pretrained", "--targets", str(grid), "--tiles", "2", "--paper", "a4",
+            "--margin", "15"]
+    said = {}
+    for fmt in ("gcode", "hpgl"):
+        assert export.main([*args, "--format", fmt, "--out", str(tmp_path / f"grid.{fmt}")]) == 0
+        said[fmt] = capsys.readouterr().out
+        assert "2 x 2 tiles (4 drawn)" in said[fmt]
+    summary = said["gcode"].split("; ")[1]
+    assert summary in said["hpgl"] and "HPGL for the hp7475a" in said["hpgl"]
+    generic = plotters.get("generic")
+    lines, _ = gcode_lines((tmp_path / "grid.gcode").read_text(), generic.pen_up,
+                           generic.pen_down, 297.0)
+    points = np.concatenate(lines)
+    assert np.all(points >= 15 - 1e-3) and np.all(points <= np.array([210, 297]) - 15 + 1e-3)
+    down_mm = sum(float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()) for line in lines)
+    import vpype as vp
+
+    unit_mm = vp.config_manager.get_plotter_config("hp7475a").plotter_unit_length / plot.PX_PER_MM
+    hpgl_mm = plot._hpgl_pen_down((tmp_path / "grid.hpgl").read_text()) * unit_mm
+    assert hpgl_mm == pytest.approx(down_mm, rel=1e-2)
+
+
+def test_a_tracking_plan_cuts_every_move_into_strokes_a_goal_can_reach():
+    from ddhrl.deploy import rollout
+
+    lines = [np.array([[30.0, 30.0], [31.0, 30.0], [31.0, 40.0]]), np.array([[2.0, 2.0],
+                                                                              [3.0, 3.0]])]
+    ends, downs = rollout.tracking_plan(lines, [21.0, 21.0], 4.0)
+    steps = np.abs(np.diff(np.concatenate([[[21.0, 21.0]], ends]), axis=0))
+    assert steps.max() <= 4.0 + 1e-5
+    # Up to each line's start, then down along it; every point of every line is an end.
+    for line in lines:
+        for point in line:
+            assert np.min(np.abs(ends - point).max(axis=1)) < 1e-5
+    starts = [int(np.argmin(np.abs(ends - line[0]).max(axis=1))) for line in lines]
+    assert all(downs[i] == 0 for i in starts) and downs[starts[0] + 1] == 1
+    assert downs.sum() == 1 + 3 + 1  # (31, 30); (31, 40) in three strokes; (3, 3)
+
+
+def test_the_arm_draws_given_lines_as_tracked_strokes(commander):
+    from ddhrl.deploy import deployer, rollout
+
+    pair = load_pair("pretrained")
+    deployment = rollout.make_rollout(*pair, rollout.RolloutConfig(sim="kinematic"))
+    square = np.array([[95.0, 95.0], [115.0, 95.0], [115.0, 115.0], [95.0, 115.0], [95.0, 95.0]])
+    target = np.zeros((1, SIZE, SIZE), np.float32)
+    target[0, 19:23, 19:23] = 1.0
+    sketches = deployer.draw_lines(deployment, *pair, [square, square[:2] + 40], target)
+    cfg = deployment.commander_env.config
+    mm = cfg.geometry.metres_per_px * 1000
+    ends, downs = rollout.tracking_plan([square / mm, (square[:2] + 40) / mm], [21, 21],
+                                        cfg.half_size)
+    assert sketches.pen_down.shape == (1, len(downs))
+    np.testing.assert_array_equal(sketches.pen_down[0], downs)
+    assert sketches.executed.all()
+    np.testing.assert_allclose(sketches.commanded[0], ends, atol=1e-4)  # the plan, as aimed
+    error_mm = mm * np.linalg.norm(sketches.reached[0] - ends, axis=1)
+    assert error_mm.mean() < 2.0, error_mm  # the Stroker tracks it
+    assert float(sketches.real.sum()) > 0
+
+
+@pytest.mark.slow
+def test_the_ur5e_program_of_a_tiled_sketch_passes_its_limits_in_vpypes_order(tmp_path, capsys):
+    import json
+    import re
+
+    from ddhrl.cli import export
+
+    args = ["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2"]
+    script, path = tmp_path / "tiled.script", tmp_path / "tiled.json"
+    assert export.main([*args, "--format", "urscript", "--out", str(script)]) == 0
+    said = capsys.readouterr().out
+    assert "2 x 2 tiles" in said and "checked against the UR5e limits" in said
+    assert "lines in vpype's order, tracked open loop" in said
+    assert script.read_text().count("servoj(") > 0
+    assert export.main([*args, "--format", "trajectory", "--keep-order", "--out",
+                        str(path)]) == 0
+    said = capsys.readouterr().out
+    assert "in the Commander's order" in said
+    # Every pen-down stroke of the plan is one of the arm's: none is longer than a goal reaches.
+    planned = int(re.search(r"(\d+) pen-down strokes of the Commander's plan", said).group(1))
+    strokes = json.loads(path.read_text())["strokes"]
+    assert sum(stroke["pen_down"] for stroke in strokes) == planned > 0

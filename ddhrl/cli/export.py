@@ -1,11 +1,18 @@
 """Export one deployed sketch for a real UR5e, a pen plotter or a page, checked first.
 
-    python -m ddhrl.cli.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
+    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --format FORMAT --out FILE
         [--robot ur5e|panda] [--source commander|robot] [--condition NAME]
-        [--canvas-origin X,Y,Z] [--paper SIZE [--margin MM] [--orientation portrait|landscape]]
-        [--plotter NAME] [--merge-tolerance MM] [--keep-order]
-        [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
+        [--canvas-origin X,Y,Z] [PLOT OPTIONS] [IMAGE OPTIONS]
+    python -m ddhrl.export --ckpt DIR --targets SPEC [--index I] --tiles K --format FORMAT
+        --out FILE [--robot ur5e|panda] [--condition NAME] [--canvas-origin X,Y,Z]
+        [PLOT OPTIONS] [IMAGE OPTIONS]
+    PLOT OPTIONS: [--paper SIZE [--margin MM] [--orientation portrait|landscape]]
+        [--plotter NAME] [--merge-tolerance MM] [--keep-order] [--pen-up CMD] [--pen-down CMD]
+        [--hpgl-device NAME]
+    IMAGE OPTIONS: [--contrast P] [--edges [--edge-sigma PX] [--edge-thresholds LOW,HIGH]]
         [--invert auto|yes|no]
+
+(``python -m ddhrl.cli.export`` is the same command.)
 
 The pair in ``DIR`` (``pretrained``: the shipped one; ``--robot``: its Stroker of that arm, as
 ``ddhrl.eval`` picks it) sketches target ``I`` of ``SPEC`` (any
@@ -23,21 +30,43 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
   sheet at 1:1 or on ``--paper`` (``a4``, ``a3``, ``letter``, ``200x150mm``...) fitted
   ``--margin`` mm (default 10) inside its edges and centred. Pen-up distance and plot time
   (``--plotter``'s speeds, ``ddhrl.deploy.plotters``) before and after are in the file and on
-  stdout; G-code uses the plotter's pen commands unless ``--pen-up`` / ``--pen-down`` say.
+  stdout (HPGL's on stdout only); G-code uses the plotter's pen commands unless ``--pen-up`` /
+  ``--pen-down`` say;
+* ``hpgl``: the same plot written by vpype's ``write_hpgl`` for ``--hpgl-device`` (one of
+  vpype's HPGL plotters, default the HP 7475A), on its paper that ``--paper`` names (required)
+  and in its orientation; a sketch that would reach past that paper's plottable area (which
+  vpype would crop) is refused: raise ``--margin``.
+
+``--tiles K`` exports a finer sketch: the target loaded at ``42K`` px is sketched on the
+imaginary canvas as a coarse 42 px pass and ``K x K`` tile episodes on its residual
+(``ddhrl.commander.tiles``; ``K`` up to ``tiles.MAX_TILES``), and the Commander's strokes of
+every episode, in sheet millimetres (a tile's pixel is ``1 / K`` of the plain sketch's), are
+the plan. A plot format lays that plan out, merged and ordered as above (pen-up distance and
+plot time before and after included; the SVG's pen and the default ``--merge-tolerance`` are
+``1 / K`` of the plain sketch's, as the tiles' pen on the sheet is); nothing is simulated, so
+``--source robot``, ``--canvas-origin``, ``--condition`` and ``--robot`` are refused with it.
+An arm format has the arm draw the plan open loop (``ddhrl.deploy.deployer.draw_lines``): its
+polylines in vpype's order from the start pen (``plot.order``; ``--keep-order``: the coarse
+pass's, then the tiles'), each stroke's goal the offset from the synced pen to the plan's next
+point, in native MuJoCo under ``--condition``; a tile's strokes are ``K`` times shorter, each in
+one control period. The Commander does not re-plan on what the arm drew (a closed loop per
+tile is not built); stdout reports the tip's distance to the plan, and the program is checked
+against the arm's limits as any other. On a terminal a progress bar on stderr counts the tiles
+drawn.
 
 An image file as ``--targets`` (a photo or line art of any size and colour) is prepared by
 ``ddhrl.data.preprocess`` (grey, ``--contrast``, ``--edges`` for a photo, ``--invert``, fitted
-to the 42 px canvas), and the picture of each stage is written beside ``--out``, in the folder
-``<out's name>_stages/`` (``NN_<stage>.png``). Those options with any other ``--targets`` are
-refused, and so is a file that is not a PNG or JPEG (one line, exit 2).
+to the 42 px canvas, or 42K with ``--tiles``), and the picture of each stage is written beside
+``--out``, in the folder ``<out's name>_stages/`` (``NN_<stage>.png``). Those options with any
+other ``--targets`` are refused, and so is a file that is not a PNG or JPEG (one line, exit 2).
 
-Before anything is written the servo targets are replayed in native MuJoCo and checked against
-the arm's limits, ``ddhrl.deploy.trajectory.LIMITS`` (the UR5e's: joint range, 180 deg/s,
-acceleration, TCP 1 m/s; then table clearance, spring travel, ink on the sheet): any breach
-writes nothing, exits 2 and names the stroke, the joint and the limit. ``--canvas-origin``
-moves the sheet on the table: the joints are solved again (inverse kinematics of every flange
-pose moved with it) and replayed there. Bad input is one line on stderr and exit 2, before any
-work.
+Before anything of a deployed sketch is written the servo targets are replayed in native MuJoCo
+and checked against the arm's limits, ``ddhrl.deploy.trajectory.LIMITS`` (the UR5e's: joint
+range, 180 deg/s, acceleration, TCP 1 m/s; then table clearance, spring travel, ink on the
+sheet): any breach writes nothing, exits 2 and names the stroke, the joint and the limit.
+``--canvas-origin`` moves the sheet on the table: the joints are solved again (inverse
+kinematics of every flange pose moved with it) and replayed there. Bad input is one line on
+stderr and exit 2, before any work.
 """
 
 from __future__ import annotations
@@ -61,16 +90,21 @@ import numpy as np  # noqa: E402
 from ddhrl import data
 from ddhrl.cli import common
 from ddhrl.cli import targets as image_targets
+from ddhrl.commander import tiles
 from ddhrl.core import outputs
+from ddhrl.deploy import deployer as deploy
 from ddhrl.deploy import plot, plotters, policy, rollout, trajectory
 from ddhrl.stroker import arms, conditions
 
 ARM_FORMATS = ("trajectory", "csv", "urscript")
-FORMATS = (*ARM_FORMATS, "svg", "gcode")
+HPGL_DEVICE = "hp7475a"
+"""``--hpgl-device``'s default."""
+PLOT_FORMATS = ("svg", "gcode", "hpgl")
+FORMATS = (*ARM_FORMATS, *PLOT_FORMATS)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="python -m ddhrl.cli.export",
+    ap = argparse.ArgumentParser(prog="python -m ddhrl.export",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", type=Path, required=True, help="run dir with commander/, stroker/")
     ap.add_argument("--targets", required=True, help="ddhrl.data.load spec or an image file")
@@ -80,13 +114,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                                   "(default: stroker/'s)")
     ap.add_argument("--out", type=Path, required=True, help="the file to write")
     ap.add_argument("--source", choices=("commander", "robot"), default="commander",
-                    help="svg/gcode: the Commander's strokes or the simulated pen's ink")
+                    help="plots: the Commander's strokes or the simulated pen's ink")
     ap.add_argument("--condition", default="sim", choices=sorted(conditions.CONDITIONS))
     ap.add_argument("--canvas-origin",
                     help="the sheet's centre in the robot's base frame, x,y,z in m, its edges "
                          "along the base axes (default: the scene's; another x,y moves the "
                          "joints by inverse kinematics, z must be the table's)")
-    ap.add_argument("--paper", help="svg/gcode: the page, a4, a3, letter, ... or WxH with a "
+    ap.add_argument("--paper", help="plots: the page, a4, a3, letter, ... or WxH with a "
                                     "unit (200x150mm); default: the arm's sheet at 1:1")
     ap.add_argument("--margin", type=float, metavar="MM",
                     help="with --paper: the sketch is fitted this far inside every edge "
@@ -94,18 +128,25 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--orientation", choices=plot.ORIENTATIONS,
                     help="with --paper: turn the page (default: as named)")
     ap.add_argument("--plotter", default="generic",
-                    help=f"svg/gcode: the plotter's speeds and pen commands, one of "
+                    help=f"plots: the plotter's speeds and pen commands, one of "
                          f"{', '.join(plotters.PLOTTERS)} (default generic)")
-    ap.add_argument("--merge-tolerance", type=float, default=plot.MERGE_TOLERANCE_MM,
-                    metavar="MM", help="svg/gcode: lines whose ends are this close on the page "
-                                       f"are joined (default {plot.MERGE_TOLERANCE_MM:g})")
+    ap.add_argument("--merge-tolerance", type=float, metavar="MM",
+                    help="plots: lines whose ends are this close on the page are joined "
+                         f"(default {plot.MERGE_TOLERANCE_MM:g}, with --tiles K that over K)")
     ap.add_argument("--keep-order", action="store_true",
                     help="the Commander's stroke order for the arm and the plot: no merging, "
                          "no reordering")
     ap.add_argument("--pen-up", help="gcode: the line that lifts the pen (default: the "
                                      "plotter's)")
     ap.add_argument("--pen-down", help="gcode: the line that lowers it (default: the plotter's)")
+    ap.add_argument("--hpgl-device", choices=plot.HPGL_DEVICES, metavar="NAME",
+                    help=f"hpgl: the plotter, one of vpype's {', '.join(plot.HPGL_DEVICES)} "
+                         f"(default {HPGL_DEVICE}); --paper must be one of its papers")
     ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
+    ap.add_argument("--tiles", type=int, metavar="K",
+                    help="export the Commander's tiled sketch of the target at 42K px, a "
+                         "coarse pass and K x K tiles (ddhrl.commander.tiles): plotted as "
+                         "planned, or drawn by the arm open loop on the plan")
     image_targets.add_arguments(ap)
     return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
                                       ("--canvas-origin", "--pen-up", "--pen-down")))
@@ -160,13 +201,72 @@ def parse_plotter(args: argparse.Namespace) -> plotters.Plotter:
     return dataclasses.replace(plotter, **commands)
 
 
+def check_tiles(args: argparse.Namespace) -> None:
+    """``--tiles`` and what it cannot go with, checked before any work."""
+    if args.tiles is None:
+        return
+    if not 1 <= args.tiles <= tiles.MAX_TILES:
+        raise ValueError(f"--tiles must be in 1..{tiles.MAX_TILES}, got {args.tiles}")
+    if args.source == "robot":
+        raise ValueError("--tiles plots the Commander's plan: drop --source robot")
+    arm = [name for name, given in (("--canvas-origin", args.canvas_origin is not None),
+                                    ("--condition", args.condition != "sim"),
+                                    ("--robot", args.robot is not None)) if given]
+    if args.format in PLOT_FORMATS and arm:
+        raise ValueError(f"--tiles plots the Commander's plan, which no arm draws: drop "
+                         f"{' '.join(arm)}")
+
+
+def load_target(args: argparse.Namespace, size: int):
+    """``(target (1, size, size), prepared)``: target ``--index`` of ``--targets`` at ``size``
+    px, and an image file's preprocessing stages (None for any other spec)."""
+    image = image_targets.load_image(args, size)
+    drawings, prepared = image if image is not None else (
+        data.load(args.targets, size=size, limit=args.index + 1, seed=args.seed), None)
+    if args.index >= len(drawings.images):
+        raise ValueError(f"--index {args.index}: {args.targets} holds "
+                         f"{len(drawings.images)} drawing(s)")
+    return drawings.images[args.index:args.index + 1], prepared
+
+
+def plotted(args: argparse.Namespace, lines_mm, page: plot.Page, plotter: plotters.Plotter
+            ) -> tuple[str, str]:
+    """``(the svg, gcode or hpgl text, its summary line)`` of polylines in sheet mm, merged and
+    ordered by ``plot.plan`` unless ``--keep-order``; with ``--tiles K`` the pen and the
+    default merge tolerance are ``1 / K`` of the plain sketch's, as its pen on the sheet is."""
+    k = args.tiles or 1
+    tolerance = (plot.MERGE_TOLERANCE_MM / k if args.merge_tolerance is None
+                 else args.merge_tolerance)
+    drawn = plot.plan(lines_mm, page, plotter, tolerance, optimise=not args.keep_order)
+    if args.format == "svg":
+        return plot.to_svg(drawn, pen_mm=plot.PEN_MM / k), plot.summary(drawn)
+    if args.format == "gcode":
+        return plot.to_gcode(drawn), plot.summary(drawn)
+    text, note = plot.to_hpgl(drawn, args.hpgl_device or HPGL_DEVICE)
+    return text, f"{plot.summary(drawn)}; HPGL for the {args.hpgl_device or HPGL_DEVICE}" + (
+        f" ({note.strip().rstrip('.')})" if note else "")
+
+
+def check_plot_format(args: argparse.Namespace) -> None:
+    """The hpgl options, checked before any work: a device only for hpgl, which needs a
+    ``--paper`` (the device's papers are checked once the plot is laid out)."""
+    if args.hpgl_device is not None and args.format != "hpgl":
+        raise ValueError(f"--hpgl-device is for --format hpgl, not {args.format}")
+    if args.format == "hpgl" and args.paper is None:
+        raise ValueError("--format hpgl needs --paper: one of the HPGL plotter's papers "
+                         "(a4, a3, letter...)")
+
+
 def export(args: argparse.Namespace) -> int:
     origin = parse_origin(args.canvas_origin)
     if args.index < 0:
         raise ValueError(f"--index must be >= 0, got {args.index}")
     page = parse_page(args)
     plotter = parse_plotter(args)
-    plot.nonnegative_mm("--merge-tolerance", args.merge_tolerance)
+    if args.merge_tolerance is not None:
+        plot.nonnegative_mm("--merge-tolerance", args.merge_tolerance)
+    check_plot_format(args)
+    check_tiles(args)
     image_targets.check(args)
     out = outputs.destination(args.out)
     if out.is_dir():
@@ -175,28 +275,49 @@ def export(args: argparse.Namespace) -> int:
     commander, stroker = policy.load_pair(args.ckpt, args.robot)
     if args.format in trajectory.PROGRAMS:
         trajectory.check_program(stroker.config.env.arm, args.format)
-    image = image_targets.load_image(args, commander.config.env.size)
-    drawings, prepared = image if image is not None else (
-        data.load(args.targets, size=commander.config.env.size, limit=args.index + 1,
-                  seed=args.seed), None)
-    if args.index >= len(drawings.images):
-        raise ValueError(f"--index {args.index}: {args.targets} holds "
-                         f"{len(drawings.images)} drawing(s)")
-    target = drawings.images[args.index:args.index + 1]
+    size = commander.config.env.size
+    tiled = ""
+    if args.tiles is not None:
+        target, prepared = load_target(args, args.tiles * size)
+        with common.tiles_progress("export", 1, args.tiles) as progress:
+            lines, strokes, drawn = deploy.tiled_lines(commander, target, args.tiles, progress)
+        tiled = (f"{args.tiles} x {args.tiles} tiles ({drawn} drawn), {strokes} pen-down "
+                 f"strokes of the Commander's plan; ")
+        if args.format in PLOT_FORMATS:
+            text, order = plotted(args, lines, page, plotter)
+            write(out, text, prepared)
+            print(f"export: {args.format}, {tiled}{order}; wrote {out}"
+                  + (f" and {stages_folder(out)}/" if prepared is not None else ""))
+            return 0
+    else:
+        target, prepared = load_target(args, size)
     deployment = rollout.make_rollout(commander, stroker, rollout.RolloutConfig(sim="mujoco"))
     arm = deployment.stroker_env.robot
     scene_origin = (*arm.drawing_centre.tolist(), arms.SURFACE_Z)
     origin = origin or scene_origin
     condition = conditions.get(args.condition)
-    sketches = deployment.sketch(commander, stroker, target, condition)
-    path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
     scene = {k: np.asarray(v) for k, v in deployment.setting(condition).scene.items()}
     order = "in the Commander's order"
-    if args.format in ARM_FORMATS and not args.keep_order:
-        ordered = trajectory.visit_in_order(path, deployment.stroker_env, scene,
-                                            surface_z=conditions.surface_z(condition))
-        order = f"runs reordered: {trajectory.order_summary(path, ordered)}"
-        path = ordered
+    if args.tiles is not None:
+        if not args.keep_order:
+            centre_mm = np.full(2, plot.SHEET_MM / 2)  # the Commander's start pen
+            lines = [lines[i] for i in plot.order(lines, centre_mm)]
+            order = "lines in vpype's order"
+        sketches = deploy.draw_lines(deployment, commander, stroker, lines,
+                                     np.asarray(tiles.downsample(target, args.tiles)),
+                                     condition)
+        path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
+        tip = np.linalg.norm(path.tip_mm - path.planned_mm, axis=1)
+        order += (f", tracked open loop: tip to plan {tip.mean():.2f} mm mean, "
+                  f"{tip.max():.2f} max")
+    else:
+        sketches = deployment.sketch(commander, stroker, target, condition)
+        path = trajectory.from_sketches(sketches, 0, deployment.stroker_env)
+        if args.format in ARM_FORMATS and not args.keep_order:
+            ordered = trajectory.visit_in_order(path, deployment.stroker_env, scene,
+                                                surface_z=conditions.surface_z(condition))
+            order = f"runs reordered: {trajectory.order_summary(path, ordered)}"
+            path = ordered
     offset = np.subtract(origin[:2], scene_origin[:2])
     if np.any(np.abs(offset) > 1e-6):
         path, error = trajectory.retarget(path, offset)
@@ -217,21 +338,23 @@ def export(args: argparse.Namespace) -> int:
     elif args.format == "urscript":
         text = trajectory.to_urscript(path, sheet_centre=origin)
     else:
-        drawn = plot.plan(trajectory.strokes_mm(path, args.source), page, plotter,
-                          args.merge_tolerance, optimise=not args.keep_order)
-        text = plot.to_svg(drawn) if args.format == "svg" else plot.to_gcode(drawn)
-        order = plot.summary(drawn)
-    stages = stages_folder(out)
+        text, order = plotted(args, trajectory.strokes_mm(path, args.source), page, plotter)
+    write(out, text, prepared)
+    print(f"export: {args.format}, {tiled}{len(path.servo_targets)} strokes checked against "
+          f"the {arm.arm.title} limits; {order}; wrote {out}"
+          + (f" and {stages_folder(out)}/" if prepared is not None else ""))
+    return 0
+
+
+def write(out: Path, text: str, prepared) -> None:
+    """``text`` to ``out`` and an image target's stage pictures beside it
+    (``stages_folder``); an OSError leaves ``out`` as it was."""
     try:
         outputs.write_file(out, text)
-        image_targets.write_stages(prepared, stages)
+        image_targets.write_stages(prepared, stages_folder(out))
     except OSError as error:
         raise outputs.OutputError(f"cannot write {out}: {error.strerror or error}; it is as "
                                   "it was") from None
-    print(f"export: {args.format}, {len(path.servo_targets)} strokes checked against the "
-          f"{arm.arm.title} limits; {order}; wrote {out}"
-          + (f" and {stages}/" if prepared is not None else ""))
-    return 0
 
 
 def stages_folder(out: Path) -> Path:
