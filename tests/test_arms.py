@@ -57,13 +57,49 @@ def test_robot_picks_the_arm_of_every_trainer_preset_and_stroker_recipe():
 
 
 def test_a_pair_without_a_panda_stroker_says_so_in_one_line(tmp_path, capsys):
-    args = ["--ckpt", "pretrained", "--robot", "panda", "--targets", "builtin:test"]
+    args = ["--ckpt", "paper", "--robot", "panda", "--targets", "builtin:test"]
     assert eval_cli.main([*args, "--out", str(tmp_path / "eval")]) == 2
     assert export.main([*args, "--format", "csv", "--out", str(tmp_path / "a.csv")]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert [line.split(":")[0] for line in lines] == ["eval", "export"]
-    assert all("has no panda Stroker" in line for line in lines), lines
+    assert all("has no panda Stroker" in line and line.endswith("--ckpt pretrained or scratch "
+                                                                  "ships one") for line in lines)
     assert not any(tmp_path.iterdir())
+
+
+def test_the_pretrained_pair_deploys_the_one_shipped_panda_stroker(tmp_path):
+    ckpt = policy.resolve_checkpoint("pretrained")
+    shipped = policy.resolve_checkpoint("scratch") / "stroker_panda"
+    assert policy.stroker_dir(ckpt, "panda") == shipped  # referenced, not copied
+    assert not (ckpt / "stroker_panda").exists()
+    assert "strokers.json" in (ckpt / "MODEL_CARD.md").read_text()
+    commander, stroker = policy.load_pair("pretrained", "panda")
+    assert stroker.config == policy.load_stroker(shipped).config
+    assert commander.config == policy.load_commander(ckpt / "commander").config
+    targets = data.load("builtin:test", size=commander.config.env.size, limit=1).images
+    config = rollout.RolloutConfig(sim="kinematic", strokes=2)
+    sketches = rollout.make_rollout(commander, stroker, config).sketch(commander, stroker,
+                                                                       targets)
+    assert sketches.executed.shape == (1, 2) and np.isfinite(sketches.rel_l2_real).all()
+    # Asked for its own arm, the pair keeps its own Stroker.
+    assert policy.stroker_dir(ckpt, "ur5e") == ckpt / "stroker"
+
+
+def test_a_pair_s_stroker_references_are_checked_and_name_the_pairs_that_ship_an_arm(
+        tmp_path, monkeypatch):
+    shelf = tmp_path / "checkpoints"
+    pair = shelf / "pretrained"
+    shutil.copytree(policy.resolve_checkpoint("pretrained") / "commander", pair / "commander")
+    monkeypatch.setattr(policy, "PRETRAINED", pair)
+    with pytest.raises(CheckpointError, match=r"has no panda Stroker .*; no shipped pair has one$"):
+        policy.stroker_dir(pair, "panda")
+    for entries, error in (("[", "cannot read"), ('["panda"]', "not an object"),
+                           ('{"kuka": "x"}', "'kuka' is not an arm"),
+                           ('{"panda": "/abs"}', "is not a folder relative to"),
+                           ('{"panda": "../none"}', "no Stroker at")):
+        (pair / "strokers.json").write_text(entries)
+        with pytest.raises(CheckpointError, match=error):
+            policy.stroker_dir(pair, "panda")
 
 
 @pytest.fixture(scope="module")

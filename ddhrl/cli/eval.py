@@ -11,7 +11,8 @@
 
 ``DIR`` holds ``commander/`` and ``stroker/`` run directories (``pretrained``: the models
 shipped in ``checkpoints/pretrained``); ``--robot`` deploys the Commander with the pair's
-Stroker of that arm instead (``stroker/`` if it drives that arm, else ``stroker_<robot>/``:
+Stroker of that arm instead (``stroker/`` if it drives that arm, else ``stroker_<robot>/``, else
+the Stroker another shipped pair holds that the pair's ``strokers.json`` names:
 ``ddhrl.deploy.policy.stroker_dir``); ``SPEC`` is any
 ``ddhrl.data.load`` spec (``--seed`` seeds the builtin set, ``--limit`` keeps that many
 targets). Every target is sketched by ``ddhrl.deploy.deployer`` (the composed rollout of
@@ -24,7 +25,8 @@ every option that changes them):
 
 * ``metrics.json``: the measures of ``ddhrl.deploy.deployer`` (rel-L2 of the imaginary and real
   canvases, the pixel-forgiving ones, the Stroker's errors, protective stops by cause,
-  ``sketches_per_s``, ``device``, the run settings) and ``ckpt``, ``targets``;
+  ``sketches_per_s``, ``device``, the run settings) and ``ckpt``, ``stroker`` (its folder),
+  ``targets``;
 * ``per_target.csv``: those quantities per target;
 * ``sketches.png`` (rows: target | imaginary | real, the first 16 targets) and
   ``targets/NNNN.png`` (the same three tiles for every target);
@@ -283,7 +285,8 @@ def evaluate(args: argparse.Namespace) -> int:
               ) if args.video else None
     render = stage_writer(prepared, render)
     deploy.save(result, out, extra={
-        "ckpt": str(ckpt), "targets": args.targets, "targets_dropped": drawings.dropped,
+        "ckpt": str(ckpt), "stroker": str(policy.stroker_dir(ckpt, args.robot)),
+        "targets": args.targets, "targets_dropped": drawings.dropped,
         "targets_skipped_files": len(drawings.skipped)}, render=render)
     print(
         f"eval: {metrics['n_targets']} targets, rel_l2 imaginary "

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -70,6 +71,8 @@ without the end-point head; the shipped Commander's starting point
 (``ddhrl.recipes.pairs``)."""
 PAPER = PRETRAINED.parent / "paper"
 """The paper's agent as written (``--ckpt paper``): the paper presets' Commander and Stroker."""
+STROKERS_FILE = "strokers.json"
+"""A pair's references to Strokers it uses but does not hold, by arm (``stroker_dir``)."""
 ROBOT_TIP_TOLERANCE = 1e-3
 """How far (m) a Stroker's scene may put the pen tip from where its arm's own scene does, at
 the arm's central initial pose."""
@@ -386,20 +389,69 @@ def resolve_checkpoint(ckpt: str | Path) -> Path:
 def stroker_dir(ckpt: Path, robot: str | None = None) -> Path:
     """The folder of pair ``ckpt``'s Stroker for arm ``robot`` (``ddhrl.stroker.arms``):
     ``ckpt/stroker`` where ``robot`` is None or the arm it drives, else ``ckpt/stroker_<robot>``
-    (a pair ships one Stroker an arm beside its Commander); ``CheckpointError`` where there is
-    none."""
+    (a pair ships one Stroker an arm beside its Commander), else the folder that
+    ``ckpt/strokers.json`` names for the arm (``STROKERS_FILE``: a Stroker another pair ships,
+    used as it is, not copied); ``CheckpointError`` where there is none, naming the shipped
+    pairs that have one."""
     default = ckpt / STROKER
     if robot is None:
         return default
     arms.get(robot)  # ValueError for an arm that does not exist
+    found = _find_stroker(ckpt, robot)
+    if found is None:
+        shipped = [pair.name for pair in shipped_pairs() if _find_stroker(pair, robot)]
+        where = (f"--ckpt {' or '.join(shipped)} ships one" if shipped
+                 else "no shipped pair has one")
+        raise CheckpointError(f"{ckpt} has no {robot} Stroker (it would be {STROKER}_{robot}/, "
+                              f"a {STROKER}/ trained with --robot {robot} or a {robot} entry in "
+                              f"{STROKERS_FILE}); {where}")
+    return found
+
+
+def _find_stroker(ckpt: Path, robot: str) -> Path | None:
+    """``stroker_dir``'s folder, None where the pair has no Stroker of ``robot``."""
+    default = ckpt / STROKER
     if (default / CONFIG_FILE).is_file() and read_config(
             default, StrokerTrainConfig, STROKER).env.robot == robot:
         return default
     own = ckpt / f"{STROKER}_{robot}"
-    if not own.is_dir():
-        raise CheckpointError(f"{ckpt} has no {robot} Stroker (it would be {own.name}/ or a "
-                              f"{STROKER}/ trained with --robot {robot})")
-    return own
+    if own.is_dir():
+        return own
+    return referenced_strokers(ckpt).get(robot)
+
+
+def referenced_strokers(ckpt: Path) -> dict[str, Path]:
+    """The Strokers ``ckpt/strokers.json`` names by arm (none where the file is absent): a JSON
+    object of arm names and folders relative to ``ckpt``, each a Stroker run or export
+    present here; ``CheckpointError`` for a file that is not that."""
+    path = ckpt / STROKERS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        entries = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as error:
+        raise CheckpointError(f"cannot read {path}: {_first_line(error)}") from error
+    if not isinstance(entries, dict):
+        raise CheckpointError(f"{path}: not an object of arm names and Stroker folders")
+    found = {}
+    for name, folder in entries.items():
+        if name not in arms.ARMS:
+            raise CheckpointError(f"{path}: {name!r} is not an arm "
+                                  f"(one of {', '.join(arms.ARMS)})")
+        if not isinstance(folder, str) or Path(folder).is_absolute():
+            raise CheckpointError(f"{path}: {name}: {folder!r} is not a folder relative to "
+                                  f"{ckpt}")
+        target = Path(os.path.normpath(ckpt / folder))
+        if not (target / CONFIG_FILE).is_file():
+            raise CheckpointError(f"{path}: {name}: no Stroker at {target}")
+        found[name] = target
+    return found
+
+
+def shipped_pairs() -> list[Path]:
+    """The pairs shipped beside ``PRETRAINED`` (each a folder holding ``commander/``)."""
+    root = PRETRAINED.parent
+    return sorted(p for p in root.iterdir() if (p / COMMANDER).is_dir()) if root.is_dir() else []
 
 
 def load_pair(ckpt: str | Path, robot: str | None = None) -> Pair:
