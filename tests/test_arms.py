@@ -183,6 +183,7 @@ def test_the_studio_sketches_with_a_panda_pair_and_offers_no_urscript(panda_pair
                                 joint_jerk=(1e12,) * 7)
     monkeypatch.setitem(trajectory.LIMITS, "panda", loose)
     studio = engine.Studio({"panda": pair}, strokes=STROKES, log=lambda _: None)
+    assert studio.arm("panda") == "Franka Emika Panda"  # what the page names
     target = data.load("builtin:test", size=studio.size, limit=1).images[0]
     sketch = studio.sketch(engine.Request("panda", "sim", True, 0, target))
     assert sketch.refused == (), sketch.refused

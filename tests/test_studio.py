@@ -253,11 +253,13 @@ def test_a_refined_sketch_compiles_on_first_use_and_says_so(client):
 def test_the_page_and_its_choices_are_served(client):
     page = client.get("/")
     assert page.status_code == 200 and 'id="pad"' in page.text
+    assert 'id="arm"' in page.text and "UR5e" not in page.text  # the pair's arm, not one named
     assert "script-src 'self'" in page.headers["content-security-policy"]
     assert studio_app.COOKIE in page.cookies or studio_app.COOKIE in client.cookies
     assert client.get("/static/studio.js").headers["content-type"].startswith("text/javascript")
     options = client.get("/api/options").json()
     assert options["pairs"][0] == "pretrained" and set(options["pairs"]) >= {"paper", "scratch"}
+    assert options["arms"]["pretrained"] == "UR5e" and set(options["arms"]) == set(options["pairs"])
     assert "ballpoint_a4" in options["conditions"] and options["refine_steps"] == [0, 100, 300]
 
 

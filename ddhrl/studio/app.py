@@ -3,7 +3,8 @@
 =======  ====================================  =================================================
 GET      ``/``                                 the page (``static/index.html``)
 GET      ``/static/{name}``                    its script and style sheet (a fixed set)
-GET      ``/api/options``                      the choices a request may make, and the limits
+GET      ``/api/options``                      the choices a request may make, each pair's
+                                               arm, and the limits
 POST     ``/api/sketch?pair&condition&sync&    the body is the image's bytes (PNG or JPEG);
          refine&video``                        202 with the job, or 4xx with ``{"error": ...}``
 GET      ``/api/jobs/{id}``                    its state, place in the queue, result or error
@@ -189,6 +190,7 @@ def create_app(studio: engine.Studio, limits: Limits = Limits(), *, video: bool 
     jobs = Jobs(studio.sketch, studio.video, per_session=limits.per_session,
                 total=limits.total, kept=limits.kept, log=log)
     pairs = tuple(studio.pairs)
+    arms = {name: studio.arm(name) for name in pairs}
     static = {name: (resources.files(__package__) / "static" / name).read_bytes()
               for name in STATIC}
 
@@ -216,7 +218,7 @@ def create_app(studio: engine.Studio, limits: Limits = Limits(), *, video: bool 
 
     async def options(request: Request) -> Response:
         return JSONResponse({
-            "pairs": list(pairs), "conditions": list(conditions.CONDITIONS),
+            "pairs": list(pairs), "arms": arms, "conditions": list(conditions.CONDITIONS),
             "refine_steps": list(limits.refine_steps), "video": video,
             "limits": {"upload_bytes": limits.upload_bytes,
                        "upload_pixels": limits.upload_pixels,

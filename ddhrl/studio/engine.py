@@ -32,6 +32,7 @@ from ddhrl.data import images
 from ddhrl.deploy import deployer as deploy
 from ddhrl.deploy import plot, plotters, policy, rollout, trajectory, video
 from ddhrl.stroker import conditions
+from ddhrl.stroker.config import StrokerTrainConfig
 
 SHIPPED = policy.PRETRAINED.parent
 """Where the shipped pairs lie (``checkpoints/``)."""
@@ -139,6 +140,16 @@ class Studio:
 
     size = GEOMETRY.canvas_px
     """The canvas side of every pair (``load_pair`` refuses a pair on another geometry)."""
+
+    def arm(self, name: str) -> str | None:
+        """The arm pair ``name``'s Stroker drives (``arms.Arm.title``), read from its config
+        without loading it; None where the config cannot be read (its sketch will say why)."""
+        try:
+            config = policy.read_config(self.pairs[name] / policy.STROKER, StrokerTrainConfig,
+                                        policy.STROKER)
+            return config.env.arm.title
+        except (policy.CheckpointError, ValueError):
+            return None
 
     def _pair(self, name: str) -> policy.Pair:
         if name not in self._loaded:

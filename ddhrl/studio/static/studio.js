@@ -9,6 +9,16 @@ const ink = pad.getContext("2d");
 // The pad is 8 canvas pixels a target pixel: a 12 px line is the Commander's 1.5 px pen.
 const PEN = 12;
 const POLL_MS = 400;
+// Pair name -> the arm its Stroker drives (null where the server could not read it).
+let arms = {};
+
+function armOf(pair) {
+  return arms[pair] || "robot arm";
+}
+
+function showArm() {
+  $("arm").textContent = armOf($("pair").value);
+}
 
 function clearPad() {
   ink.fillStyle = "white";
@@ -92,7 +102,7 @@ function card(title, job) {
   const node = $("job-template").content.firstElementChild.cloneNode(true);
   const asked = job.request;
   node.querySelector(".title").textContent =
-    `${title}: ${asked.pair}, ${asked.condition}, ${asked.sync ? "sync" : "no sync"}, ` +
+    `${title}: ${asked.pair} (${armOf(asked.pair)}), ${asked.condition}, ${asked.sync ? "sync" : "no sync"}, ` +
     `refinement ${asked.refine}`;
   node.dataset.states = "";
   node.dataset.ahead = job.ahead;
@@ -196,7 +206,10 @@ async function start() {
     showError(options.error);
     return;
   }
+  arms = options.arms;
   fill($("pair"), options.pairs, options.pairs[0]);
+  showArm();
+  $("pair").addEventListener("change", showArm);
   fill($("condition"), options.conditions, "sim");
   fill($("refine"), options.refine_steps, options.refine_steps[0]);
   if (!options.video) {
