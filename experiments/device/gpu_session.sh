@@ -17,7 +17,9 @@
 #   experiments/device/gpu_session.sh bench               # SAC vs Brax, MJX vs native MuJoCo
 #
 # CKPT: pretrained (the shipped pair) or a recipe's run under runs/ (e.g. ego, s5m, or ego_pair:
-# the ego Commander with the s5m Stroker). Everything worth keeping goes under $OUT.
+# the ego Commander with the s5m Stroker); CKPT@ROBOT (eval, figures, throughput) deploys the
+# pair's Stroker of that arm (--robot: pretrained@panda), its outputs under runs/CKPT_ROBOT/
+# and named so in $OUT. Everything worth keeping goes under $OUT.
 # Environment:
 #   OUT           the output folder (required);
 #   DDHRL_DATA    the data root (default shared/data/ of this checkout: Quick, Draw!'s
@@ -50,22 +52,24 @@ limited() {
 # 40:0.005:implicitfast or 40:0.005:implicitfast:fixed, LOOP the --solver-loop; default: the
 # Stroker's 100) into DIR/unipen_digits_1024[_<setting>];
 # then with the plan refined by each of $REFINE gradient steps (default none) at the Stroker's
-# physics, into DIR/unipen_digits_1024_refine<steps>.
-throughput() {
-  local ckpt=$1 dir=$2 setting s dt integrator loop suffix physics
+# physics, into DIR/unipen_digits_1024_refine<steps>; ROBOT (optional): the pair's Stroker of
+# that arm.
+throughput() {  # CKPT DIR [ROBOT]
+  local ckpt=$1 dir=$2 setting s dt integrator loop suffix physics robot=()
+  [ -z "${3:-}" ] || robot=(--robot "$3")
   for setting in ${SUBSTEPS:-100}; do
     IFS=: read -r s dt integrator loop <<<"$setting"
     physics=(--substeps "$s" ${dt:+--timestep "$dt"} ${integrator:+--integrator "$integrator"}
       ${loop:+--solver-loop "$loop"})
     suffix=$([ "$setting" = 100 ] || echo "_${setting//:/_}")
-    limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
-      --limit 1024 --batch 1024 "${physics[@]}" --out "$dir/unipen_digits_1024$suffix" 2>&1 |
-      tail -n 1
+    limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" "${robot[@]}" \
+      --targets data:eval/unipen_digits.npz --limit 1024 --batch 1024 "${physics[@]}" \
+      --out "$dir/unipen_digits_1024$suffix" 2>&1 | tail -n 1
   done
   for s in ${REFINE:-}; do
-    limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets data:eval/unipen_digits.npz \
-      --limit 1024 --batch 1024 --refine "$s" --out "$dir/unipen_digits_1024_refine$s" 2>&1 |
-      tail -n 1
+    limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" "${robot[@]}" \
+      --targets data:eval/unipen_digits.npz --limit 1024 --batch 1024 --refine "$s" \
+      --out "$dir/unipen_digits_1024_refine$s" 2>&1 | tail -n 1
   done
 }
 
@@ -110,24 +114,27 @@ eval | figures | throughput)
   mkdir -p runs/ego_pair "$out/$phase"
   ln -sfn ../ego/commander runs/ego_pair/commander  # the ego Commander with the s5m Stroker
   ln -sfn ../s5m/stroker runs/ego_pair/stroker
-  for ckpt in "$@"; do
+  for job in "$@"; do
+    ckpt=${job%%@*} robot=$([ "$job" = "${job%%@*}" ] || echo "${job#*@}")
+    robot_args=()
+    [ -z "$robot" ] || robot_args=(--robot "$robot")
     [ "$ckpt" = pretrained ] || ckpt=runs/$ckpt
-    work=runs/${ckpt##*/}  # outputs; for the shipped pair runs/pretrained
+    work=runs/${ckpt##*/}${robot:+_$robot}  # outputs; for the shipped pair runs/pretrained
     if [ "$phase" = throughput ]; then
       mkdir -p "$work/throughput"
-      throughput "$ckpt" "$work/throughput"
+      throughput "$ckpt" "$work/throughput" "$robot"
       tar -czf "$out/throughput/${work##*/}.tar.gz" --exclude='*/targets/*' \
         --exclude='target_*.png' -C "$work" throughput
     elif [ "$phase" = eval ]; then
       mkdir -p "$work/eval"
       # Batch 256 like the figures' evaluations: one compiled rollout serves both phases
       # (the condition and sync are its arguments; the compilation cache is shared).
-      limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
-        --out "$work/eval/quickdraw_test" 2>&1 | tail -n 3
-      SUBSTEPS=100 throughput "$ckpt" "$work/eval"
-      limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" --targets "$qd:test" --batch 256 \
-        --no-sync --out "$work/eval/quickdraw_test_nosync" 2>&1 | tail -n 3
-      if [ "$ckpt" != pretrained ]; then
+      limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" "${robot_args[@]}" --targets "$qd:test" \
+        --batch 256 --out "$work/eval/quickdraw_test" 2>&1 | tail -n 3
+      SUBSTEPS=100 throughput "$ckpt" "$work/eval" "$robot"
+      limited python3 -m ddhrl.cli.eval --ckpt "$ckpt" "${robot_args[@]}" --targets "$qd:test" \
+        --batch 256 --no-sync --out "$work/eval/quickdraw_test_nosync" 2>&1 | tail -n 3
+      if [ "$ckpt" != pretrained ] && [ -z "$robot" ]; then  # the export holds stroker/ alone
         limited python3 -m ddhrl.cli.policy export "$ckpt" "$work/export" 2>&1 | tail -n 1
       fi
       tar -czf "$out/eval/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" eval \
@@ -135,8 +142,8 @@ eval | figures | throughput)
     else
       only=${ONLY:-4,5,8,9}
       [ "$ckpt" = pretrained ] && only=${ONLY:-8,9}  # the shipped models have no training logs
-      limited python3 -m experiments.paper.figures --ckpt "$ckpt" --out "$work/figures" \
-        --only "$only" --limit "${LIMIT:-512}" 2>&1 | tail -n 5
+      limited python3 -m experiments.paper.figures --ckpt "$ckpt" "${robot_args[@]}" \
+        --out "$work/figures" --only "$only" --limit "${LIMIT:-512}" 2>&1 | tail -n 5
       tar -czf "$out/figures/${work##*/}.tar.gz" --exclude='*/targets/*' -C "$work" figures
     fi
   done

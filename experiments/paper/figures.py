@@ -1,10 +1,12 @@
 """Regenerate the paper's figures from our own logs and checkpoints, and a results table.
 
     python -m experiments.paper.figures --ckpt RUN [--out experiments/results] [--only 4,5,8,9]
-        [--limit N] [--sim mjx|mujoco|kinematic] [--substeps N]
+        [--limit N] [--sim mjx|mujoco|kinematic] [--substeps N] [--robot ur5e|panda]
 
 ``RUN`` is a run directory with ``commander/`` and ``stroker/`` (or ``pretrained``, see
-``ddhrl.deploy.policy.resolve_checkpoint``). Writes PNGs into ``--out``:
+``ddhrl.deploy.policy.resolve_checkpoint``); ``--robot`` takes the pair's Stroker of that arm
+instead of ``stroker/`` (``ddhrl.deploy.policy.stroker_dir``), for its curves and its
+deployments. Writes PNGs into ``--out``:
 
 * ``fig4_training.png``: (a) the Commander's mean L2 to the target on held-out targets over
   training (``eval/l2``; rel-L2 on a second axis), (b) the Stroker's tip error (mean and p99,
@@ -39,6 +41,7 @@ import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw  # noqa: E402
 
 from ddhrl import data  # noqa: E402
+from ddhrl.cli import common  # noqa: E402
 from ddhrl.core.checkpoint import CheckpointError  # noqa: E402
 from ddhrl.core.metrics import read_metrics  # noqa: E402
 from ddhrl.deploy import deployer as deploy  # noqa: E402
@@ -64,10 +67,11 @@ def curve(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(steps), np.asarray(values, dtype=np.float64)
 
 
-def fig4(run: Path, out: Path) -> dict:
+def fig4(run: Path, out: Path, robot: str | None = None) -> dict:
     """The training curves (paper Fig. 4) and their final values; panels b-d alone where the
-    run has no Commander log (e.g. a Stroker trained on its own)."""
-    stroker = read_metrics(run / "stroker")
+    run has no Commander log (e.g. a Stroker trained on its own). ``robot``: the curves of the
+    run's Stroker of that arm (``policy.stroker_dir``)."""
+    stroker = read_metrics(policy.stroker_dir(run, robot))
     has_commander = (run / "commander" / "metrics.jsonl").is_file()
     commander = read_metrics(run / "commander") if has_commander else []
     fig, axes = plt.subplots(1, 3 + has_commander, figsize=(4 * (3 + has_commander), 3.4))
@@ -204,21 +208,22 @@ def main(argv=None) -> int:
     ap.add_argument("--sim", choices=SIMS,
                     help="simulator of figures 8 and 9 (default: mjx on a GPU, else mujoco)")
     ap.add_argument("--substeps", type=int, help="physics steps per stroke (default: Stroker's)")
+    common.add_robot_argument(ap, "the run's Stroker of this arm (default: stroker/'s)")
     args = ap.parse_args(argv)
     try:
         ckpt = policy.resolve_checkpoint(args.ckpt)
         args.out.mkdir(parents=True, exist_ok=True)
-        results = {"ckpt": str(ckpt), "commit": git_commit()}
+        results = {"ckpt": str(ckpt), "robot": args.robot, "commit": git_commit()}
         only = set(args.only.split(","))
         unknown = only - {"4", "5", "8", "9"}
         if unknown:
             raise ValueError(f"unknown figure(s) {sorted(unknown)}; choose from 4, 5, 8, 9")
         if "4" in only:
-            results["fig4"] = fig4(ckpt, args.out)
+            results["fig4"] = fig4(ckpt, args.out, args.robot)
         if "5" in only:
             results["fig5"] = fig5(ckpt, args.out)
         if only & {"8", "9"}:
-            deployer = deploy.Deployer(policy.load_pair(ckpt), rollout.RolloutConfig(
+            deployer = deploy.Deployer(policy.load_pair(ckpt, args.robot), rollout.RolloutConfig(
                 sim=args.sim, n_substeps=args.substeps))
         if "8" in only:
             results["fig8"] = fig8(deployer, args.out, args.limit)
