@@ -12,7 +12,7 @@ import pytest
 from mujoco import mjx
 
 from ddhrl.core.geometry import DRAWING_HALF_SIZE
-from ddhrl.stroker import arms, ik, mjx_fixed, robot
+from ddhrl.stroker import arms, conditions, ik, mjx_fixed, robot
 from ddhrl.stroker.config import StrokerConfig
 from ddhrl.stroker.env import _ramp_fractions, goal_position
 
@@ -364,23 +364,54 @@ def stroke_tips(model, n, starts, actions, fractions):
     return np.array(tips)
 
 
+def stroke_ends(model, n, starts, actions, fractions):
+    """``stroke_tips``'s strokes: the pen tip at each stroke's end and the pen's deepest slide
+    over each stroke, the quantity the env's pen-travel check reads."""
+    data, site, ends = mujoco.MjData(model), model.site("pen_tip").id, []
+    for q0, deltas in zip(starts, actions, strict=True):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:n] = data.ctrl[:] = q0
+        for dq in deltas:
+            ctrl0, q1, deepest = data.ctrl.copy(), data.qpos[:n] + dq, -np.inf
+            for fraction in fractions:
+                data.ctrl[:] = ctrl0 + fraction * (q1 - ctrl0)
+                mujoco.mj_step(model, data)
+                deepest = max(deepest, data.qpos[n])
+            mujoco.mj_kinematics(model, data)
+            ends.append([*data.site_xpos[site], deepest])
+    return np.array(ends)
+
+
+@pytest.mark.parametrize("condition", list(conditions.CONDITIONS))
 @pytest.mark.parametrize("name", ARMS)
-def test_the_solver_settings_simulate_what_more_iterations_would(name):
-    """The XML's solver iterations are converged: more move the tip by microns, also while
-    the pen presses on the paper."""
+def test_the_solver_settings_simulate_what_more_iterations_would(name, condition):
+    """The XML's solver iterations are converged in every drawing condition: more move the
+    tip and the pen's deepest slide by microns, also while the pen presses on the paper. (On
+    a slippery sheet a pyramidal friction cone's edges are nearly parallel and the solve is
+    harder: two Newton iterations leave the Panda's pen sinking into the sheet and bouncing
+    off it, past its travel.)"""
     arm = robot.get(name)
-    model, n = arm.model, arm.joint_count
-    assert (model.opt.iterations, model.opt.ls_iterations) == (2, 4)
+    n = arm.joint_count
     fractions = np.asarray(_ramp_fractions(StrokerConfig()))
     rng = np.random.default_rng(0)
-    starts = [arm.initial_poses[i % 9] for i in range(18)]
-    actions = rng.uniform(-0.03, 0.03, (18, 8, n))
-    tips = stroke_tips(model, n, starts, actions, fractions)
-    converged = mujoco.MjModel.from_xml_path(str(StrokerConfig(robot=name).scene_path))
-    converged.opt.iterations, converged.opt.ls_iterations = 100, 50
-    reference = stroke_tips(converged, n, starts, actions, fractions)
-    assert np.mean(tips[:, 2] < arms.SURFACE_Z + 5e-4) > 0.2  # the contact is exercised
-    np.testing.assert_allclose(tips, reference, atol=1e-4)
+    starts = [arm.initial_poses[i % 9] for i in range(6)]
+    actions = rng.uniform(-0.03, 0.03, (6, 8, n))
+
+    def scene(iterations=None):
+        model = mujoco.MjModel.from_xml_path(str(StrokerConfig(robot=name).scene_path))
+        conditions.set_native_scene(model, conditions.scene_fields(
+            model, conditions.get(condition)))
+        if iterations:
+            model.opt.iterations, model.opt.ls_iterations = iterations, 50
+        return model
+
+    model = scene()
+    assert model.opt.iterations <= 4 and model.opt.ls_iterations == 4
+    ends = stroke_ends(model, n, starts, actions, fractions)
+    reference = stroke_ends(scene(100), n, starts, actions, fractions)
+    surface = conditions.surface_z(conditions.get(condition))
+    assert np.mean(reference[:, 2] < surface + 5e-4) > 0.2  # the contact is exercised
+    np.testing.assert_allclose(ends, reference, atol=1e-4)
 
 
 @pytest.mark.slow  # MJX physics on a CPU: minutes at the fast tests' compile level

@@ -46,7 +46,12 @@
 
   Speed (MJX): as the UR5e's, the pen-tip sphere against the surface plane is the only
   colliding pair (contype = conaffinity = 0 on every other geom), and the same Newton solver
-  settings (an 8-dof tree, one contact; tests/test_scene.py checks them converged).
+  with ls_iterations=4, but iterations=4, not 2 (an 8-dof tree, one contact;
+  tests/test_scene.py checks them converged in every drawing condition of
+  ddhrl.stroker.conditions). Two iterations are not converged on a slippery sheet: a
+  pyramidal cone's edges are nearly parallel at low friction, and with two the pen tip sinks
+  millimetres into the sheet and the spring pen bounces off it past its travel, a protective
+  stop the converged solve does not have; the UR5e's two are converged there too.
   Integrator: implicitfast at 2 ms, not the UR5e's explicit Euler. At the drawing poses joints
   1 and 3 turn nearly the same mass (their joint-space inertia cross term is 0.88 of the
   diagonal's geometric mean, the UR5e's largest 0.52), so one coupled mode has a small
@@ -58,7 +63,7 @@
 <mujoco model="panda_pen">
   <compiler angle="radian" autolimits="true" inertiafromgeom="false"/>
 
-  <option timestep="0.002" integrator="implicitfast" solver="Newton" iterations="2" ls_iterations="4"
+  <option timestep="0.002" integrator="implicitfast" solver="Newton" iterations="4" ls_iterations="4"
           cone="pyramidal">
     <flag gravity="disable"/>
   </option>
