@@ -207,7 +207,7 @@ class Failing:
 
     def __init__(self, studio):
         self.studio, self.pairs, self.size = studio, studio.pairs, studio.size
-        self.video, self.compiled = studio.video, studio.compiled
+        self.video, self.compiled, self.arm = studio.video, studio.compiled, studio.arm
         self.failed = False
 
     def sketch(self, request):
