@@ -64,6 +64,77 @@ def test_a_blank_tile_is_not_drawn(commander):
     assert float(down[1:].sum()) == 0
 
 
+def test_windows_at_any_origin_split_and_join_as_the_grid_does():
+    image = jnp.arange(126 * 126, dtype=jnp.float32).reshape(126, 126) / 126**2
+    origins = tiles.offset_origins(3, SIZE)
+    parts = tiles.split_windows(image, origins, SIZE)
+    np.testing.assert_array_equal(parts[1], image[21:63, 63:105])  # row-major: top right second
+    np.testing.assert_array_equal(tiles.split_tiles(image, 3),
+                                  tiles.split_windows(image, tiles.tile_origins(3, SIZE), SIZE))
+    joined = np.asarray(tiles.join_windows(parts, origins, (126, 126)))
+    np.testing.assert_array_equal(joined[:21], 0.0)  # outside every window: blank
+    np.testing.assert_allclose(joined[21:105, 21:105], image[21:105, 21:105], rtol=1e-6)
+    overlapping = jnp.asarray([[0, 0], [21, 21]], jnp.float32)  # a tile and an offset window
+    joined = np.asarray(tiles.join_windows(tiles.split_windows(image, overlapping, SIZE),
+                                           overlapping, (126, 126)))
+    both = 1 - (1 - image[21:42, 21:42]) ** 2  # where they overlap, the ink is composited
+    np.testing.assert_allclose(joined[21:42, 21:42], both, rtol=1e-5)
+    np.testing.assert_allclose(joined[42:63, 42:63], image[42:63, 42:63], rtol=1e-6)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_offset_windows_are_centred_on_inner_corners_and_run_along_every_inner_border(k):
+    origins = np.asarray(tiles.offset_origins(k, SIZE))
+    corners = [(SIZE * i, SIZE * j) for j in range(1, k) for i in range(1, k)]  # (x, y) row-major
+    np.testing.assert_array_equal(origins + SIZE // 2, corners)
+    assert origins.min() >= 0 and origins.max() + SIZE <= k * SIZE
+    # Every inner border's pixels, but for the half tile at the sheet's edge, lie on the middle
+    # column (vertical borders) or row (horizontal ones) of some window, and every border's
+    # middle is among them.
+    middle = np.zeros((k * SIZE, k * SIZE), bool)
+    for x, y in origins.astype(int):
+        middle[y:y + SIZE, x + SIZE // 2] = True
+        middle[y + SIZE // 2, x:x + SIZE] = True
+    inner = slice(SIZE // 2, k * SIZE - SIZE // 2)
+    for border in range(SIZE, k * SIZE, SIZE):
+        assert middle[inner, border].all() and middle[border, inner].all()
+        assert middle[k * SIZE // 2, border] and middle[border, k * SIZE // 2]
+
+
+def test_ink_on_a_tile_border_alone_gets_strokes_from_the_seam_pass(commander):
+    env, actor, params = commander
+    k = 2
+    target = jnp.zeros((1, k * SIZE, k * SIZE)).at[:, 20:64, 41:43].set(1.0)  # on x = 42
+    target = target.at[:, 41:43, 20:64].set(1.0)  # and on y = 42: a cross on the corner
+    none = tiles.make_tiled_sketcher(env, actor, k)(params, target)
+    tiled = tiles.make_tiled_sketcher(env, actor, k, seams="offset")(params, target)
+    assert none.starts.shape[1] == 1 + k * k
+    assert tiled.starts.shape[1] == 1 + k * k + (k - 1) ** 2
+    np.testing.assert_array_equal(tiled.down[:, :1 + k * k], none.down)  # the same before it
+    assert float(tiled.down[0, 1 + k * k:].sum()) > 0
+    assert int(tiled.strokes[0]) == int(tiled.down[0].sum())
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_the_seam_pass_plan_stays_inside_the_sheet_in_mm(commander, k):
+    env, actor, params = commander
+    targets = data.load("builtin:test", size=k * SIZE, limit=2).images
+    tiled = tiles.make_tiled_sketcher(env, actor, k, seams="offset")(params, targets)
+    mm = 5.0
+    for index in range(len(targets)):
+        episodes = tiles.plan_mm(tiled, index, k, mm)
+        assert len(episodes) == 1 + k * k + (k - 1) ** 2
+        for starts, ends, _ in episodes[1 + k * k:]:
+            for points in (starts, ends):
+                assert points.min() >= 0 and points.max() <= SIZE * mm  # the 210 mm sheet
+
+
+def test_the_seam_pass_is_an_option_of_two_names(commander):
+    env, actor, _ = commander
+    with pytest.raises(ValueError, match="seams must be one of"):
+        tiles.make_tiled_sketcher(env, actor, 2, seams="overlap")
+
+
 def test_seam_band_lies_around_inner_borders_only():
     band = np.asarray(tiles.seam_mask(2, SIZE))
     np.testing.assert_array_equal(np.flatnonzero(band[0]), np.arange(39, 45))  # 3 px each side

@@ -23,16 +23,22 @@ there (the pen width scaled to the tile). The targets come from the loaders at `
   (vmap), the pen starting at each tile's centre; a tile whose residual holds no pixel of at
   least ``quality.INK`` is not drawn (a trained Commander given a blank target still moves the
   pen, and may ink).
-* **Seams, handled by strokes that cross a border**: each tile's strokes are drawn on the
-  sheet at the tile's offset, not pasted as a 42 px canvas, so the ink of a stroke that ends
-  on a border spills over it as the pen's would (a pasted tile cuts it at the border).
-  ``seam_errors`` measures both: the squared error and target ink within ``SEAM_BAND`` px of
-  an inner tile border and elsewhere, to pool over a set as rel-L2 of band and interior. The
-  band is about 12% worse than the interior at ``K = 4`` either way (0.874 on the sheet, 0.875
-  pasted, interior 0.777, Quick, Draw! test): the spilled ink is not what makes the seam;
-  likely the episodes are (a tile sees a line cut at its border, which its training targets,
-  fitted inside a 2 px margin, never showed; not measured apart). Overlapping tiles are the
-  next thing to try.
+* **Seams**: each tile's strokes are drawn on the sheet at the tile's offset, not pasted as a
+  42 px canvas, so the ink of a stroke that ends on a border spills over it as the pen's would
+  (a pasted tile cuts it at the border). That alone does not close the seam (the band is worse
+  than the interior drawn on the sheet or pasted alike; experiments/results/tiles.md): a tile
+  sees a line cut at its border, which its training targets, fitted inside a 2 px margin,
+  never showed. ``seams="offset"`` handles them with overlapping tiles: a **seam pass** of
+  ``(K-1) x (K-1)`` more 42 px windows (``offset_origins``), the grid shifted by half a tile so
+  each is centred on an inner tile corner and every inner border, but for its half tile at
+  the sheet's edge, runs down the middle of one, away from its edges; each is an episode on
+  the residual of the coarse pass and the tiles (``target * (1 - drawn)`` again), its
+  strokes drawn on the sheet with the same pen and planned in sheet px like the tiles' (a
+  window's episode stays in its window, so the plan stays on the sheet). Windows at any
+  origin go through ``split_windows`` / ``join_windows``, the grid's tiles among them.
+  ``seam_errors`` measures the seam either way: the squared error and target ink within
+  ``SEAM_BAND`` px of an inner tile border and elsewhere, to pool over a set as rel-L2 of
+  band and interior.
 
 ``K = 1`` is the plain sketch: the coarse pass is then the one tile, and a second episode on
 its residual would be a second sketch, not a finer one. Everything is jitted once per ``K``
@@ -61,6 +67,8 @@ MAX_TILES = 16
 machine)."""
 COARSE_PENS = ("sheet", "tile")
 """How the coarse pass's strokes are drawn on the sheet (module docstring)."""
+SEAMS = ("none", "offset")
+"""Whether a seam pass of offset windows follows the tiles (module docstring)."""
 
 
 class Tiled(NamedTuple):
@@ -71,10 +79,11 @@ class Tiled(NamedTuple):
     pasted: jax.Array  # (N, 42K, 42K) the sketch with each tile's 42 px canvas pasted (seams)
     coarse: jax.Array  # (N, 42K, 42K) the coarse pass alone on the sheet
     strokes: jax.Array  # (N,) pen-down strokes drawn, coarse pass and tiles
-    tiles_drawn: jax.Array  # (N,) tiles whose residual held ink
-    # The plan, sheet px: E = 1 + K * K episodes (1 for K = 1), the coarse pass's first (its
-    # strokes scaled by K), then the tiles' in row-major order; T strokes each. A tile that is
-    # not drawn has every stroke pen-up.
+    tiles_drawn: jax.Array  # (N,) tiles and seam-pass windows whose residual held ink
+    # The plan, sheet px: E = 1 + K * K episodes (1 for K = 1), plus (K - 1)^2 with the seam
+    # pass, the coarse pass's first (its strokes scaled by K), then the tiles' in row-major
+    # order, then the seam pass's windows'; T strokes each. A window that is not drawn has
+    # every stroke pen-up.
     starts: jax.Array  # (N, E, T, 2) each stroke's start
     ends: jax.Array  # (N, E, T, 2) each stroke's end
     down: jax.Array  # (N, E, T) 1 where the stroke inks
@@ -91,22 +100,59 @@ def upsample(image: jax.Array, k: int) -> jax.Array:
     return jnp.repeat(jnp.repeat(image, k, axis=-2), k, axis=-1)
 
 
+def tile_origins(k: int, size: int) -> jax.Array:
+    """``(K * K, 2)`` sheet position ``(x, y)`` of each tile's top-left corner (row-major)."""
+    return window_origins(size, 0.0, k)
+
+
+def offset_origins(k: int, size: int) -> jax.Array:
+    """``((K-1)^2, 2)`` top-left corners ``(x, y)`` of the seam pass's windows (row-major):
+    the grid's origins shifted by half a tile, so each window is centred on an inner tile
+    corner and its middle rows and columns run along the borders that meet there."""
+    return window_origins(size, 0.5, k - 1)
+
+
+def window_origins(size: int, shift: float, count: int) -> jax.Array:
+    """``(count * count, 2)`` top-left corners ``(x, y)`` of ``size`` px windows in a grid
+    (row-major), each ``shift`` tiles right of and below a tile's corner: inside a sheet of
+    ``K`` tiles while ``shift + count <= K``."""
+    rows, cols = jnp.meshgrid(jnp.arange(count), jnp.arange(count), indexing="ij")
+    return ((jnp.stack([cols.ravel(), rows.ravel()], -1) + shift) * size).astype(jnp.float32)
+
+
+def split_windows(image: jax.Array, origins: jax.Array, size: int) -> jax.Array:
+    """``(H, W)`` -> ``(W_, size, size)``: the windows of ``image`` at integer ``origins``
+    ``(W_, 2)`` ``(x, y)``."""
+    corners = origins.astype(jnp.int32)
+    return jax.vmap(lambda xy: jax.lax.dynamic_slice(image, (xy[1], xy[0]), (size, size))
+                    )(corners)
+
+
+def join_windows(windows: jax.Array, origins: jax.Array, shape: tuple[int, int]) -> jax.Array:
+    """The sheet ``shape`` of ``windows`` ``(W_, n, n)`` laid at ``origins`` (``split_windows``')
+    on a blank one in turn, their ink composited where they overlap."""
+    n = windows.shape[-1]
+
+    def lay(sheet, window_xy):
+        window, xy = window_xy
+        corner = (xy[1], xy[0])
+        under = jax.lax.dynamic_slice(sheet, corner, (n, n))
+        return jax.lax.dynamic_update_slice(sheet, canvas.composite(under, window), corner), None
+
+    blank = jnp.zeros(shape, windows.dtype)
+    return jax.lax.scan(lay, blank, (windows, origins.astype(jnp.int32)))[0]
+
+
 def split_tiles(image: jax.Array, k: int) -> jax.Array:
     """``(42K, 42K)`` -> ``(K * K, 42, 42)``, tiles in row-major order."""
     n = image.shape[-1] // k
-    return image.reshape(k, n, k, n).transpose(0, 2, 1, 3).reshape(k * k, n, n)
+    return split_windows(image, tile_origins(k, n), n)
 
 
 def join_tiles(tiles: jax.Array, k: int) -> jax.Array:
     """``split_tiles``' inverse."""
     n = tiles.shape[-1]
-    return tiles.reshape(k, k, n, n).transpose(0, 2, 1, 3).reshape(k * n, k * n)
-
-
-def tile_origins(k: int, size: int) -> jax.Array:
-    """``(K * K, 2)`` sheet position ``(x, y)`` of each tile's top-left corner (row-major)."""
-    rows, cols = jnp.meshgrid(jnp.arange(k), jnp.arange(k), indexing="ij")
-    return (jnp.stack([cols.ravel(), rows.ravel()], -1) * size).astype(jnp.float32)
+    return join_windows(tiles, tile_origins(k, n), (k * n, k * n))
 
 
 def episode_strokes(env: CommanderEnv, actions: jax.Array,
@@ -206,34 +252,45 @@ def refined_player(env: CommanderEnv, actor, config: refine.RefineConfig):
     return play
 
 
-def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int, player=None):
-    """``(tile canvases (K*K, 42, 42), p0, p1 (K*K, T, 2) on the sheet, down (K*K, T),
-    drawn (K*K,))``: one episode per tile of ``residual`` (``(42K, 42K)``), batched; the
-    strokes of a tile that is not drawn are masked out (``down = 0``). ``player(params,
-    target)`` plays an episode (default: the policy's, ``episode``)."""
+def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int, player=None,
+              origins: jax.Array | None = None):
+    """``(window canvases (W, 42, 42), p0, p1 (W, T, 2) on the sheet, down (W, T),
+    drawn (W,))``: one episode per 42 px window of ``residual`` (``(42K, 42K)``) at
+    ``origins`` (``(W, 2)`` sheet px, integer; default the ``K x K`` tiles,
+    ``tile_origins``), batched; the strokes of a window that is not drawn are masked out
+    (``down = 0``). ``player(params, target)`` plays an episode (default: the policy's,
+    ``episode``)."""
     player = player or (lambda params, part: episode(env, actor, params, part))
-    parts = split_tiles(residual, k)
+    size = env.config.size
+    origins = tile_origins(k, size) if origins is None else origins
+    parts = split_windows(residual, origins, size)
     drawn = jnp.any(parts >= quality.INK, axis=(-2, -1))
     canvases, (p0, p1, down) = jax.vmap(lambda part: player(params, part))(parts)
-    offset = tile_origins(k, env.config.size)[:, None]
+    offset = origins[:, None]
     return canvases, p0 + offset, p1 + offset, down * drawn[:, None], drawn
 
 
 def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "tile",
-                        player=None):
+                        player=None, seams: str = SEAMS[0]):
     """``sketch(actor_params, targets (N, 42K, 42K)) -> Tiled``, jitted (one compile per ``K``
     and batch shape). ``player(params, target (42, 42)) -> (canvas, (p0, p1, down))`` plays
     the coarse pass's and every tile's episode (default: the policy's deterministic one,
     ``episode``; ``refined_player`` refines its plan; a search baseline may take ``params``
-    for its random key, the same for every episode of a target)."""
+    for its random key, the same for every episode of a target). ``seams="offset"`` adds the
+    seam pass (module docstring): ``(K-1)^2`` windows on the inner tile corners, each an
+    episode on the residual of the coarse pass and the tiles; ``"none"`` leaves it out."""
     player = player or (lambda params, target: episode(env, actor, params, target))
     if coarse_pen not in COARSE_PENS:
         raise ValueError(f"coarse_pen must be one of {COARSE_PENS}, got {coarse_pen!r}")
+    if seams not in SEAMS:
+        raise ValueError(f"seams must be one of {SEAMS}, got {seams!r}")
     if k < 1:
         raise ValueError(f"K must be >= 1, got {k}")
     cfg = env.config
     width, sheet = cfg.pen_width, (k * cfg.size, k * cfg.size)
     extent = cfg.half_size  # a stroke's end lies within half_size of its start along each axis
+    passes = [tile_origins(k, cfg.size)] + ([offset_origins(k, cfg.size)]
+                                            if seams == "offset" and k > 1 else [])
 
     def one(params, target):
         coarse_canvas, (c0, c1, cdown) = player(params, downsample(target, k))
@@ -243,15 +300,21 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
         plain = upsample(coarse_canvas, k)
         coarse = (plain if coarse_pen == "sheet"
                   else draw_strokes(k * c0, k * c1, cdown, k * extent, width, sheet))
-        canvases, p0, p1, down, drawn = tile_pass(env, actor, params,
-                                                  target * (1.0 - coarse), k, player)
-        tiles = draw_strokes(p0.reshape(-1, 2), p1.reshape(-1, 2), down.ravel(), extent, width,
-                             sheet)
-        pasted = join_tiles(canvases * drawn[:, None, None], k)
-        return Tiled(canvas.composite(coarse, tiles), plain, canvas.composite(coarse, pasted),
-                     coarse, jnp.sum(cdown) + jnp.sum(down), jnp.sum(drawn).astype(jnp.int32),
-                     jnp.concatenate([k * c0[None], p0]), jnp.concatenate([k * c1[None], p1]),
-                     jnp.concatenate([cdown[None], down]))
+        sketch, pasted = coarse, coarse
+        starts, ends, downs, drawn = [k * c0[None]], [k * c1[None]], [cdown[None]], []
+        for origins in passes:  # each pass sketches the residual of every pass before it
+            canvases, p0, p1, down, window_drawn = tile_pass(
+                env, actor, params, target * (1.0 - sketch), k, player, origins)
+            sketch = canvas.composite(sketch, draw_strokes(
+                p0.reshape(-1, 2), p1.reshape(-1, 2), down.ravel(), extent, width, sheet))
+            pasted = canvas.composite(pasted, join_windows(
+                canvases * window_drawn[:, None, None], origins, sheet))
+            starts, ends, downs = starts + [p0], ends + [p1], downs + [down]
+            drawn.append(window_drawn)
+        downs, drawn = jnp.concatenate(downs), jnp.concatenate(drawn)
+        return Tiled(sketch, plain, pasted, coarse, jnp.sum(downs),
+                     jnp.sum(drawn).astype(jnp.int32), jnp.concatenate(starts),
+                     jnp.concatenate(ends), downs)
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 

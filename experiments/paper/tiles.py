@@ -20,7 +20,8 @@ JSON's policy rows of the same sets, ``K`` and pens to the table (marked by its 
 
 Per (set, K, coarse pen): rel-L2, blurred rel-L2 and chamfer (mm on the 210 mm sheet) of the
 tiled and of the plain sketch, strokes drawn, tiles drawn, the seams' rel-L2 (band against
-interior, strokes drawn on the sheet and tiles pasted) and the seconds a tiled sketch takes.
+interior, strokes drawn on the sheet and tiles pasted) and the seconds a tiled sketch takes,
+with and without the seam pass (``--seams``: ``offset`` windows on the inner tile corners).
 Writes the JSON and, beside it, the table ``tiles.md`` and the sketches
 ``tiles_<set>_k<K>.png`` (rows: target, plain, tiled) of the first targets.
 """
@@ -28,6 +29,7 @@ Writes the JSON and, beside it, the table ``tiles.md`` and the sketches
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -62,6 +64,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--ks", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--coarse-pens", nargs="+", default=list(tiles.COARSE_PENS),
                     choices=tiles.COARSE_PENS)
+    ap.add_argument("--seams", nargs="+", default=list(tiles.SEAMS), choices=tiles.SEAMS,
+                    help="with and without the seam pass of offset windows")
     ap.add_argument("--methods", nargs="+", default=["policy"], choices=METHODS)
     ap.add_argument("--candidates", type=int, default=64, help="greedy: actions a stroke")
     ap.add_argument("--refine-steps", type=int, default=50, help="refine: Adam steps a plan")
@@ -72,15 +76,20 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| targets | K | method | coarse pen | " + " | ".join(name for _, name in COLUMNS)
-            + " |")
-    lines = [head, "|---|---:|---|---|" + "---:|" * len(COLUMNS)]
+    head = ("| targets | K | method | coarse pen | seam pass | "
+            + " | ".join(name for _, name in COLUMNS) + " |")
+    lines = [head, "|---|---:|---|---|---|" + "---:|" * len(COLUMNS)]
     for row in rows:
         cells = ["-" if row.get(key) is None else f"{row[key]:.3g}" for key, _ in COLUMNS]
         method = row.get("method", "policy") + (f" ({row['commit']})" if "commit" in row else "")
         lines.append(f"| {row['targets']} | {row['k']} | {method} | {row['coarse_pen']} | "
-                     + " | ".join(cells) + " |")
+                     f"{seams_of(row)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def seams_of(row: dict) -> str:
+    """A row's seam pass (rows written before it existed had none)."""
+    return row.get("seams", tiles.SEAMS[0])
 
 
 def greedy_player(env, candidates: int):
@@ -105,15 +114,15 @@ def players(args, env, commander) -> dict:
 
 
 def baseline_rows(path: Path | None, rows: list[dict]) -> list[dict]:
-    """The policy rows of ``path`` (an earlier run's JSON) for the sets, ``K`` and pens of
-    ``rows``, each marked with that run's commit."""
+    """The policy rows of ``path`` (an earlier run's JSON) for the sets, ``K``, pens and seam
+    passes of ``rows``, each marked with that run's commit."""
     if path is None:
         return []
     earlier = json.loads(path.read_text())
-    wanted = {(r["targets"], r["k"], r["coarse_pen"]) for r in rows}
+    wanted = {(r["targets"], r["k"], r["coarse_pen"], seams_of(r)) for r in rows}
     return [{**r, "method": "policy", "commit": earlier["commit"]} for r in earlier["rows"]
             if r.get("method", "policy") == "policy"
-            and (r["targets"], r["k"], r["coarse_pen"]) in wanted]
+            and (r["targets"], r["k"], r["coarse_pen"], seams_of(r)) in wanted]
 
 
 def main(argv=None) -> int:
@@ -129,22 +138,26 @@ def main(argv=None) -> int:
         for k in args.ks:
             targets = data.load(spec, size=k * cfg.size, limit=args.limit).images
             for method, (player, params) in methods.items():
-                for pen in args.coarse_pens if k > 1 else args.coarse_pens[:1]:
+                for pen, seams in itertools.product(
+                        args.coarse_pens if k > 1 else args.coarse_pens[:1],
+                        args.seams if k > 1 else args.seams[:1]):
                     sketch = tiles.make_tiled_sketcher(env, commander.networks.actor, k, pen,
-                                                       player)
+                                                       player, seams)
                     result = tiles.evaluate(sketch, params, targets, k, mm_per_px)
                     summary = {key: (None if np.isnan(v) else v)
                                for key, v in result["summary"].items()}
                     rows.append({"targets": spec, "k": k, "method": method,
                                  "coarse_pen": pen if k > 1 else "-",
+                                 "seams": seams if k > 1 else "-",
                                  "n_targets": len(targets), **summary})
-                    print(f"{name} K={k} {method} {pen}: " + ", ".join(
+                    print(f"{name} K={k} {method} {pen} seams {seams}: " + ", ".join(
                         f"{key} {rows[-1][key]:.3g}" for key, _ in COLUMNS
                         if rows[-1][key] is not None), file=sys.stderr, flush=True)
                     if (pen == tiles.COARSE_PENS[1] or k == 1) and (method == "policy"
                                                                      or k == max(args.ks)):
                         shown = result["sketches"]
-                        suffix = "" if method == "policy" else f"_{method}"
+                        suffix = ("" if method == "policy" else f"_{method}") + (
+                            "_offset" if seams == "offset" and k > 1 else "")
                         viz.save_grid(np.stack([targets[:PICTURED], shown.plain[:PICTURED],
                                                 shown.canvas[:PICTURED]]),
                                       args.out.parent / f"tiles_{name}_k{k}{suffix}.png",
@@ -158,7 +171,8 @@ def main(argv=None) -> int:
                           "rows": rows})
     shown = sorted(rows + baseline_rows(args.baseline, rows),
                    key=lambda r: (args.targets.index(r["targets"]), r["k"],
-                                  r["coarse_pen"], METHODS.index(r.get("method", "policy"))))
+                                  r["coarse_pen"], METHODS.index(r.get("method", "policy")),
+                                  seams_of(r)))
     (args.out.parent / (args.out.stem + ".md")).write_text(
         f"# Tiled sketches ({args.out.name})\n\n`{command}`, commit "
         f"{machine_info()['commit']}, {machine_info()['device']}, {args.limit} targets of "
@@ -166,7 +180,9 @@ def main(argv=None) -> int:
         "The coarse pen `tile` is the default (`ddhrl.commander.tiles`). Plain: the method's "
         "single 42 px sketch upsampled; seam: rel-L2 within 3 px of an inner tile border, "
         "interior: elsewhere; pasted: tiles pasted as 42 px canvases instead of drawn on the "
-        f"sheet; greedy: {args.candidates} candidates a stroke; refine: {args.refine_steps} "
+        "sheet; seam pass offset: (K-1)^2 more windows centred on the inner tile corners, "
+        "each an episode on the residual of the coarse pass and the tiles; "
+        f"greedy: {args.candidates} candidates a stroke; refine: {args.refine_steps} "
         "Adam steps a plan; a method's commit in brackets: its row is from --baseline's run. "
         "Chamfer in mm on the 210 mm sheet; s / sketch: the tiled sketching alone, after "
         "compiling.\n\n" + table(shown))
