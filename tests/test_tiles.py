@@ -187,6 +187,40 @@ def test_eval_tiles_writes_the_tiled_sketches_and_metrics(tmp_path):
     assert len((out / "per_target.csv").read_text().splitlines()) == 3
 
 
+def test_eval_tiles_takes_the_seam_pass_and_refuses_it_without_tiles(tmp_path, capsys):
+    import json
+
+    from ddhrl.cli import eval as evaluation
+
+    out = tmp_path / "out"
+    assert evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2",
+                            "--seam-pass", "--limit", "2", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["seams"] == "offset" and metrics["tiles_drawn"] <= 5
+    capsys.readouterr()
+    assert evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test",
+                            "--no-seam-pass", "--out", str(tmp_path / "plain")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tiles" in err[0] and not (tmp_path / "plain").exists()
+
+
+def test_export_tiles_plots_the_seam_pass_inside_the_margins(tmp_path, capsys):
+    from plot_files import svg_page_and_lines
+
+    from ddhrl.cli import export
+
+    grid = _grid_png(tmp_path / "grid.png")
+    out = tmp_path / "seams.svg"
+    assert export.main(["--ckpt", "pretrained", "--targets", str(grid), "--tiles", "2",
+                        "--seam-pass", "--paper", "a4", "--margin", "15", "--format", "svg",
+                        "--out", str(out)]) == 0
+    assert "2 x 2 tiles and a seam pass of 1 x 1 (" in capsys.readouterr().out
+    (width, height), lines = svg_page_and_lines(out.read_text())
+    points = np.concatenate(lines)
+    assert lines and np.all(points >= 15 - 1e-3)
+    assert np.all(points[:, 0] <= width - 15 + 1e-3) and np.all(points[:, 1] <= height - 15 + 1e-3)
+
+
 def test_evaluate_reports_progress_over_sketches_and_tiles(commander):
     env, actor, params = commander
     k = 2
@@ -313,6 +347,7 @@ def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
     (["--tiles", "2", "--format", "svg", "--robot", "panda"], "drop --robot"),
     (["--tiles", "2", "--format", "gcode", "--source", "robot"], "drop --source robot"),
     (["--tiles", "2", "--format", "svg", "--canvas-origin", "0.5,0.1,0"], "--canvas-origin"),
+    (["--seam-pass", "--format", "svg"], "go with --tiles K only"),
 ])
 def test_export_tiles_refuses_what_it_cannot_plot_in_one_line(tmp_path, capsys, options, said):
     from ddhrl.cli import export

@@ -64,6 +64,15 @@ def add_robot_argument(ap: argparse.ArgumentParser, help: str) -> None:
     ap.add_argument("--robot", choices=sorted(ARMS), help=help)
 
 
+def add_seam_pass_argument(ap: argparse.ArgumentParser) -> None:
+    """``--seam-pass`` / ``--no-seam-pass`` of a tiled sketch (``--tiles``), as eval and export
+    take it."""
+    ap.add_argument("--seam-pass", action=argparse.BooleanOptionalAction,
+                    help="with --tiles: after the K x K tiles, (K-1) x (K-1) overlapping tile "
+                         "episodes centred on the inner tile corners, on what is left to draw "
+                         "(ddhrl.commander.tiles; default: tiles.DEFAULT_SEAMS)")
+
+
 def add_sim_arguments(ap: argparse.ArgumentParser) -> None:
     """``--sim`` and its ``--kinematic`` shorthand, as the deploying commands take them."""
     ap.add_argument("--sim", choices=SIMS,
@@ -187,19 +196,20 @@ def _exit_now(code: int) -> typing.NoReturn:
 
 
 @contextlib.contextmanager
-def tiles_progress(name: str, n_targets: int, k: int):
+def tiles_progress(name: str, n_targets: int, k: int, windows: int | None = None):
     """Command ``name``'s progress bar on stderr over ``n_targets`` tiled sketches of ``K x K``
     tiles and the tiles they drew (the first batch's compiling included), shown only where
     stderr is a terminal; yields its ``progress(sketches, tiles_drawn)``
-    (``ddhrl.commander.tiles.evaluate``'s)."""
+    (``ddhrl.commander.tiles.evaluate``'s). ``windows``: the tiles a sketch may draw, the seam
+    pass's among them (default ``K * K``, none for ``K = 1``)."""
+    windows = (k * k if k > 1 else 0) if windows is None else windows
     bar = tqdm(total=n_targets, unit="sketch", desc=f"{name} {k}x{k} tiles", file=sys.stderr,
                dynamic_ncols=True, disable=not sys.stderr.isatty(), leave=False)
     drawn = [0]
 
     def progress(sketches: int, tiles_drawn: int) -> None:
         drawn[0] += tiles_drawn
-        bar.set_postfix_str(f"{drawn[0]} of {n_targets * k * k if k > 1 else 0} tiles drawn",
-                            refresh=False)
+        bar.set_postfix_str(f"{drawn[0]} of {n_targets * windows} tiles drawn", refresh=False)
         bar.update(sketches)
 
     try:

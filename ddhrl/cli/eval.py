@@ -37,7 +37,10 @@ here are of the imaginary canvas: the arm draws a tiled sketch only open loop on
 width, so ``--tiles`` with ``--sim`` (mujoco, mjx or kinematic) or any other option of the arm
 is refused in one line, exit 2. ``--refine N`` with ``--tiles`` refines the
 plan of every episode (the coarse pass's and each tile's) by ``N`` Adam steps on its own target,
-the imaginary canvas's ink (``tiles.refined_player``). It writes
+the imaginary canvas's ink (``tiles.refined_player``). ``--seam-pass`` adds the seam pass of
+``(K-1) x (K-1)`` overlapping tiles on the inner tile corners after the grid, ``--no-seam-pass``
+leaves it out (default ``tiles.DEFAULT_SEAMS``; either one without ``--tiles`` is refused in
+one line, exit 2). It writes
 ``metrics.json`` (``tiles.evaluate``'s summary: rel-L2, blurred rel-L2, chamfer in mm on the
 sheet, strokes, tiles drawn, seams, seconds a sketch; those of the 42 px sketch upsampled as
 ``plain_*``), ``per_target.csv``, ``sketches.png`` and ``targets/NNNN.png`` (rows: target |
@@ -131,6 +134,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--tiles", type=int, metavar="K",
                     help="sketch targets of 42K px as a coarse pass and K x K tiles, on the "
                          "imaginary canvas alone (ddhrl.commander.tiles; no --sim)")
+    common.add_seam_pass_argument(ap)
     image_targets.add_arguments(ap)
     return ap.parse_args(argv)
 
@@ -194,6 +198,8 @@ def check_args(args: argparse.Namespace) -> None:
     if args.timestep is not None and not (math.isfinite(args.timestep)
                                           and 0 < args.timestep <= MAX_TIMESTEP):
         raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
+    if args.seam_pass is not None and args.tiles is None:
+        raise ValueError("--seam-pass and --no-seam-pass go with --tiles K only")
     arm = [name for name in arm_options(args) if name != "--refine"]
     if args.tiles is not None and arm:
         raise ValueError(f"--tiles measures sketches on the imaginary canvas only (the arm "
@@ -299,8 +305,11 @@ def evaluate(args: argparse.Namespace) -> int:
 def evaluate_tiled(args: argparse.Namespace) -> int:
     ckpt = policy.resolve_checkpoint(args.ckpt)
     parts = [slug(args.targets), "imaginary", f"tiles{args.tiles}"]
+    seams = tiles.seams_of(args.seam_pass)
     parts += [f"{key}{value}" for key, value in (("refine", args.refine or None),
-                                                 ("limit", args.limit), ("seed", args.seed or None))
+                                                 ("limit", args.limit), ("seed", args.seed or None),
+                                                 ("seams", seams if args.seam_pass is not None
+                                                  else None))
               if value is not None]
     parts += image_parts(args)
     out = deploy.check_out(args.out or EVAL_ROOT / ckpt.name / "_".join(parts))
@@ -312,12 +321,14 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
                                    refine.RefineConfig(steps=args.refine))
               if args.refine else None)
     sketch = tiles.make_tiled_sketcher(env, commander.networks.actor, args.tiles,
-                                       player=player)
-    with common.tiles_progress("eval", len(drawings.images), args.tiles) as progress:
+                                       player=player, seams=seams)
+    with common.tiles_progress("eval", len(drawings.images), args.tiles,
+                               tiles.windows(args.tiles, seams)) as progress:
         evaluation = tiles.evaluate(sketch, commander.actor_params, drawings.images, args.tiles,
                                     cfg.geometry.metres_per_px * 1000, progress=progress)
     deploy.save_tiled(evaluation, drawings.images, out, extra={
-        "ckpt": str(ckpt), "targets": args.targets, "tiles": args.tiles, "refine": args.refine,
+        "ckpt": str(ckpt), "targets": args.targets, "tiles": args.tiles, "seams": seams,
+        "refine": args.refine,
         "targets_dropped": drawings.dropped, "targets_skipped_files": len(drawings.skipped),
         **({"preprocess": dataclasses.asdict(image_targets.options(args)[0])}
            if prepared is not None else {})},

@@ -45,14 +45,17 @@ the plan. A plot format lays that plan out, merged and ordered as above (pen-up 
 plot time before and after included; the SVG's pen and the default ``--merge-tolerance`` are
 ``1 / K`` of the plain sketch's, as the tiles' pen on the sheet is); nothing is simulated, so
 ``--source robot``, ``--canvas-origin``, ``--condition`` and ``--robot`` are refused with it.
+``--seam-pass`` / ``--no-seam-pass`` add or leave out the seam pass, ``(K-1) x (K-1)``
+overlapping tile episodes on the inner tile corners after the grid, their strokes in the plan
+like the tiles' (default ``tiles.DEFAULT_SEAMS``; either one without ``--tiles`` is refused).
 An arm format has the arm draw the plan open loop (``ddhrl.deploy.deployer.draw_lines``): its
 polylines in vpype's order from the start pen (``plot.order``; ``--keep-order``: the coarse
-pass's, then the tiles'), each stroke's goal the offset from the synced pen to the plan's next
-point, in native MuJoCo under ``--condition``; a tile's strokes are ``K`` times shorter, each in
-one control period. The Commander does not re-plan on what the arm drew (a closed loop per
-tile is not built); stdout reports the tip's distance to the plan, and the program is checked
-against the arm's limits as any other. On a terminal a progress bar on stderr counts the tiles
-drawn.
+pass's, then the tiles', then the seam pass's), each stroke's goal the offset from the synced
+pen to the plan's next point, in native MuJoCo under ``--condition``; a tile's strokes are
+``K`` times shorter, each in one control period. The Commander does not re-plan on what the
+arm drew (a closed loop per tile is not built); stdout reports the tip's distance to the plan,
+and the program is checked against the arm's limits as any other. On a terminal a progress
+bar on stderr counts the tiles drawn.
 
 An image file as ``--targets`` (a photo or line art of any size and colour) is prepared by
 ``ddhrl.data.preprocess`` (grey, ``--contrast``, ``--edges`` for a photo, ``--invert``, fitted
@@ -147,6 +150,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="export the Commander's tiled sketch of the target at 42K px, a "
                          "coarse pass and K x K tiles (ddhrl.commander.tiles): plotted as "
                          "planned, or drawn by the arm open loop on the plan")
+    common.add_seam_pass_argument(ap)
     image_targets.add_arguments(ap)
     return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
                                       ("--canvas-origin", "--pen-up", "--pen-down")))
@@ -204,6 +208,8 @@ def parse_plotter(args: argparse.Namespace) -> plotters.Plotter:
 def check_tiles(args: argparse.Namespace) -> None:
     """``--tiles`` and what it cannot go with, checked before any work."""
     if args.tiles is None:
+        if args.seam_pass is not None:
+            raise ValueError("--seam-pass and --no-seam-pass go with --tiles K only")
         return
     if not 1 <= args.tiles <= tiles.MAX_TILES:
         raise ValueError(f"--tiles must be in 1..{tiles.MAX_TILES}, got {args.tiles}")
@@ -279,10 +285,15 @@ def export(args: argparse.Namespace) -> int:
     tiled = ""
     if args.tiles is not None:
         target, prepared = load_target(args, args.tiles * size)
-        with common.tiles_progress("export", 1, args.tiles) as progress:
-            lines, strokes, drawn = deploy.tiled_lines(commander, target, args.tiles, progress)
-        tiled = (f"{args.tiles} x {args.tiles} tiles ({drawn} drawn), {strokes} pen-down "
-                 f"strokes of the Commander's plan; ")
+        seams = tiles.seams_of(args.seam_pass)
+        windows = tiles.windows(args.tiles, seams)
+        with common.tiles_progress("export", 1, args.tiles, windows) as progress:
+            lines, strokes, drawn = deploy.tiled_lines(commander, target, args.tiles, progress,
+                                                       seams)
+        seam_pass = (f" and a seam pass of {args.tiles - 1} x {args.tiles - 1}"
+                     if seams == "offset" and args.tiles > 1 else "")
+        tiled = (f"{args.tiles} x {args.tiles} tiles{seam_pass} ({drawn} drawn), "
+                 f"{strokes} pen-down strokes of the Commander's plan; ")
         if args.format in PLOT_FORMATS:
             text, order = plotted(args, lines, page, plotter)
             write(out, text, prepared)

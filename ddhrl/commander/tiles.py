@@ -69,6 +69,9 @@ COARSE_PENS = ("sheet", "tile")
 """How the coarse pass's strokes are drawn on the sheet (module docstring)."""
 SEAMS = ("none", "offset")
 """Whether a seam pass of offset windows follows the tiles (module docstring)."""
+DEFAULT_SEAMS = "none"
+"""The seam pass the sketcher and the command lines take unless told
+(experiments/results/tiles.md measures both)."""
 
 
 class Tiled(NamedTuple):
@@ -87,6 +90,18 @@ class Tiled(NamedTuple):
     starts: jax.Array  # (N, E, T, 2) each stroke's start
     ends: jax.Array  # (N, E, T, 2) each stroke's end
     down: jax.Array  # (N, E, T) 1 where the stroke inks
+
+
+def seams_of(seam_pass: bool | None) -> str:
+    """The ``seams`` of a command line's ``--seam-pass`` / ``--no-seam-pass`` (None: neither,
+    ``DEFAULT_SEAMS``)."""
+    return DEFAULT_SEAMS if seam_pass is None else ("offset" if seam_pass else "none")
+
+
+def windows(k: int, seams: str) -> int:
+    """Episodes a tiled sketch of ``K`` plays after its coarse pass: the tiles, and the seam
+    pass's windows with ``seams="offset"`` (none for ``K = 1``)."""
+    return 0 if k == 1 else k * k + ((k - 1) ** 2 if seams == "offset" else 0)
 
 
 def downsample(image: jax.Array, k: int) -> jax.Array:
@@ -271,7 +286,7 @@ def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int, pla
 
 
 def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "tile",
-                        player=None, seams: str = SEAMS[0]):
+                        player=None, seams: str = DEFAULT_SEAMS):
     """``sketch(actor_params, targets (N, 42K, 42K)) -> Tiled``, jitted (one compile per ``K``
     and batch shape). ``player(params, target (42, 42)) -> (canvas, (p0, p1, down))`` plays
     the coarse pass's and every tile's episode (default: the policy's deterministic one,

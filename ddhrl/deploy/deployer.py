@@ -200,14 +200,16 @@ class Deployer:
 
 
 def tiled_lines(commander: Policy, target: np.ndarray, k: int,
-                progress: Callable[[int, int], None] | None = None
-                ) -> tuple[list[np.ndarray], int, int]:
+                progress: Callable[[int, int], None] | None = None,
+                seams: str = tiles.DEFAULT_SEAMS) -> tuple[list[np.ndarray], int, int]:
     """``(polylines in sheet mm, pen-down strokes, tiles drawn)`` of the tiled sketch of
     ``target`` (``(1, 42K, 42K)``; ``ddhrl.commander.tiles``, the policy's episodes on the
-    imaginary canvas): every episode's pen-down runs, the coarse pass's first, then the tiles'
-    in row-major order. ``progress(sketches, tiles_drawn)`` is called once it is drawn."""
+    imaginary canvas, with or without the seam pass, ``seams``): every episode's pen-down
+    runs, the coarse pass's first, then the tiles' in row-major order, then the seam pass's.
+    ``progress(sketches, tiles_drawn)`` is called once it is drawn."""
     cfg = commander.config.env
-    sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor, k)
+    sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor, k,
+                                       seams=seams)
     tiled = jax.device_get(sketch(commander.actor_params, target))
     if progress is not None:
         progress(1, int(tiled.tiles_drawn[0]))
