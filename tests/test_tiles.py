@@ -106,7 +106,7 @@ def test_ink_on_a_tile_border_alone_gets_strokes_from_the_seam_pass(commander):
     k = 2
     target = jnp.zeros((1, k * SIZE, k * SIZE)).at[:, 20:64, 41:43].set(1.0)  # on x = 42
     target = target.at[:, 41:43, 20:64].set(1.0)  # and on y = 42: a cross on the corner
-    none = tiles.make_tiled_sketcher(env, actor, k)(params, target)
+    none = tiles.make_tiled_sketcher(env, actor, k, seams="none")(params, target)
     tiled = tiles.make_tiled_sketcher(env, actor, k, seams="offset")(params, target)
     assert none.starts.shape[1] == 1 + k * k
     assert tiled.starts.shape[1] == 1 + k * k + (k - 1) ** 2
@@ -303,7 +303,8 @@ def test_export_tiles_plots_in_mm_inside_the_margins_ordered_never_longer(tmp_pa
         out = tmp_path / f"{name}.svg"
         assert export.main([*args, "--out", str(out), *extra]) == 0
         said = capsys.readouterr().out
-        assert "2 x 2 tiles (4 drawn)" in said and "210 x 297 mm page" in said
+        assert f"({tiles.windows(2, tiles.DEFAULT_SEAMS)} drawn)" in said  # every tile's
+        assert said.count("2 x 2 tiles") == 1 and "210 x 297 mm page" in said
         text = out.read_text()
         size, lines = svg_page_and_lines(text)
         assert size == (210, 297) and lines
@@ -326,16 +327,17 @@ def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
     target[:, :, ::7] = 0.0  # ink everywhere but for thin gaps
     sketch = tiles.make_tiled_sketcher(env, actor, k)(params, target)
     episodes = tiles.plan_mm(sketch, 0, k, mm)
-    assert len(episodes) == 1 + k * k
+    windows = tiles.windows(k, tiles.DEFAULT_SEAMS)  # the tiles, then any seam pass's
+    assert len(episodes) == 1 + windows
     side = SIZE * mm / k  # a tile's side on the sheet, mm
-    for tile, (starts, ends, down) in enumerate(episodes[1:]):
+    for tile, (starts, ends, down) in enumerate(episodes[1:1 + k * k]):
         lines = plot.pen_down_lines(starts, ends, down)
         assert lines, f"tile {tile} drew nothing"
         corner = np.array([tile % k, tile // k]) * side  # row-major
         points = np.concatenate(lines)  # a tile's pen stays on its canvas
         assert np.all(points >= corner - 1e-4) and np.all(points <= corner + side + 1e-4)
     lines, strokes, drawn = deployer.tiled_lines(load_pair("pretrained").commander, target, k)
-    assert drawn == k * k and strokes == int(sketch.strokes[0])
+    assert drawn == windows and strokes == int(sketch.strokes[0])
     flat = [line for s, e, d in episodes for line in plot.pen_down_lines(s, e, d)]
     assert len(lines) == len(flat)
     for got, want in zip(lines, flat, strict=True):
@@ -373,7 +375,8 @@ def test_export_tiles_writes_gcode_and_hpgl_through_the_same_plan(tmp_path, caps
     for fmt in ("gcode", "hpgl"):
         assert export.main([*args, "--format", fmt, "--out", str(tmp_path / f"grid.{fmt}")]) == 0
         said[fmt] = capsys.readouterr().out
-        assert "2 x 2 tiles (4 drawn)" in said[fmt]
+        assert "2 x 2 tiles" in said[fmt]
+        assert f"({tiles.windows(2, tiles.DEFAULT_SEAMS)} drawn)" in said[fmt]
     summary = said["gcode"].split("; ")[1]
     assert summary in said["hpgl"] and "HPGL for the hp7475a" in said["hpgl"]
     generic = plotters.get("generic")

@@ -64,13 +64,13 @@ def add_robot_argument(ap: argparse.ArgumentParser, help: str) -> None:
     ap.add_argument("--robot", choices=sorted(ARMS), help=help)
 
 
-def add_seam_pass_argument(ap: argparse.ArgumentParser) -> None:
+def add_seam_pass_argument(ap: argparse.ArgumentParser, default: bool) -> None:
     """``--seam-pass`` / ``--no-seam-pass`` of a tiled sketch (``--tiles``), as eval and export
-    take it."""
+    take it; ``default``: whether the sketcher's default has it (for the help)."""
     ap.add_argument("--seam-pass", action=argparse.BooleanOptionalAction,
                     help="with --tiles: after the K x K tiles, (K-1) x (K-1) overlapping tile "
                          "episodes centred on the inner tile corners, on what is left to draw "
-                         "(ddhrl.commander.tiles; default: tiles.DEFAULT_SEAMS)")
+                         f"(ddhrl.commander.tiles; default {'on' if default else 'off'})")
 
 
 def add_sim_arguments(ap: argparse.ArgumentParser) -> None:

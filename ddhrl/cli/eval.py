@@ -39,7 +39,7 @@ is refused in one line, exit 2. ``--refine N`` with ``--tiles`` refines the
 plan of every episode (the coarse pass's and each tile's) by ``N`` Adam steps on its own target,
 the imaginary canvas's ink (``tiles.refined_player``). ``--seam-pass`` adds the seam pass of
 ``(K-1) x (K-1)`` overlapping tiles on the inner tile corners after the grid, ``--no-seam-pass``
-leaves it out (default ``tiles.DEFAULT_SEAMS``; either one without ``--tiles`` is refused in
+leaves it out (default on, ``tiles.DEFAULT_SEAMS``; either one without ``--tiles`` is refused in
 one line, exit 2). It writes
 ``metrics.json`` (``tiles.evaluate``'s summary: rel-L2, blurred rel-L2, chamfer in mm on the
 sheet, strokes, tiles drawn, seams, seconds a sketch; those of the 42 px sketch upsampled as
@@ -134,7 +134,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--tiles", type=int, metavar="K",
                     help="sketch targets of 42K px as a coarse pass and K x K tiles, on the "
                          "imaginary canvas alone (ddhrl.commander.tiles; no --sim)")
-    common.add_seam_pass_argument(ap)
+    common.add_seam_pass_argument(ap, tiles.DEFAULT_SEAMS == "offset")
     image_targets.add_arguments(ap)
     return ap.parse_args(argv)
 

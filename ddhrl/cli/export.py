@@ -47,7 +47,7 @@ plot time before and after included; the SVG's pen and the default ``--merge-tol
 ``--source robot``, ``--canvas-origin``, ``--condition`` and ``--robot`` are refused with it.
 ``--seam-pass`` / ``--no-seam-pass`` add or leave out the seam pass, ``(K-1) x (K-1)``
 overlapping tile episodes on the inner tile corners after the grid, their strokes in the plan
-like the tiles' (default ``tiles.DEFAULT_SEAMS``; either one without ``--tiles`` is refused).
+like the tiles' (default on, ``tiles.DEFAULT_SEAMS``; either one without ``--tiles`` is refused).
 An arm format has the arm draw the plan open loop (``ddhrl.deploy.deployer.draw_lines``): its
 polylines in vpype's order from the start pen (``plot.order``; ``--keep-order``: the coarse
 pass's, then the tiles', then the seam pass's), each stroke's goal the offset from the synced
@@ -150,7 +150,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="export the Commander's tiled sketch of the target at 42K px, a "
                          "coarse pass and K x K tiles (ddhrl.commander.tiles): plotted as "
                          "planned, or drawn by the arm open loop on the plan")
-    common.add_seam_pass_argument(ap)
+    common.add_seam_pass_argument(ap, tiles.DEFAULT_SEAMS == "offset")
     image_targets.add_arguments(ap)
     return ap.parse_args(joined_values(sys.argv[1:] if argv is None else argv,
                                       ("--canvas-origin", "--pen-up", "--pen-down")))

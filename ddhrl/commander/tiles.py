@@ -69,9 +69,9 @@ COARSE_PENS = ("sheet", "tile")
 """How the coarse pass's strokes are drawn on the sheet (module docstring)."""
 SEAMS = ("none", "offset")
 """Whether a seam pass of offset windows follows the tiles (module docstring)."""
-DEFAULT_SEAMS = "none"
-"""The seam pass the sketcher and the command lines take unless told
-(experiments/results/tiles.md measures both)."""
+DEFAULT_SEAMS = "offset"
+"""The seam pass the sketcher and the command lines take unless told: on, as it lowers the
+seam band's rel-L2 and the whole sketch's too (experiments/results/tiles.md measures both)."""
 
 
 class Tiled(NamedTuple):
