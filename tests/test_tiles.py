@@ -64,6 +64,77 @@ def test_a_blank_tile_is_not_drawn(commander):
     assert float(down[1:].sum()) == 0
 
 
+def test_windows_at_any_origin_split_and_join_as_the_grid_does():
+    image = jnp.arange(126 * 126, dtype=jnp.float32).reshape(126, 126) / 126**2
+    origins = tiles.offset_origins(3, SIZE)
+    parts = tiles.split_windows(image, origins, SIZE)
+    np.testing.assert_array_equal(parts[1], image[21:63, 63:105])  # row-major: top right second
+    np.testing.assert_array_equal(tiles.split_tiles(image, 3),
+                                  tiles.split_windows(image, tiles.tile_origins(3, SIZE), SIZE))
+    joined = np.asarray(tiles.join_windows(parts, origins, (126, 126)))
+    np.testing.assert_array_equal(joined[:21], 0.0)  # outside every window: blank
+    np.testing.assert_allclose(joined[21:105, 21:105], image[21:105, 21:105], rtol=1e-6)
+    overlapping = jnp.asarray([[0, 0], [21, 21]], jnp.float32)  # a tile and an offset window
+    joined = np.asarray(tiles.join_windows(tiles.split_windows(image, overlapping, SIZE),
+                                           overlapping, (126, 126)))
+    both = 1 - (1 - image[21:42, 21:42]) ** 2  # where they overlap, the ink is composited
+    np.testing.assert_allclose(joined[21:42, 21:42], both, rtol=1e-5)
+    np.testing.assert_allclose(joined[42:63, 42:63], image[42:63, 42:63], rtol=1e-6)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_offset_windows_are_centred_on_inner_corners_and_run_along_every_inner_border(k):
+    origins = np.asarray(tiles.offset_origins(k, SIZE))
+    corners = [(SIZE * i, SIZE * j) for j in range(1, k) for i in range(1, k)]  # (x, y) row-major
+    np.testing.assert_array_equal(origins + SIZE // 2, corners)
+    assert origins.min() >= 0 and origins.max() + SIZE <= k * SIZE
+    # Every inner border's pixels, but for the half tile at the sheet's edge, lie on the middle
+    # column (vertical borders) or row (horizontal ones) of some window, and every border's
+    # middle is among them.
+    middle = np.zeros((k * SIZE, k * SIZE), bool)
+    for x, y in origins.astype(int):
+        middle[y:y + SIZE, x + SIZE // 2] = True
+        middle[y + SIZE // 2, x:x + SIZE] = True
+    inner = slice(SIZE // 2, k * SIZE - SIZE // 2)
+    for border in range(SIZE, k * SIZE, SIZE):
+        assert middle[inner, border].all() and middle[border, inner].all()
+        assert middle[k * SIZE // 2, border] and middle[border, k * SIZE // 2]
+
+
+def test_ink_on_a_tile_border_alone_gets_strokes_from_the_seam_pass(commander):
+    env, actor, params = commander
+    k = 2
+    target = jnp.zeros((1, k * SIZE, k * SIZE)).at[:, 20:64, 41:43].set(1.0)  # on x = 42
+    target = target.at[:, 41:43, 20:64].set(1.0)  # and on y = 42: a cross on the corner
+    none = tiles.make_tiled_sketcher(env, actor, k, seams="none")(params, target)
+    tiled = tiles.make_tiled_sketcher(env, actor, k, seams="offset")(params, target)
+    assert none.starts.shape[1] == 1 + k * k
+    assert tiled.starts.shape[1] == 1 + k * k + (k - 1) ** 2
+    np.testing.assert_array_equal(tiled.down[:, :1 + k * k], none.down)  # the same before it
+    assert float(tiled.down[0, 1 + k * k:].sum()) > 0
+    assert int(tiled.strokes[0]) == int(tiled.down[0].sum())
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_the_seam_pass_plan_stays_inside_the_sheet_in_mm(commander, k):
+    env, actor, params = commander
+    targets = data.load("builtin:test", size=k * SIZE, limit=2).images
+    tiled = tiles.make_tiled_sketcher(env, actor, k, seams="offset")(params, targets)
+    mm = 5.0
+    for index in range(len(targets)):
+        episodes = tiles.plan_mm(tiled, index, k, mm)
+        assert len(episodes) == 1 + k * k + (k - 1) ** 2
+        for starts, ends, _ in episodes[1 + k * k:]:
+            for points in (starts, ends):
+                assert points.min() >= 0 and points.max() <= SIZE * mm  # the 210 mm sheet
+
+
+def test_the_seam_pass_is_an_option_of_two_names(commander):
+    env, actor, _ = commander
+    with pytest.raises(ValueError, match="seams must be one of"):
+        tiles.make_tiled_sketcher(env, actor, 2, seams="overlap")
+
+
 def test_seam_band_lies_around_inner_borders_only():
     band = np.asarray(tiles.seam_mask(2, SIZE))
     np.testing.assert_array_equal(np.flatnonzero(band[0]), np.arange(39, 45))  # 3 px each side
@@ -114,6 +185,40 @@ def test_eval_tiles_writes_the_tiled_sketches_and_metrics(tmp_path):
     assert {"rel_l2", "plain_rel_l2", "chamfer_mm", "seam_rel_l2", "s_per_sketch"} <= set(metrics)
     assert (out / "sketches.png").is_file() and (out / "targets" / "0001.png").is_file()
     assert len((out / "per_target.csv").read_text().splitlines()) == 3
+
+
+def test_eval_tiles_takes_the_seam_pass_and_refuses_it_without_tiles(tmp_path, capsys):
+    import json
+
+    from ddhrl.cli import eval as evaluation
+
+    out = tmp_path / "out"
+    assert evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2",
+                            "--seam-pass", "--limit", "2", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["seams"] == "offset" and metrics["tiles_drawn"] <= 5
+    capsys.readouterr()
+    assert evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test",
+                            "--no-seam-pass", "--out", str(tmp_path / "plain")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tiles" in err[0] and not (tmp_path / "plain").exists()
+
+
+def test_export_tiles_plots_the_seam_pass_inside_the_margins(tmp_path, capsys):
+    from plot_files import svg_page_and_lines
+
+    from ddhrl.cli import export
+
+    grid = _grid_png(tmp_path / "grid.png")
+    out = tmp_path / "seams.svg"
+    assert export.main(["--ckpt", "pretrained", "--targets", str(grid), "--tiles", "2",
+                        "--seam-pass", "--paper", "a4", "--margin", "15", "--format", "svg",
+                        "--out", str(out)]) == 0
+    assert "2 x 2 tiles and a seam pass of 1 x 1 (" in capsys.readouterr().out
+    (width, height), lines = svg_page_and_lines(out.read_text())
+    points = np.concatenate(lines)
+    assert lines and np.all(points >= 15 - 1e-3)
+    assert np.all(points[:, 0] <= width - 15 + 1e-3) and np.all(points[:, 1] <= height - 15 + 1e-3)
 
 
 def test_evaluate_reports_progress_over_sketches_and_tiles(commander):
@@ -198,7 +303,8 @@ def test_export_tiles_plots_in_mm_inside_the_margins_ordered_never_longer(tmp_pa
         out = tmp_path / f"{name}.svg"
         assert export.main([*args, "--out", str(out), *extra]) == 0
         said = capsys.readouterr().out
-        assert "2 x 2 tiles (4 drawn)" in said and "210 x 297 mm page" in said
+        assert f"({tiles.windows(2, tiles.DEFAULT_SEAMS)} drawn)" in said  # every tile's
+        assert said.count("2 x 2 tiles") == 1 and "210 x 297 mm page" in said
         text = out.read_text()
         size, lines = svg_page_and_lines(text)
         assert size == (210, 297) and lines
@@ -221,16 +327,17 @@ def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
     target[:, :, ::7] = 0.0  # ink everywhere but for thin gaps
     sketch = tiles.make_tiled_sketcher(env, actor, k)(params, target)
     episodes = tiles.plan_mm(sketch, 0, k, mm)
-    assert len(episodes) == 1 + k * k
+    windows = tiles.windows(k, tiles.DEFAULT_SEAMS)  # the tiles, then any seam pass's
+    assert len(episodes) == 1 + windows
     side = SIZE * mm / k  # a tile's side on the sheet, mm
-    for tile, (starts, ends, down) in enumerate(episodes[1:]):
+    for tile, (starts, ends, down) in enumerate(episodes[1:1 + k * k]):
         lines = plot.pen_down_lines(starts, ends, down)
         assert lines, f"tile {tile} drew nothing"
         corner = np.array([tile % k, tile // k]) * side  # row-major
         points = np.concatenate(lines)  # a tile's pen stays on its canvas
         assert np.all(points >= corner - 1e-4) and np.all(points <= corner + side + 1e-4)
     lines, strokes, drawn = deployer.tiled_lines(load_pair("pretrained").commander, target, k)
-    assert drawn == k * k and strokes == int(sketch.strokes[0])
+    assert drawn == windows and strokes == int(sketch.strokes[0])
     flat = [line for s, e, d in episodes for line in plot.pen_down_lines(s, e, d)]
     assert len(lines) == len(flat)
     for got, want in zip(lines, flat, strict=True):
@@ -242,6 +349,7 @@ def test_a_tiled_plot_of_ink_everywhere_has_strokes_in_every_tile(commander):
     (["--tiles", "2", "--format", "svg", "--robot", "panda"], "drop --robot"),
     (["--tiles", "2", "--format", "gcode", "--source", "robot"], "drop --source robot"),
     (["--tiles", "2", "--format", "svg", "--canvas-origin", "0.5,0.1,0"], "--canvas-origin"),
+    (["--seam-pass", "--format", "svg"], "go with --tiles K only"),
 ])
 def test_export_tiles_refuses_what_it_cannot_plot_in_one_line(tmp_path, capsys, options, said):
     from ddhrl.cli import export
@@ -267,7 +375,8 @@ def test_export_tiles_writes_gcode_and_hpgl_through_the_same_plan(tmp_path, caps
     for fmt in ("gcode", "hpgl"):
         assert export.main([*args, "--format", fmt, "--out", str(tmp_path / f"grid.{fmt}")]) == 0
         said[fmt] = capsys.readouterr().out
-        assert "2 x 2 tiles (4 drawn)" in said[fmt]
+        assert "2 x 2 tiles" in said[fmt]
+        assert f"({tiles.windows(2, tiles.DEFAULT_SEAMS)} drawn)" in said[fmt]
     summary = said["gcode"].split("; ")[1]
     assert summary in said["hpgl"] and "HPGL for the hp7475a" in said["hpgl"]
     generic = plotters.get("generic")
