@@ -155,6 +155,7 @@ def test_the_panda_s_trajectory_is_its_seven_joints_checked_against_its_limits(p
         trajectory.to_urscript(path)
 
 
+@pytest.mark.slow
 def test_the_export_refuses_urscript_for_the_panda_and_checks_its_csv(panda_pair, tmp_path,
                                                                       capsys):
     args = ["--ckpt", str(panda_pair), "--robot", "panda", "--targets", "builtin:test"]

@@ -115,7 +115,7 @@ def test_ink_on_a_tile_border_alone_gets_strokes_from_the_seam_pass(commander):
     assert int(tiled.strokes[0]) == int(tiled.down[0].sum())
 
 
-@pytest.mark.parametrize("k", [2, 3])
+@pytest.mark.parametrize("k", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_the_seam_pass_plan_stays_inside_the_sheet_in_mm(commander, k):
     env, actor, params = commander
     targets = data.load("builtin:test", size=k * SIZE, limit=2).images
@@ -244,6 +244,7 @@ def test_eval_tiles_progress_bar_is_shown_on_a_terminal_only(monkeypatch, capsys
         assert ("eval 2x2 tiles" in err) == tty
 
 
+@pytest.mark.slow
 def test_a_refined_player_of_no_steps_draws_the_policys_tiled_sketch(commander):
     from ddhrl.commander import refine
 
@@ -257,6 +258,7 @@ def test_a_refined_player_of_no_steps_draws_the_policys_tiled_sketch(commander):
     np.testing.assert_array_equal(refined.strokes, policy.strokes)
 
 
+@pytest.mark.slow
 def test_eval_tiles_refines_every_episode_when_asked(tmp_path):
     import json
 
