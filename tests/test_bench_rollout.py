@@ -34,6 +34,15 @@ def test_times_every_repeat_and_reports_what_it_drew(tmp_path):
         row["sketches_per_s"])
     assert 0.0 < row["rel_l2_real"] <= 2.0 and row["stopped"] == 0.0
     assert payload["n_targets"] == 2 and payload["machine"]["commit"]
+    assert payload["robot"] is None
+
+
+def test_times_the_pair_s_stroker_of_the_arm_asked_for(tmp_path):
+    out = tmp_path / "bench.json"
+    assert bench_rollout.main(["--robot", "panda", "--setting", "kinematic", "--limit", "2",
+                               "--repeats", "1", "--strokes", "2", "--out", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert payload["robot"] == "panda" and payload["results"][0]["stopped"] == 0.0
 
 
 def test_a_bad_setting_is_one_line_and_exit_2(tmp_path, capsys):

@@ -90,6 +90,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench.rollout",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", type=Path, default=Path("pretrained"))
+    common.add_robot_argument(ap, "the pair's Stroker of this arm (ddhrl.eval's --robot)")
     ap.add_argument("--targets", default="builtin:test")
     ap.add_argument("--limit", type=int, default=1024, help="targets: the batch")
     ap.add_argument("--setting", action="append", dest="settings", metavar="SETTING")
@@ -111,13 +112,13 @@ def run(args: argparse.Namespace, given: list[str]) -> int:
     if args.repeats < 1 or args.limit < 1:
         raise ValueError("--repeats and --limit must be >= 1")
     configs = [parse_setting(s) for s in settings]
-    pair = policy.load_pair(args.ckpt)
+    pair = policy.load_pair(args.ckpt, args.robot)
     targets = data.load(args.targets, size=pair.commander.config.env.size,
                         limit=args.limit).images
     payload = {"command": "python -m experiments.bench.rollout " + " ".join(given),
                "machine": machine_info(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-               "ckpt": str(args.ckpt), "targets": args.targets, "n_targets": len(targets),
-               "repeats": args.repeats, "results": []}
+               "ckpt": str(args.ckpt), "robot": args.robot, "targets": args.targets,
+               "n_targets": len(targets), "repeats": args.repeats, "results": []}
     for text, config in zip(settings, configs, strict=True):
         if args.strokes:
             config = dataclasses.replace(config, strokes=args.strokes)

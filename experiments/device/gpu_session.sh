@@ -20,9 +20,9 @@
 #                                  # summarised (experiments.bench.profile); $STEPS shortens it
 #
 # CKPT: pretrained (the shipped pair) or a recipe's run under runs/ (e.g. ego, s5m, or ego_pair:
-# the ego Commander with the s5m Stroker); CKPT@ROBOT (eval, figures, throughput) deploys the
-# pair's Stroker of that arm (--robot: pretrained@panda), its outputs under runs/CKPT_ROBOT/
-# and named so in $OUT. Everything worth keeping goes under $OUT.
+# the ego Commander with the s5m Stroker); CKPT@ROBOT (eval, figures, throughput, rollout)
+# deploys the pair's Stroker of that arm (--robot: pretrained@panda), its outputs under
+# runs/CKPT_ROBOT/ and named so in $OUT. Everything worth keeping goes under $OUT.
 # Environment:
 #   OUT           the output folder (required);
 #   DDHRL_DATA    the data root (default shared/data/ of this checkout: Quick, Draw!'s
@@ -100,11 +100,12 @@ rollout)  # experiments.bench.rollout: one process, one compile a setting, REPEA
   settings=()
   for setting in ${SUBSTEPS:-100} kinematic; do settings+=(--setting "$setting"); done
   mkdir -p "$out/rollout"
-  for ckpt in "$@"; do
+  for job in "$@"; do
+    ckpt=${job%%@*} robot=$([ "$job" = "${job%%@*}" ] || echo "${job#*@}")
     [ "$ckpt" = pretrained ] || ckpt=runs/$ckpt
-    limited python3 -m experiments.bench.rollout --ckpt "$ckpt" \
+    limited python3 -m experiments.bench.rollout --ckpt "$ckpt" ${robot:+--robot "$robot"} \
       --targets data:eval/unipen_digits.npz --limit 1024 --repeats "${REPEATS:-5}" \
-      "${settings[@]}" --out "$out/rollout/${ckpt##*/}.json" 2>&1 | tail -n 8
+      "${settings[@]}" --out "$out/rollout/${ckpt##*/}${robot:+_$robot}.json" 2>&1 | tail -n 8
   done
   ;;
 eval | figures | throughput)
