@@ -237,7 +237,7 @@ def test_eval_tiles_progress_bar_is_shown_on_a_terminal_only(monkeypatch, capsys
 
     for tty in (False, True):
         monkeypatch.setattr("sys.stderr.isatty", lambda tty=tty: tty)
-        with common.tiles_progress("eval", 3, 2) as progress:
+        with common.tiles_progress("eval", 3, 2, tiles.windows(2, "none")) as progress:
             progress(2, 5)
             progress(1, 2)
         err = capsys.readouterr().err

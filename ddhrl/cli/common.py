@@ -73,6 +73,12 @@ def add_seam_pass_argument(ap: argparse.ArgumentParser, default: bool) -> None:
                          f"(ddhrl.commander.tiles; default {'on' if default else 'off'})")
 
 
+def check_seam_pass(args: argparse.Namespace) -> None:
+    """``--seam-pass`` / ``--no-seam-pass`` only with ``--tiles``."""
+    if args.seam_pass is not None and args.tiles is None:
+        raise ValueError("--seam-pass and --no-seam-pass go with --tiles K only")
+
+
 def add_sim_arguments(ap: argparse.ArgumentParser) -> None:
     """``--sim`` and its ``--kinematic`` shorthand, as the deploying commands take them."""
     ap.add_argument("--sim", choices=SIMS,
@@ -196,13 +202,12 @@ def _exit_now(code: int) -> typing.NoReturn:
 
 
 @contextlib.contextmanager
-def tiles_progress(name: str, n_targets: int, k: int, windows: int | None = None):
+def tiles_progress(name: str, n_targets: int, k: int, windows: int):
     """Command ``name``'s progress bar on stderr over ``n_targets`` tiled sketches of ``K x K``
     tiles and the tiles they drew (the first batch's compiling included), shown only where
     stderr is a terminal; yields its ``progress(sketches, tiles_drawn)``
     (``ddhrl.commander.tiles.evaluate``'s). ``windows``: the tiles a sketch may draw, the seam
-    pass's among them (default ``K * K``, none for ``K = 1``)."""
-    windows = (k * k if k > 1 else 0) if windows is None else windows
+    pass's among them (``ddhrl.commander.tiles.windows``)."""
     bar = tqdm(total=n_targets, unit="sketch", desc=f"{name} {k}x{k} tiles", file=sys.stderr,
                dynamic_ncols=True, disable=not sys.stderr.isatty(), leave=False)
     drawn = [0]

@@ -200,8 +200,7 @@ def check_args(args: argparse.Namespace) -> None:
     if args.timestep is not None and not (math.isfinite(args.timestep)
                                           and 0 < args.timestep <= MAX_TIMESTEP):
         raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
-    if args.seam_pass is not None and args.tiles is None:
-        raise ValueError("--seam-pass and --no-seam-pass go with --tiles K only")
+    common.check_seam_pass(args)
     arm = [name for name in arm_options(args) if name != "--refine"]
     if args.tiles is not None and arm:
         raise ValueError(f"--tiles measures sketches on the imaginary canvas only (the arm "

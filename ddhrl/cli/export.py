@@ -207,9 +207,8 @@ def parse_plotter(args: argparse.Namespace) -> plotters.Plotter:
 
 def check_tiles(args: argparse.Namespace) -> None:
     """``--tiles`` and what it cannot go with, checked before any work."""
+    common.check_seam_pass(args)
     if args.tiles is None:
-        if args.seam_pass is not None:
-            raise ValueError("--seam-pass and --no-seam-pass go with --tiles K only")
         return
     if not 1 <= args.tiles <= tiles.MAX_TILES:
         raise ValueError(f"--tiles must be in 1..{tiles.MAX_TILES}, got {args.tiles}")
@@ -248,8 +247,9 @@ def plotted(args: argparse.Namespace, lines_mm, page: plot.Page, plotter: plotte
         return plot.to_svg(drawn, pen_mm=plot.PEN_MM / k), plot.summary(drawn)
     if args.format == "gcode":
         return plot.to_gcode(drawn), plot.summary(drawn)
-    text, note = plot.to_hpgl(drawn, args.hpgl_device or HPGL_DEVICE)
-    return text, f"{plot.summary(drawn)}; HPGL for the {args.hpgl_device or HPGL_DEVICE}" + (
+    device = args.hpgl_device or HPGL_DEVICE
+    text, note = plot.to_hpgl(drawn, device)
+    return text, f"{plot.summary(drawn)}; HPGL for the {device}" + (
         f" ({note.strip().rstrip('.')})" if note else "")
 
 

@@ -167,7 +167,7 @@ def train_sac(
                 with stop_on_sigterm() as stopped:
                     result = train(jax.random.PRNGKey(config.seed), resume=options.resume,
                                    time_limit=options.time_limit, stop=stopped,
-                                   trace_dir=None if options.trace is None else str(options.trace))
+                                   trace_dir=options.trace)
             finally:
                 checkpointer.close()
             if stopped():

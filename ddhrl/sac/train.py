@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -606,7 +607,7 @@ def make_train(
 
     def train(key: jax.Array, resume: bool = False, time_limit: float | None = None,
               stop: Callable[[], bool] | None = None,
-              trace_dir: str | None = None) -> TrainResult:
+              trace_dir: str | os.PathLike | None = None) -> TrainResult:
         deadline = None if time_limit is None else time.monotonic() + time_limit
         timer = timing.PhaseTimer()
         if checkpointer is not None and not resume and checkpointer.latest_step() is not None:
