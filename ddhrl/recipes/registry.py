@@ -57,6 +57,9 @@ _SCRATCH_COMMANDER = {"env.ego_surround": "learned_signed", "sac.share_critic_en
                       "env.end_point_head": True}
 _SCRATCH_STROKER = {"save_replay": False, "env.mode": "kinematic", **_LR_1E3,
                     "sac.final_lr_fraction": 0.1, "env.reward_scales.tilt_excess": -20.0}
+# Eq. 2's orientation weight at the targets' scale: 3 deg of Euler error (0.052 rad) then costs
+# 0.52, what 0.52 mm of tip error costs in centimetres at -10.
+_ORIENT_AT_TARGET_SCALE = {"env.reward_scales.orientation": -10.0}
 
 RECIPES: dict[str, Recipe] = {
     "smoke": Recipe("stroker", "tiny", {}, "the tiny Stroker preset: a machine's first check"),
@@ -178,6 +181,19 @@ RECIPES: dict[str, Recipe] = {
         "sac.num_timesteps": 1_000_000, "sac.replay_size": 300_000, "sac.eval_every": 100_000},
         "scratchcpu with the tilt band narrowed from 10 to 2 degrees: the pen's Euler error "
         "drifts to 7 within the band, where the target is 3"),
+    "scratchorient": Recipe("stroker", "paper", {**_SCRATCH_STROKER, **_ORIENT_AT_TARGET_SCALE,
+                                                 "env.goal_linear_head": True,
+                                                 "env.goal_action_critic": True,
+                                                 "hindsight": 0.5},
+                            "scratchlinher with Eq. 2's orientation weighed 10 per radian for "
+                            "1: the 3 deg Euler target then costs what the 0.5 mm tip target "
+                            "does, where at 1 a degree weighs as 0.017 mm and the pen drifts"),
+    "scratchcpuorient": Recipe("stroker", "tiny", {
+        "env.kinematic_features": False, "env.goal_linear_head": True,
+        "env.goal_action_critic": True, "env.reward_scales.tilt_excess": -20.0,
+        **_ORIENT_AT_TARGET_SCALE,
+        "sac.num_timesteps": 1_000_000, "sac.replay_size": 300_000, "sac.eval_every": 100_000},
+        "scratchcpu with scratchorient's orientation weight: its CPU screen"),
     "scratchprecise": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
                                                   "env.goal_linear_head": True,
                                                   "env.goal_action_critic": True,
