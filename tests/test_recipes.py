@@ -16,8 +16,9 @@ from ddhrl.sac import driver
 from ddhrl.stroker.config import StrokerTrainConfig
 
 # What a run's config may differ in from a shipped actor's without changing its training: the
-# checkpoints kept, where the data and the scene file lie on the machine that trained it.
-MACHINE_FIELDS = ("keep", "data", "eval_data", "env.xml_path")
+# checkpoints kept, where the data and the scene file lie on the machine that trained it, who
+# simulated its evaluations' strokes (the same strokes, native or MJX: tests/test_native.py).
+MACHINE_FIELDS = ("keep", "data", "eval_data", "env.xml_path", "eval_sim")
 
 
 def shipped_config(pair: str, role: str):

@@ -19,12 +19,14 @@ from ddhrl.cli import train_commander, train_stroker
 from ddhrl.commander import config as commander_config
 from ddhrl.commander import train as commander
 from ddhrl.core import metrics
-from ddhrl.core.checkpoint import CheckpointError
+from ddhrl.core.checkpoint import CheckpointError, from_jsonable, to_jsonable
 from ddhrl.deploy import policy
 from ddhrl.sac import driver
 from ddhrl.sac.networks import init_params
 from ddhrl.stroker import config as stroker_config
 from ddhrl.stroker import train as stroker
+from ddhrl.stroker.env import StrokerEnv
+from ddhrl.stroker.native import NativeStrokerEnv
 from experiments.baselines.random_policy import random_rel_l2
 
 pytestmark = pytest.mark.xdist_group("train")
@@ -144,7 +146,7 @@ def test_tiny_stroker_improves_tip_error(tmp_path, robot):
     tiny = stroker_config.PRESETS["tiny"]
     config = dataclasses.replace(tiny, env=dataclasses.replace(tiny.env, robot=robot))
     result = stroker.run(config, driver.RunOptions(out=tmp_path, progress=False))
-    physics = stroker.physics_env(config)
+    physics = stroker.evaluation_env(config)
     evaluate = stroker.make_stroke_evaluator(
         physics, stroker.deterministic_policy(result.sac.networks.actor),
         config.eval_envs, config.eval_strokes,
@@ -379,3 +381,21 @@ def test_every_recipe_builds_its_config():
                                                                            ego.sac.num_timesteps)
     assert dataclasses.replace(resumed, seed=ego.seed, sac=ego.sac) == ego
     assert recipes.recipe_config("ego") == ego
+
+
+def test_the_stroker_evaluates_on_native_mujoco_unless_told_and_old_runs_keep_their_sim():
+    tiny = stroker_config.PRESETS["tiny"]
+    on_mjx = dataclasses.replace(tiny, sim="mjx")
+    assert isinstance(stroker.evaluation_env(on_mjx), NativeStrokerEnv)
+    for config in (dataclasses.replace(on_mjx, eval_sim="mjx"),
+                   dataclasses.replace(on_mjx, eval_sim=None)):
+        env = stroker.evaluation_env(config)
+        assert not isinstance(env, NativeStrokerEnv) and isinstance(env, StrokerEnv)
+        assert env.sim == "mjx" and env.config.mode == "physics"
+    # A run saved before eval_sim existed evaluated with its training's sim, and still does.
+    saved = to_jsonable(on_mjx)
+    del saved["eval_sim"]
+    old = from_jsonable(type(tiny), saved)
+    assert old.eval_sim is None and stroker.evaluation_env(old).sim == "mjx"
+    with pytest.raises(ValueError, match="eval_sim"):
+        dataclasses.replace(tiny, eval_sim="bullet")

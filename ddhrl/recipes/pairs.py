@@ -287,7 +287,7 @@ def _stroke_validation(strokers: dict[str, Policy]) -> dict[str, float]:
     for name, policy in strokers.items():
         config = policy.config
         evaluate = stroker_train.make_stroke_evaluator(
-            stroker_train.physics_env(config),
+            stroker_train.evaluation_env(config),
             stroker_train.deterministic_policy(policy.networks.actor), config.eval_envs,
             config.eval_strokes)
         runs = [jax.device_get(evaluate(policy.actor_params, stroker_train.validation_key(c)))

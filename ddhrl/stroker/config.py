@@ -354,13 +354,25 @@ class StrokerTrainConfig:
     """Fraction of each sampled batch relabelled with the goal its stroke reached
     (``ddhrl.stroker.hindsight``); 0: off, the paper's SAC."""
     sim: str | None = None
-    """Who simulates physics, in training and in its evaluations: "mjx" or "mujoco" (native,
-    on the host's cores); None: ``default_sim()``, MJX on a GPU, native MuJoCo elsewhere."""
+    """Who simulates the training's physics (``env.mode == "physics"``): "mjx" or "mujoco"
+    (native, on the host's cores); None: ``default_sim()``, MJX on a GPU, native MuJoCo
+    elsewhere."""
+    eval_sim: str | None = "mujoco"
+    """Who simulates the evaluations' strokes: native MuJoCo on the host's cores by default, on
+    every device. An evaluation is ``eval_strokes`` consecutive strokes of ``env.n_substeps``
+    physics steps for only ``eval_envs`` arms: on MJX thousands of small sequential kernels
+    (a third of a kinematic run's time on a GPU), on the host's threads a second or two, and
+    the same strokes (``tests/test_native.py``) as the test goals' native evaluation. "mjx", or
+    None: the training's ``sim``."""
+
+    LEGACY_VALUES: ClassVar[dict[str, object]] = {"eval_sim": None}
+    """Runs saved before ``eval_sim`` evaluated with their training's ``sim``."""
 
     def __post_init__(self):
-        if self.sim not in (None, "mjx", "mujoco"):
-            raise ValueError(f"StrokerTrainConfig.sim must be 'mjx', 'mujoco' or None, got "
-                             f"{self.sim!r}")
+        for name in ("sim", "eval_sim"):
+            if getattr(self, name) not in (None, "mjx", "mujoco"):
+                raise ValueError(f"StrokerTrainConfig.{name} must be 'mjx', 'mujoco' or None, "
+                                 f"got {getattr(self, name)!r}")
         if not 0.0 <= self.hindsight <= 1.0:
             raise ValueError(f"StrokerTrainConfig.hindsight must be in [0, 1], got "
                              f"{self.hindsight}")

@@ -95,6 +95,11 @@ def physics_env(config: StrokerTrainConfig, env: StrokerConfig | None = None) ->
     return StrokerEnv(env, sim="mjx")
 
 
+def evaluation_env(config: StrokerTrainConfig) -> StrokerEnv:
+    """The physics of ``config``'s evaluations (``StrokerTrainConfig.eval_sim``)."""
+    return physics_env(dataclasses.replace(config, sim=config.eval_sim or config.sim))
+
+
 def validation_key(config: StrokerTrainConfig) -> jax.Array:
     """The key of every evaluation's goals: the same goals each time, from a stream of their
     own (``SELECT`` picks the best actor on them)."""
@@ -103,11 +108,11 @@ def validation_key(config: StrokerTrainConfig) -> jax.Array:
 
 def make_on_eval(config: StrokerTrainConfig):
     # Evaluation always simulates physics, whatever mode training used.
-    evaluation_env = physics_env(config)
+    env = evaluation_env(config)
 
     def for_sac(sac):
         evaluate = make_stroke_evaluator(
-            evaluation_env, deterministic_policy(sac.networks.actor), config.eval_envs,
+            env, deterministic_policy(sac.networks.actor), config.eval_envs,
             config.eval_strokes,
         )
         key = validation_key(config)
