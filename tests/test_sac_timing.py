@@ -1,5 +1,6 @@
 """Where training time goes: the phase timers and the trace summary."""
 
+import json
 import time
 
 import jax
@@ -8,7 +9,7 @@ import pytest
 
 from ddhrl.sac import SACConfig, make_train, timing
 from ddhrl.sac.pointmass import PointMass
-from experiments.bench import profile
+from experiments.bench import phases, profile
 
 CONFIG = SACConfig(
     num_timesteps=1600, num_envs=8, episode_length=20, replay_size=1600, min_replay_size=200,
@@ -57,3 +58,28 @@ def test_the_summary_refuses_a_folder_without_a_trace(tmp_path):
     with pytest.raises(FileNotFoundError, match="no jax.profiler trace"):
         profile.trace_files(tmp_path)
     assert profile.main([str(tmp_path)]) == 2
+
+
+def test_the_phase_table_reads_every_process_of_a_log_and_refuses_one_without(tmp_path, capsys):
+    log = tmp_path / "run" / "train.log"
+    log.parent.mkdir()
+    log.write_text("resuming\nr: 10.0 s in training: startup 1.0, compile 4.0, train 5.0\n"
+                   "noise\nr: 6.0 s in training: startup 0.5, compile 0.5, train 3.0, eval 2.0\n")
+    out = tmp_path / "phases.json"
+    assert phases.main(["--log", f"r={log}", "--device", "cpu", "--commit", "abc",
+                        "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["chunk"], r["total"], r["train"], r.get("eval")) for r in rows] == [
+        (1, 10.0, 5.0, None), (2, 6.0, 3.0, 2.0)]
+    assert "| r | 2 | - | 6 | 0.5 (8%)" in out.with_suffix(".md").read_text()
+    # One process with its process.json: the whole process's seconds join the row.
+    log.write_text("r: 10.0 s in training: startup 1.0, compile 4.0, train 5.0\n")
+    (log.parent / "process.json").write_text(json.dumps({"process_s": 12.5}))
+    assert phases.main(["--log", f"r={log}", "--device", "cpu", "--commit", "abc",
+                        "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["rows"][0]["process_s"] == 12.5
+    log.write_text("a log of a run that crashed\n")
+    assert phases.main(["--log", f"r={log}", "--device", "cpu", "--commit", "abc",
+                        "--out", str(tmp_path / "other.json")]) == 2
+    assert "no 'NAME: T s in training" in capsys.readouterr().err
+    assert not (tmp_path / "other.json").exists()
