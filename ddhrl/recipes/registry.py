@@ -149,6 +149,10 @@ RECIPES: dict[str, Recipe] = {
     "scratchb256": Recipe("commander", "ego", {**_SCRATCH_COMMANDER, "sac.batch_size": 256},
                           "scratch with batches of 256 for 64: each update of the end-point "
                           "head averages four times the strokes (budget flattens by 10M)"),
+    "scratch10mb256": Recipe("commander", "ego", {**_SCRATCH_COMMANDER, "sac.batch_size": 256,
+                                                 "sac.num_timesteps": 10_000_000},
+                             "scratchb256 for scratch10m's 10M steps: at 3M the larger "
+                             "batches matched what the smaller ones reached at 10M"),
     "scratchstroker": Recipe("stroker", "paper", _SCRATCH_STROKER,
                              "the paper's observation and action at the tiny recipe's learning "
                              "rates, decayed, trained in forward kinematics, with the tilt band"),
@@ -188,6 +192,13 @@ RECIPES: dict[str, Recipe] = {
                             "scratchlinher with Eq. 2's orientation weighed 10 per radian for "
                             "1: the 3 deg Euler target then costs what the 0.5 mm tip target "
                             "does, where at 1 a degree weighs as 0.017 mm and the pen drifts"),
+    "scratchorient20m": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
+                                                    **_ORIENT_AT_TARGET_SCALE,
+                                                    "env.goal_linear_head": True,
+                                                    "env.goal_action_critic": True,
+                                                    "hindsight": 0.5,
+                                                    "sac.num_timesteps": 20_000_000},
+                               "scratchorient for 20M strokes: its tip error still falls at 5M"),
     "scratchcpuorient": Recipe("stroker", "tiny", {
         "env.kinematic_features": False, "env.goal_linear_head": True,
         "env.goal_action_critic": True, "env.reward_scales.tilt_excess": -20.0,
