@@ -178,6 +178,12 @@ profile)  # each recipe as one whole process: its seconds, its phases' (time/*),
     find "$dir/trace" -name '*.xplane.pb' -delete
     find "$dir/trace" -name '*.trace.json.gz' -size +30M -delete
   done
+  # Every recipe's phases in one table (the traced chunk runs slower: the profiler's cost).
+  logs=()
+  for recipe in "$@"; do logs+=(--log "$recipe=$out/profile/$recipe/train.log"); done
+  python3 -m experiments.bench.phases "${logs[@]}" --out "$out/profile/phases.json" \
+    --device "$(nvidia-smi --query-gpu=name --format=csv,noheader | head -n 1)" \
+    --what "gpu_session.sh profile ${STEPS:+with STEPS=$STEPS}, each recipe alone"
   ;;
 *) echo "gpu_session.sh: unknown phase $phase" >&2; exit 2 ;;
 esac
