@@ -5,6 +5,8 @@ refused in one line, and a tiny reproduction that resumes and leaves a pair ``--
 import dataclasses
 import json
 
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from ddhrl.cli import recipes as command
@@ -14,6 +16,7 @@ from ddhrl.deploy import policy
 from ddhrl.recipes import pairs, registry
 from ddhrl.sac import driver
 from ddhrl.stroker.config import StrokerTrainConfig
+from ddhrl.stroker.env import combine_reward, reward_terms
 
 # What a run's config may differ in from a shipped actor's without changing its training: the
 # checkpoints kept, where the data and the scene file lie on the machine that trained it, who
@@ -210,3 +213,20 @@ def test_commander_recipes_pick_their_best_actor_on_validation_targets_never_on_
             continue
         eval_data = registry.recipe_config(name).eval_data
         assert eval_data.startswith("builtin:") or eval_data.endswith(":valid"), (name, eval_data)
+
+
+def test_scratchorient_weighs_the_euler_target_like_the_tip_target():
+    """Its orientation weight makes 3 deg of pen Euler error cost what 0.52 mm of tip error
+    does (Eq. 2's weight 1: what 0.052 mm does), the scale at which both targets are set."""
+    start, goal = jnp.zeros(3), jnp.array([0.02, 0.0, 0.0])
+    # In centimetres at -10, a millimetre costs 1; 3 deg is 0.0524 rad.
+    for name, millimetres in (("scratchorient", 10 * np.radians(3.0)),
+                              ("scratchlinher", np.radians(3.0))):
+        env = registry.recipe_config(name).env
+        preferred = jnp.asarray(env.arm.preferred_pen_angles, jnp.float32)
+        tilted = reward_terms(goal, start, goal, preferred + jnp.radians(jnp.array([3.0, 0.0])),
+                              env)
+        missed = reward_terms(goal, start, goal + jnp.array([millimetres / 1000, 0.0, 0.0]),
+                              preferred, env)
+        np.testing.assert_allclose(combine_reward(tilted, env.reward_scales),
+                                   combine_reward(missed, env.reward_scales), atol=1e-4)
