@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from ddhrl.deploy import policy
 from ddhrl.stroker.config import StrokerConfig
-from experiments.paper import strokers
+from experiments.paper import stroker_press, strokers
 
 
 def test_window_rows_summarise_safe_strokes_per_window():
@@ -47,3 +49,21 @@ def test_goal_windows_of_the_shipped_stroker():
     assert min(means) <= overall["tip_error_mm"] <= max(means)
     for row in windows:
         assert 0.0 <= row["tip_error_mm"] < 50.0 and 0.0 <= row["unsafe"] <= 1.0
+
+
+def test_stroker_press_reports_signed_misses_and_refuses_a_bad_group(tmp_path, capsys):
+    out = tmp_path / "press.json"
+    assert stroker_press.main(["--group", "scratch=scratch", "--arms", "8", "--strokes", "4",
+                               "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["groups"]["scratch"]["rows"]
+    assert 0 < row["strokes"] <= 32
+    assert all(np.isfinite(row[k]) for k in stroker_press.COLUMNS)
+    # A trained Stroker misses by millimetres at most, on average and in any direction.
+    assert abs(row["miss_x_mm"]) < 5 and abs(row["miss_z_mm"]) < 5
+    assert row["mean_xy_miss_norm_mm"] == pytest.approx(np.hypot(row["miss_x_mm"],
+                                                                 row["miss_y_mm"]))
+    assert 0.0 <= row["down_barely_inked"] <= 1.0
+    assert "| scratch | 1 |" in out.with_suffix(".md").read_text()
+    assert stroker_press.main(["--group", "scratch", "--out", str(tmp_path / "bad.json")]) == 2
+    assert "expected NAME=RUN" in capsys.readouterr().err
+    assert not (tmp_path / "bad.json").exists()
