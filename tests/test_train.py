@@ -399,3 +399,12 @@ def test_the_stroker_evaluates_on_native_mujoco_unless_told_and_old_runs_keep_th
     assert old.eval_sim is None and stroker.evaluation_env(old).sim == "mjx"
     with pytest.raises(ValueError, match="eval_sim"):
         dataclasses.replace(tiny, eval_sim="bullet")
+
+
+def test_the_stroker_s_episode_return_evaluation_runs_in_kinematics_whatever_it_trains_in():
+    for preset in ("tiny", "residual", "paper"):
+        config = stroker_config.PRESETS[preset]
+        env = stroker.episode_eval_env(config)
+        assert env.config.mode == "kinematic" and env.sim == "kinematic"
+        assert dataclasses.replace(env.config, mode=config.env.mode) == config.env
+        env.reset(jax.random.PRNGKey(0))  # the preset's action and features hold in kinematics

@@ -125,12 +125,18 @@ def make_on_eval(config: StrokerTrainConfig):
     return for_sac
 
 
+def episode_eval_env(config: StrokerTrainConfig) -> StrokerEnv:
+    """The env of SAC's own episode-return evaluation: forward kinematics, whatever the
+    training's mode. Every physics measure comes from ``make_on_eval``'s strokes; in physics
+    this one would be ``episode_length`` strokes in a row for its arms, a second compile of
+    the physics step and most of an evaluation's seconds, to report ``eval/episode_reward``."""
+    return StrokerEnv(dataclasses.replace(config.env, mode="kinematic"))
+
+
 def run(config: StrokerTrainConfig, options: driver.RunOptions):
     env = physics_env(config) if config.env.mode == "physics" else StrokerEnv(config.env)
-    # SAC's own episode-return evaluation runs in the training mode (cheap); the physics
-    # stroke errors come from the on_eval hook.
     return driver.train_sac(
-        "stroker", config, env, options, eval_env=env,
+        "stroker", config, env, options, eval_env=episode_eval_env(config),
         show=("eval/tip_error_mm", "training/tip_error_mm", "training/angle_error_deg"),
         on_eval=make_on_eval(config), select=SELECT,
         auxiliary_fn=lambda axis: (hindsight.auxiliary(config.env, config.hindsight)
