@@ -4,6 +4,7 @@ the deployment and the export (the scenes themselves: tests/test_scene.py)."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 
 import jax
@@ -40,10 +41,13 @@ def test_a_run_saved_before_arms_had_names_is_the_ur5e_s():
     saved = to_jsonable(PRESETS["tiny"])
     del saved["env"]["robot"]
     assert from_jsonable(StrokerTrainConfig, saved) == PRESETS["tiny"]
-    for name in ("pretrained", "ego", "paper", "scratch"):
+    for name in ("pretrained", "ego", "paper"):
         stroker = policy.resolve_checkpoint(name) / "stroker"
         assert "robot" not in (stroker / "config.json").read_text()
         assert policy.read_config(stroker, StrokerTrainConfig, "stroker").env.robot == "ur5e"
+    # Trained since: it names its arm.
+    stroker = policy.resolve_checkpoint("scratch") / "stroker"
+    assert json.loads((stroker / "config.json").read_text())["env"]["robot"] == "ur5e"
 
 
 def test_robot_picks_the_arm_of_every_trainer_preset_and_stroker_recipe():

@@ -53,7 +53,11 @@ def test_the_scene_path_is_relative_to_the_xml_folder_and_resolves_in_one_place(
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_stroker_configs_name_their_scene_relative_to_the_xml_folder(name):
     saved = json.loads((ROOT / "checkpoints" / name / "stroker" / "config.json").read_text())
-    assert saved["env"]["xml_path"] == SCENE
+    # Saved before arms had names, a config names its scene; since, its arm, whose scene it is.
+    if "robot" in saved["env"]:
+        assert saved["env"]["xml_path"] is None and saved["env"]["robot"] == "ur5e"
+    else:
+        assert saved["env"]["xml_path"] == SCENE
 
 
 def test_an_old_run_with_another_machines_absolute_scene_path_still_loads(tmp_path):

@@ -33,14 +33,15 @@ def test_paper_pair_is_the_paper_presets_trained_to_the_paper_s_step_counts():
     sketcher, arm = policy.load_pair("paper")
     assert policy.resolve_checkpoint("paper") == PAPER
     # Bookkeeping (how many checkpoints a run keeps, where the scene file was, which held-out
-    # split its training-time evaluation read: test then, valid since), and the Stroker's CPU
-    # layout of its SAC passes aside, each config is its trainer's paper preset.
+    # split its training-time evaluation read: test then, valid since, who simulated the
+    # Stroker's evaluations), and the Stroker's CPU layout of its SAC passes aside, each config
+    # is its trainer's paper preset.
     preset = commander_config.PRESETS["paper"]
     assert dataclasses.replace(sketcher.config, keep=preset.keep,
                                eval_data=preset.eval_data) == preset
     paper_stroker = stroker_config.PRESETS["paper"]
     assert dataclasses.replace(
-        arm.config,
+        arm.config, eval_sim=paper_stroker.eval_sim,
         env=dataclasses.replace(arm.config.env, xml_path=paper_stroker.env.xml_path),
         sac=dataclasses.replace(arm.config.sac, fused_passes=paper_stroker.sac.fused_passes),
     ) == paper_stroker
