@@ -361,9 +361,9 @@ class StrokerTrainConfig:
     """Who simulates the evaluations' strokes: native MuJoCo on the host's cores by default, on
     every device. An evaluation is ``eval_strokes`` consecutive strokes of ``env.n_substeps``
     physics steps for only ``eval_envs`` arms: on MJX thousands of small sequential kernels
-    (a third of a kinematic run's time on a GPU), on the host's threads a second or two, and
-    the same strokes (``tests/test_native.py``) as the test goals' native evaluation. "mjx", or
-    None: the training's ``sim``."""
+    that leave a GPU waiting, on the host's threads a short loop in C, and the same strokes
+    (``tests/test_native.py``) as the test goals' native evaluation. "mjx", or None: the
+    training's ``sim``."""
 
     LEGACY_VALUES: ClassVar[dict[str, object]] = {"eval_sim": None}
     """Runs saved before ``eval_sim`` evaluated with their training's ``sim``."""

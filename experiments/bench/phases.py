@@ -1,8 +1,8 @@
 """Where training runs' seconds went, as a table: one row per log of a trainer's process.
 
-    python -m experiments.bench.phases --device "one NVIDIA H200" --commit 483d639 \\
-        --log s5m=runs/profile/s5m/train.log --log scratchorient_s0=chunk1.log \\
-        --out experiments/results/profile_gpu.json
+    python -m experiments.bench.phases --device "one NVIDIA H200" --commit COMMIT \\
+        --log s5m=OUT/profile/s5m/train.log --log scratchorient_s0=scratchorient_s0.log \\
+        --out experiments/results/profile_h200/phases.json
 
 Every trainer ends with one line per process on stderr (``ddhrl.cli.common.report_times``):
 ``NAME: T s in training: startup a, compile b, train c, eval d, log e, checkpoint f``. A log

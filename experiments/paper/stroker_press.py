@@ -48,8 +48,11 @@ def pressing(run: str, arms: int, strokes: int) -> dict:
     def stroke(states):
         nxt = jax.vmap(wrapped.step)(states, act(stroker.actor_params, states.obs))
         start, reached = nxt.info["achieved"][:, :3], nxt.info["achieved"][:, 3:6]
-        goal = jax.vmap(lambda s, g: goal_position(s, g, env.config))(start, states.obs[:, -3:])
-        return nxt, (goal - reached, states.obs[:, -3] > 0.5, nxt.info["tip_contact"].mean(1),
+        # The observation is [q, goal, features...] (StrokerEnv.observe).
+        joints = jax.vmap(env.joint_angles)(states.pipeline_state).shape[-1]
+        asked = states.obs[:, joints:joints + 3]
+        goal = jax.vmap(lambda s, g: goal_position(s, g, env.config))(start, asked)
+        return nxt, (goal - reached, asked[:, 0] > 0.5, nxt.info["tip_contact"].mean(1),
                      nxt.metrics["unsafe"] < 0.5)
 
     states = jax.vmap(wrapped.reset)(jax.random.split(jax.random.PRNGKey(TEST_GOAL_SEED), arms))
