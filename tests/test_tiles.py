@@ -161,15 +161,41 @@ def test_a_tiled_sketch_is_finer_than_its_coarse_pass_and_its_seams_are_measured
         assert all(np.isfinite(v) and v > 0 for v in rel.values())
 
 
-@pytest.mark.parametrize("option", [["--sim", "mujoco"], ["--robot", "panda"]])
-def test_eval_tiles_refuses_the_arm_in_one_line(tmp_path, capsys, option):
+@pytest.mark.parametrize(("option", "named"), [
+    (["--sim", "kinematic"], "not kinematic"), (["--sim", "mjx"], "not mjx"),
+    (["--robot", "panda"], "--robot"), (["--condition", "crayon_paper"], "--condition"),
+    (["--sim", "mujoco", "--no-sync"], "--no-sync"),
+    (["--sim", "mujoco", "--substeps", "40"], "--substeps")])
+def test_eval_tiles_refuses_what_the_arm_cannot_draw_them_with_in_one_line(tmp_path, capsys,
+                                                                            option, named):
     from ddhrl.cli import eval as evaluation
 
     code = evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2",
                             *option, "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and option[0] in err[0]
+    assert code == 2 and len(err) == 1 and named in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow  # native physics for every stroke of two tiled sketches
+def test_eval_tiles_on_the_arm_measures_what_the_pen_left_at_the_tiles_resolution(tmp_path):
+    import json
+
+    from ddhrl.cli import eval as evaluation
+
+    out = tmp_path / "out"
+    assert evaluation.main(["--ckpt", "pretrained", "--targets", "builtin:test", "--tiles", "2",
+                            "--limit", "2", "--sim", "mujoco", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["sim"] == "mujoco" and metrics["robot"] == "ur5e" and metrics["stopped"] == 0
+    # The precise Stroker draws the plan nearly as planned, at the tiles' pen width: real ink
+    # within a little of the imaginary canvas's, and far closer than the plain sketch's.
+    assert metrics["rel_l2"] <= metrics["real_rel_l2"] < min(metrics["rel_l2"] + 0.2,
+                                                              metrics["plain_rel_l2"])
+    assert metrics["real_chamfer_mm"] < metrics["plain_chamfer_mm"]
+    assert metrics["strokes_executed"] >= metrics["strokes"]
+    rows = (out / "per_target.csv").read_text().splitlines()
+    assert "real_rel_l2" in rows[0] and len(rows) == 3
 
 
 def test_eval_tiles_writes_the_tiled_sketches_and_metrics(tmp_path):

@@ -202,6 +202,18 @@ def _exit_now(code: int) -> typing.NoReturn:
 
 
 @contextlib.contextmanager
+def count_progress(name: str, total: int, unit: str, what: str):
+    """Command ``name``'s progress bar on stderr over ``total`` ``unit``s of ``what``, shown only
+    where stderr is a terminal; yields its ``progress(done)``."""
+    bar = tqdm(total=total, unit=unit, desc=f"{name} {what}", file=sys.stderr,
+               dynamic_ncols=True, disable=not sys.stderr.isatty(), leave=False)
+    try:
+        yield bar.update
+    finally:
+        bar.close()
+
+
+@contextlib.contextmanager
 def tiles_progress(name: str, n_targets: int, k: int, windows: int):
     """Command ``name``'s progress bar on stderr over ``n_targets`` tiled sketches of ``K x K``
     tiles and the tiles they drew (the first batch's compiling included), shown only where

@@ -32,12 +32,16 @@ every option that changes them):
   ``targets/NNNN.png`` (the same three tiles for every target);
 * with ``--video``: ``video.gif``, the arm drawing the first target (``ddhrl.deploy.video``).
 
-``--tiles K`` sketches the targets loaded at ``42K`` px on the imaginary canvas alone: a coarse
-42 px pass, then ``K x K`` tiles on its residual (``ddhrl.commander.tiles``). The measures
-here are of the imaginary canvas: the arm draws a tiled sketch only open loop on its plan
-(``ddhrl.export --tiles`` with an arm format), and its ink is not measured at the tiles' pen
-width, so ``--tiles`` with ``--sim`` (mujoco, mjx or kinematic) or any other option of the arm
-is refused in one line, exit 2. ``--refine N`` with ``--tiles`` refines the
+``--tiles K`` sketches the targets loaded at ``42K`` px on the imaginary canvas: a coarse
+42 px pass, then ``K x K`` tiles on its residual (``ddhrl.commander.tiles``). With
+``--sim mujoco`` (and ``--condition``, ``--robot``) the arm then draws each sketch's plan on
+the sheet, its lines in plot order, each stroke tracked from the synced pen in native MuJoCo
+(``ddhrl.deploy.deployer.draw_tiled``, as ``ddhrl.export --tiles`` with an arm format draws
+it), and what the pen left is rendered at ``42K`` px with the condition's line width in those
+pixels (the tiles' pen) and measured too: ``real_rel_l2``, ``real_rel_l2_blur``,
+``real_chamfer_mm``, ``stopped``, ``strokes_executed``. Other simulators and the rollout's
+other options (``--no-sync``, ``--substeps``...) are refused with ``--tiles`` in one line,
+exit 2. ``--refine N`` with ``--tiles`` refines the
 plan of every episode (the coarse pass's and each tile's) by ``N`` Adam steps on its own target,
 the imaginary canvas's ink (``tiles.refined_player``). ``--seam-pass`` adds the seam pass of
 ``(K-1) x (K-1)`` overlapping tiles on the inner tile corners after the grid, ``--no-seam-pass``
@@ -46,7 +50,9 @@ one line, exit 2). It writes
 ``metrics.json`` (``tiles.evaluate``'s summary: rel-L2, blurred rel-L2, chamfer in mm on the
 sheet, strokes, tiles drawn, seams, seconds a sketch; those of the 42 px sketch upsampled as
 ``plain_*``), ``per_target.csv``, ``sketches.png`` and ``targets/NNNN.png`` (rows: target |
-plain | tiled) into ``--out`` (default ``runs/eval/<DIR's name>/<targets>_imaginary_tilesK``).
+plain | tiled, and real on the arm) into ``--out`` (default
+``runs/eval/<DIR's name>/<targets>_imaginary_tilesK``, ``<targets>_<condition>_mujoco_tilesK``
+on the arm).
 On a terminal a progress bar on stderr counts the sketches and the tiles they drew
 (``ddhrl.cli.common.tiles_progress``, the export's too). ``python -m ddhrl.export --tiles K``
 writes one tiled sketch as an SVG or G-code plot.
@@ -134,8 +140,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                          "(ddhrl.commander.refine, ddhrl.deploy.rollout; default 0: no "
                          "refinement); with --tiles, every episode's plan on the imaginary canvas")
     ap.add_argument("--tiles", type=int, metavar="K",
-                    help="sketch targets of 42K px as a coarse pass and K x K tiles, on the "
-                         "imaginary canvas alone (ddhrl.commander.tiles; no --sim)")
+                    help="sketch targets of 42K px as a coarse pass and K x K tiles on the "
+                         "imaginary canvas (ddhrl.commander.tiles); with --sim mujoco the arm "
+                         "then draws each one's plan, measured at 42K px too")
     common.add_seam_pass_argument(ap, tiles.DEFAULT_SEAMS == "offset")
     image_targets.add_arguments(ap)
     return ap.parse_args(argv)
@@ -201,11 +208,30 @@ def check_args(args: argparse.Namespace) -> None:
                                           and 0 < args.timestep <= MAX_TIMESTEP):
         raise ValueError(f"--timestep must be > 0 and <= {MAX_TIMESTEP} s, got {args.timestep}")
     common.check_seam_pass(args)
-    arm = [name for name in arm_options(args) if name != "--refine"]
-    if args.tiles is not None and arm:
-        raise ValueError(f"--tiles measures sketches on the imaginary canvas only (the arm "
-                         f"draws them through ddhrl.export): drop {' '.join(arm)}")
+    if args.tiles is not None:
+        check_tiled_arm(args)
     image_targets.check(args)
+
+
+TILED_ARM = ("--refine", "--sim", "--robot", "--condition")
+"""The options ``--tiles`` takes of ``arm_options``: the arm draws the tiled plan as planned."""
+
+
+def check_tiled_arm(args: argparse.Namespace) -> None:
+    """``--tiles`` sketches on the imaginary canvas, and with ``--sim mujoco`` the arm draws
+    each sketch's plan (``deploy.draw_tiled``: native MuJoCo, a stroke at a time, each tracked
+    from the synced pen); the rollout's other options have no meaning there."""
+    others = [name for name in arm_options(args) if name not in TILED_ARM]
+    if others:
+        raise ValueError(f"--tiles draws the plan as planned (with --sim mujoco on the arm): "
+                         f"drop {' '.join(others)}")
+    if args.sim not in (None, "mujoco"):
+        raise ValueError(f"--tiles draws on the arm in native MuJoCo, a stroke at a time: "
+                         f"--sim mujoco, not {args.sim}")
+    needs_arm = [name for name in ("--robot", "--condition") if name in arm_options(args)]
+    if needs_arm and args.sim is None:
+        raise ValueError(f"{' and '.join(needs_arm)} with --tiles: the arm draws the sketches "
+                         "only with --sim mujoco")
 
 
 def arm_options(args: argparse.Namespace) -> list[str]:
@@ -306,7 +332,11 @@ def evaluate(args: argparse.Namespace) -> int:
 
 def evaluate_tiled(args: argparse.Namespace) -> int:
     ckpt = policy.resolve_checkpoint(args.ckpt)
-    parts = [slug(args.targets), "imaginary", f"tiles{args.tiles}"]
+    on_arm = args.sim == "mujoco"
+    parts = [slug(args.targets), *([args.condition, "mujoco"] if on_arm else ["imaginary"]),
+             f"tiles{args.tiles}"]
+    if args.robot:
+        parts.append(f"robot-{args.robot}")
     seams = tiles.seams_of(args.seam_pass)
     parts += [f"{key}{value}" for key, value in (("refine", args.refine or None),
                                                  ("limit", args.limit), ("seed", args.seed or None),
@@ -315,7 +345,8 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
               if value is not None]
     parts += image_parts(args)
     out = deploy.check_out(args.out or EVAL_ROOT / ckpt.name / "_".join(parts))
-    commander = policy.load_pair(ckpt).commander
+    pair = policy.load_pair(ckpt, args.robot)
+    commander = pair.commander
     cfg = commander.config.env
     drawings, prepared = load_targets(args, args.tiles * cfg.size)
     env = tiles.sketch_env(cfg)
@@ -328,20 +359,47 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
                                tiles.windows(args.tiles, seams)) as progress:
         evaluation = tiles.evaluate(sketch, commander.actor_params, drawings.images, args.tiles,
                                     cfg.geometry.metres_per_px * 1000, progress=progress)
+    real, arm = None, {}
+    if on_arm:
+        real, arm = draw_on_arm(args, pair, evaluation, drawings.images)
     deploy.save_tiled(evaluation, drawings.images, out, extra={
         "ckpt": str(ckpt), "targets": args.targets, "tiles": args.tiles, "seams": seams,
         "refine": args.refine,
         "targets_dropped": drawings.dropped, "targets_skipped_files": len(drawings.skipped),
         **({"preprocess": dataclasses.asdict(image_targets.options(args)[0])}
-           if prepared is not None else {})},
-        render=stage_writer(prepared))
+           if prepared is not None else {}), **arm},
+        render=stage_writer(prepared), real=real)
     summary = evaluation["summary"]
+    drawn = (f"; on the arm ({args.condition}) real rel_l2 {summary['real_rel_l2']:.4f}, "
+             f"chamfer {summary['real_chamfer_mm']:.3g} mm, {summary['stopped']:.0%} stopped"
+             if on_arm else "")
     print(f"eval: {len(drawings.images)} targets, {args.tiles} x {args.tiles} tiles, rel_l2 "
           f"{summary['rel_l2']:.4f} (plain {summary['plain_rel_l2']:.4f}), chamfer "
           f"{summary['chamfer_mm']:.3g} mm (plain {summary['plain_chamfer_mm']:.3g}), "
-          f"{summary['s_per_sketch']:.3g} s a sketch; wrote {out}"
+          f"{summary['s_per_sketch']:.3g} s a sketch{drawn}; wrote {out}"
           + (f" with {STAGES}/" if prepared is not None else ""))
     return 0
+
+
+def draw_on_arm(args: argparse.Namespace, pair, evaluation: dict, targets) -> tuple:
+    """The arm draws every tiled sketch of ``evaluation`` (``deploy.draw_tiled``); its
+    measures join the evaluation's ``per_target`` and ``summary``: ``real_rel_l2``,
+    ``real_rel_l2_blur``, ``real_chamfer_mm`` (against the 42K px target), ``stopped`` and
+    ``strokes_executed``. Returns what the pen left and the run's settings for
+    ``metrics.json``."""
+    deployment = rollout.make_rollout(pair.commander, pair.stroker,
+                                      rollout.RolloutConfig(sim="mujoco"))
+    with common.count_progress("eval", len(targets), "sketch", "on the arm") as progress:
+        drawn = deploy.draw_tiled(deployment, pair.commander, pair.stroker,
+                                  evaluation["sketches"], targets, args.tiles,
+                                  conditions.get(args.condition), progress)
+    real = drawn.pop("real")
+    evaluation["per_target"].update(drawn)
+    evaluation["summary"].update({key: float(values.mean()) for key, values in drawn.items()})
+    return real, {"sim": "mujoco", "condition": args.condition,
+                  "robot": pair.stroker.config.env.robot,
+                  "stroker": str(policy.stroker_dir(policy.resolve_checkpoint(args.ckpt),
+                                                    args.robot))}
 
 
 def main(argv=None) -> int:

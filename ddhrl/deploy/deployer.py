@@ -29,12 +29,15 @@ excluded), ``device`` and the rollout's settings.
 ``tiled_lines`` is a tiled sketch's plan (``ddhrl.commander.tiles``) as polylines in sheet mm;
 ``draw_lines`` has the arm draw any such polylines open loop, tracked from the synced pen
 (``rollout.Deployment.track``): how ``ddhrl.export --tiles`` puts a tiled sketch on the arm.
+``draw_tiled`` does so for a batch of tiled sketches and renders what the pen left at the
+tiles' resolution (``trace_canvas``): how ``ddhrl.eval --tiles K --sim mujoco`` measures them.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import time
 from collections.abc import Callable
@@ -204,8 +207,7 @@ def tiled_lines(commander: Policy, target: np.ndarray, k: int,
                 seams: str = tiles.DEFAULT_SEAMS) -> tuple[list[np.ndarray], int, int]:
     """``(polylines in sheet mm, pen-down strokes, tiles drawn)`` of the tiled sketch of
     ``target`` (``(1, 42K, 42K)``; ``ddhrl.commander.tiles``, the policy's episodes on the
-    imaginary canvas, with or without the seam pass, ``seams``): every episode's pen-down
-    runs, the coarse pass's first, then the tiles' in row-major order, then the seam pass's.
+    imaginary canvas, with or without the seam pass, ``seams``): ``plan_lines``.
     ``progress(sketches, tiles_drawn)`` is called once it is drawn."""
     cfg = commander.config.env
     sketch = tiles.make_tiled_sketcher(tiles.sketch_env(cfg), commander.networks.actor, k,
@@ -213,10 +215,91 @@ def tiled_lines(commander: Policy, target: np.ndarray, k: int,
     tiled = jax.device_get(sketch(commander.actor_params, target))
     if progress is not None:
         progress(1, int(tiled.tiles_drawn[0]))
-    episodes = tiles.plan_mm(tiled, 0, k, cfg.geometry.metres_per_px * 1000)
-    lines = [line for starts, ends, down in episodes
-             for line in plot.pen_down_lines(starts, ends, down)]
+    lines = plan_lines(tiled, 0, k, cfg.geometry.metres_per_px * 1000)
     return lines, int(tiled.strokes[0]), int(tiled.tiles_drawn[0])
+
+
+def plan_lines(tiled: tiles.Tiled, index: int, k: int, mm_per_px: float) -> list[np.ndarray]:
+    """Sketch ``index`` of ``tiled`` as polylines in sheet mm: every episode's pen-down runs,
+    the coarse pass's first, then the tiles' in row-major order, then the seam pass's."""
+    return [line for starts, ends, down in tiles.plan_mm(tiled, index, k, mm_per_px)
+            for line in plot.pen_down_lines(starts, ends, down)]
+
+
+def in_plot_order(lines: list[np.ndarray]) -> list[np.ndarray]:
+    """``lines`` in vpype's order from the Commander's start pen at the sheet's centre, as
+    ``ddhrl.export`` sends them to a plotter or the arm (``plot.order``)."""
+    return [lines[i] for i in plot.order(lines, np.full(2, plot.SHEET_MM / 2))]
+
+
+def trace_canvas(sketches: rollout.Sketches, index: int, deployment: rollout.Deployment,
+                 condition: conditions.DrawingCondition, size: int) -> np.ndarray:
+    """``(size, size)``: the ink sketch ``index``'s pen left on the sheet, rendered at ``size``
+    px (a tiled sketch's ``42K``) from its recorded tip trace as the rollout renders its real
+    canvas at 42 px: each executed stroke's polyline from the previous stroke's end, inked where
+    both ends of a piece touch the condition's surface, with the condition's line width in
+    these pixels (the tiles' pen, ``K`` times thinner on the sheet than the plain sketch's)."""
+    s_cfg = deployment.stroker_env.config
+    arm = deployment.stroker_env.robot
+    trace = jnp.asarray(sketches.tip_trace[index])  # (T, S, 3)
+    starts = jnp.concatenate([trace[:1, 0], trace[:-1, -1]])
+    points = jnp.concatenate([starts[:, None], trace], axis=1)
+    touching = rollout.trace_contact(points, conditions.surface_z(condition),
+                                     s_cfg.contact_tolerance)
+    touching = touching * jnp.asarray(sketches.executed[index])[:, None]
+    px = arm.world_to_canvas(points[..., :2], size, s_cfg.metres_per_px * s_cfg.canvas_px / size)
+    width = condition.line_width or deployment.commander_env.config.pen_width
+    return np.asarray(_ink_strokes(px, touching, jnp.float32(width),
+                                   jnp.float32(condition.ink), size))
+
+
+@functools.partial(jax.jit, static_argnums=4)
+def _ink_strokes(px, touching, width, ink, size):
+    def stroke(canvas_, piece):
+        return rollout.draw_trace(canvas_, *piece, width, ink), None
+
+    canvas_, _ = jax.lax.scan(stroke, jnp.zeros((size, size), jnp.float32), (px, touching))
+    return canvas_
+
+
+def draw_tiled(deployment: rollout.Deployment, commander: Policy, stroker: Policy,
+               tiled: tiles.Tiled, targets: np.ndarray, k: int,
+               condition: conditions.DrawingCondition = conditions.CONDITIONS["sim"],
+               progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+    """The arm draws every tiled sketch of ``tiled`` (``tiles.evaluate``'s, of ``targets``
+    ``(N, 42K, 42K)``) on the sheet in ``condition``, its lines in plot order, each stroke
+    tracked from the synced pen (``draw_lines``): ``{"real": (N, 42K, 42K) trace_canvas,
+    "stopped": (N,) 1 where a protective stop ended it, "strokes_executed": (N,),
+    "real_rel_l2", "real_rel_l2_blur", "real_chamfer_mm": (N,)}``, the last three what the
+    pen left measured against the target (``quality.sketch_quality``, chamfer in mm on the
+    sheet). ``progress(1)`` after each sketch."""
+    cfg = commander.config.env
+    mm_per_px = cfg.geometry.metres_per_px * 1000
+    real, stopped, executed = [], [], []
+    for i, target in enumerate(targets):
+        lines = in_plot_order(plan_lines(tiled, i, k, mm_per_px))
+        if not lines:  # nothing to draw: a blank sheet, as the plan is
+            real.append(np.zeros_like(target))
+            stopped.append(0.0)
+            executed.append(0.0)
+        else:
+            sketches = draw_lines(deployment, commander, stroker, lines,
+                                  np.asarray(tiles.downsample(target[None], k)), condition)
+            real.append(trace_canvas(sketches, 0, deployment, condition, target.shape[-1]))
+            done = np.asarray(sketches.executed[0])
+            stopped.append(float(done.min() < 0.5))
+            executed.append(float(done.sum()))
+        if progress is not None:
+            progress(1)
+    measure = jax.jit(quality.sketch_quality)  # one at a time: chamfer holds (42K)^3 floats
+    scores = [jax.device_get(measure(jnp.asarray(r), jnp.asarray(t)))
+              for r, t in zip(real, targets, strict=True)]
+    fine_mm = mm_per_px / k
+    return {"real": np.stack(real), "stopped": np.asarray(stopped),
+            "strokes_executed": np.asarray(executed),
+            **{"real_" + key.replace("chamfer_px", "chamfer_mm"):
+               np.asarray([float(score[key]) for score in scores])
+               * (fine_mm if key == "chamfer_px" else 1.0) for key in quality.KEYS}}
 
 
 def draw_lines(deployment: rollout.Deployment, commander: Policy, stroker: Policy,
@@ -361,18 +444,22 @@ TILED_ROWS = ("target", "plain", "tiled")
 
 def save_tiled(evaluation: dict, targets: np.ndarray, out: str | Path,
                extra: dict[str, Any] | None = None,
-               render: Callable[[Path], Any] | None = None) -> Path:
+               render: Callable[[Path], Any] | None = None,
+               real: np.ndarray | None = None) -> Path:
     """Write a tiled evaluation (``ddhrl.commander.tiles.evaluate``'s) as ``save`` writes a
     deployment's, staged and published at once: ``metrics.json`` (its summary, ``device`` and
-    ``extra``), ``per_target.csv``, ``sketches.png`` (rows ``TILED_ROWS``, the first 16
-    targets) and ``targets/NNNN.png``, then ``render(folder)`` for more files (the pictures
-    of an image target's preprocessing)."""
+    ``extra``), ``per_target.csv``, ``sketches.png`` (rows ``TILED_ROWS``, and ``real``, what
+    the arm drew, where given: ``draw_tiled``'s; the first 16 targets) and
+    ``targets/NNNN.png``, then ``render(folder)`` for more files (the pictures of an image
+    target's preprocessing)."""
     out = check_out(out)
     metrics = {key: _finite_or_null(value) for key, value in
                {**evaluation["summary"], "n_targets": len(targets), "device": device_name(),
                 **(extra or {})}.items()}
     sketches = evaluation["sketches"]
-    rows = np.stack([targets, sketches.plain, sketches.canvas])
+    labels = [*TILED_ROWS, *(["real"] if real is not None else [])]
+    rows = np.stack([targets, sketches.plain, sketches.canvas,
+                     *([real] if real is not None else [])])
     scale = max(1, 4 * 42 // targets.shape[-1])  # the picture of a tile stays 168 px
     try:
         with outputs.staged_folder(out) as staging:
@@ -380,10 +467,10 @@ def save_tiled(evaluation: dict, targets: np.ndarray, out: str | Path,
                                                              allow_nan=False))
             _write_per_target(staging / "per_target.csv", evaluation["per_target"], None)
             viz.save_grid(rows[:, :16], staging / "sketches.png", scale=scale,
-                          row_labels=list(TILED_ROWS))
+                          row_labels=labels)
             for i in range(len(targets)):
                 viz.save_grid(rows[:, i][None], staging / "targets" / f"{i:04d}.png",
-                              scale=scale, labels=list(TILED_ROWS))
+                              scale=scale, labels=labels)
             if render is not None:
                 render(staging)
     except OSError as error:
