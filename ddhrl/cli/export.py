@@ -311,8 +311,7 @@ def export(args: argparse.Namespace) -> int:
     order = "in the Commander's order"
     if args.tiles is not None:
         if not args.keep_order:
-            centre_mm = np.full(2, plot.SHEET_MM / 2)  # the Commander's start pen
-            lines = [lines[i] for i in plot.order(lines, centre_mm)]
+            lines = deploy.in_plot_order(lines)
             order = "lines in vpype's order"
         sketches = deploy.draw_lines(deployment, commander, stroker, lines,
                                      np.asarray(tiles.downsample(target, args.tiles)),
