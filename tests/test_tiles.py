@@ -428,13 +428,15 @@ def test_a_tracking_plan_cuts_every_move_into_strokes_a_goal_can_reach():
     ends, downs = rollout.tracking_plan(lines, [21.0, 21.0], 4.0)
     steps = np.abs(np.diff(np.concatenate([[[21.0, 21.0]], ends]), axis=0))
     assert steps.max() <= 4.0 + 1e-5
-    # Up to each line's start, then down along it; every point of every line is an end.
+    # Up to each line's start, down in place there, then down along it; every point of every
+    # line is an end.
     for line in lines:
         for point in line:
             assert np.min(np.abs(ends - point).max(axis=1)) < 1e-5
     starts = [int(np.argmin(np.abs(ends - line[0]).max(axis=1))) for line in lines]
-    assert all(downs[i] == 0 for i in starts) and downs[starts[0] + 1] == 1
-    assert downs.sum() == 1 + 3 + 1  # (31, 30); (31, 40) in three strokes; (3, 3)
+    assert all(downs[i] == 0 and downs[i + 1] == 1 for i in starts)
+    np.testing.assert_allclose([ends[i + 1] for i in starts], [line[0] for line in lines])
+    assert downs.sum() == 2 + 1 + 3 + 1  # two landings; (31, 30); (31, 40) in three; (3, 3)
 
 
 def test_the_arm_draws_given_lines_as_tracked_strokes(commander):

@@ -503,8 +503,12 @@ def make_rollout(
 def tracking_plan(lines_px, start_px, reach_px: float) -> tuple[np.ndarray, np.ndarray]:
     """``(ends (P, 2), downs (P,))``: a plan for ``Deployment.track`` that draws the polylines
     ``lines_px`` (each ``(L, 2)`` canvas px) in their order from ``start_px``: a pen-up travel
-    to each line's start, then its segments pen-down, every move cut into equal strokes of at
-    most ``reach_px`` along each axis (the stroke square's half-size: what a goal can say)."""
+    to each line's start, a pen-down stroke of no length there, then its segments pen-down,
+    every move cut into equal strokes of at most ``reach_px`` along each axis (the stroke
+    square's half-size: what a goal can say). The stroke in place lands the pen where the line
+    begins: a pen-down stroke from the air lands only part of the way along (the joints
+    interpolate lowering and moving together), which on a tiled sketch's short strokes loses a
+    line's first segment."""
     ends, downs = [], []
     at = np.asarray(start_px, np.float64)
     for line in lines_px:
@@ -514,6 +518,9 @@ def tracking_plan(lines_px, start_px, reach_px: float) -> tuple[np.ndarray, np.n
             ends += [at + (point - at) * (i / pieces) for i in range(1, pieces + 1)]
             downs += [down] * pieces
             at = point
+            if not down:
+                ends.append(point)
+                downs.append(1.0)
     return (np.asarray(ends, np.float32).reshape(-1, 2), np.asarray(downs, np.float32))
 
 
