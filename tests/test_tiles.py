@@ -479,7 +479,9 @@ def test_the_ur5e_program_of_a_tiled_sketch_passes_its_limits_in_vpypes_order(tm
                         str(path)]) == 0
     said = capsys.readouterr().out
     assert "in the Commander's order" in said
-    # Every pen-down stroke of the plan is one of the arm's: none is longer than a goal reaches.
+    # Every pen-down stroke of the plan is one of the arm's (none is longer than a goal
+    # reaches), and each line begins with one more that lands the pen in place.
     planned = int(re.search(r"(\d+) pen-down strokes of the Commander's plan", said).group(1))
-    strokes = json.loads(path.read_text())["strokes"]
-    assert sum(stroke["pen_down"] for stroke in strokes) == planned > 0
+    downs = [stroke["pen_down"] for stroke in json.loads(path.read_text())["strokes"]]
+    landings = sum(1 for before, now in zip([0, *downs], downs) if now and not before)
+    assert sum(downs) == planned + landings and planned > 0 and landings > 0
