@@ -483,5 +483,6 @@ def test_the_ur5e_program_of_a_tiled_sketch_passes_its_limits_in_vpypes_order(tm
     # reaches), and each line begins with one more that lands the pen in place.
     planned = int(re.search(r"(\d+) pen-down strokes of the Commander's plan", said).group(1))
     downs = [stroke["pen_down"] for stroke in json.loads(path.read_text())["strokes"]]
-    landings = sum(1 for before, now in zip([0, *downs], downs) if now and not before)
+    landings = sum(1 for before, now in zip([0, *downs[:-1]], downs, strict=True)
+                   if now and not before)
     assert sum(downs) == planned + landings and planned > 0 and landings > 0
