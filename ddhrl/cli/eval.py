@@ -221,14 +221,15 @@ def check_tiled_arm(args: argparse.Namespace) -> None:
     """``--tiles`` sketches on the imaginary canvas, and with ``--sim mujoco`` the arm draws
     each sketch's plan (``deploy.draw_tiled``: native MuJoCo, a stroke at a time, each tracked
     from the synced pen); the rollout's other options have no meaning there."""
-    others = [name for name in arm_options(args) if name not in TILED_ARM]
+    given = arm_options(args)
+    others = [name for name in given if name not in TILED_ARM]
     if others:
         raise ValueError(f"--tiles draws the plan as planned (with --sim mujoco on the arm): "
                          f"drop {' '.join(others)}")
     if args.sim not in (None, "mujoco"):
         raise ValueError(f"--tiles draws on the arm in native MuJoCo, a stroke at a time: "
                          f"--sim mujoco, not {args.sim}")
-    needs_arm = [name for name in ("--robot", "--condition") if name in arm_options(args)]
+    needs_arm = [name for name in ("--robot", "--condition") if name in given]
     if needs_arm and args.sim is None:
         raise ValueError(f"{' and '.join(needs_arm)} with --tiles: the arm draws the sketches "
                          "only with --sim mujoco")
@@ -361,7 +362,7 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
                                     cfg.geometry.metres_per_px * 1000, progress=progress)
     real, arm = None, {}
     if on_arm:
-        real, arm = draw_on_arm(args, pair, evaluation, drawings.images)
+        real, arm = draw_on_arm(args, ckpt, pair, evaluation, drawings.images)
     deploy.save_tiled(evaluation, drawings.images, out, extra={
         "ckpt": str(ckpt), "targets": args.targets, "tiles": args.tiles, "seams": seams,
         "refine": args.refine,
@@ -381,7 +382,8 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
     return 0
 
 
-def draw_on_arm(args: argparse.Namespace, pair, evaluation: dict, targets) -> tuple:
+def draw_on_arm(args: argparse.Namespace, ckpt: Path, pair, evaluation: dict,
+                targets) -> tuple:
     """The arm draws every tiled sketch of ``evaluation`` (``deploy.draw_tiled``); its
     measures join the evaluation's ``per_target`` and ``summary``: ``real_rel_l2``,
     ``real_rel_l2_blur``, ``real_chamfer_mm`` (against the 42K px target), ``stopped`` and
@@ -398,8 +400,7 @@ def draw_on_arm(args: argparse.Namespace, pair, evaluation: dict, targets) -> tu
     evaluation["summary"].update({key: float(values.mean()) for key, values in drawn.items()})
     return real, {"sim": "mujoco", "condition": args.condition,
                   "robot": pair.stroker.config.env.robot,
-                  "stroker": str(policy.stroker_dir(policy.resolve_checkpoint(args.ckpt),
-                                                    args.robot))}
+                  "stroker": str(policy.stroker_dir(ckpt, args.robot))}
 
 
 def main(argv=None) -> int:

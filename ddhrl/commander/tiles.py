@@ -334,6 +334,23 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
 
+_sketch_quality = jax.jit(quality.sketch_quality)
+
+
+def measure(canvases: np.ndarray, targets: np.ndarray, k: int, mm_per_px: float,
+            batch: int = 16) -> dict[str, np.ndarray]:
+    """``(N,)`` per ``quality.KEYS`` of ``canvases`` against ``targets`` (``(N, 42K, 42K)`` host
+    arrays), the chamfer distance in mm on the sheet (``chamfer_mm``; ``mm_per_px`` is a 42 px
+    canvas's pixel), ``batch`` at a time: the chamfer distance of a 168 px canvas holds 168^3
+    floats."""
+    scores = [jax.device_get(_sketch_quality(canvases[i:i + batch], targets[i:i + batch]))
+              for i in range(0, len(targets), batch)]
+    return {key.replace("chamfer_px", "chamfer_mm"):
+            np.concatenate([s[key] for s in scores]) * (mm_per_px / k if key == "chamfer_px"
+                                                        else 1.0)
+            for key in quality.KEYS}
+
+
 def evaluate(sketch, params, targets, k: int, mm_per_px: float, batch: int = 16,
              progress: Callable[[int, int], None] | None = None) -> dict:
     """Every measure of ``sketch`` (``make_tiled_sketcher``'s for ``K = k``) on ``targets``
@@ -341,8 +358,8 @@ def evaluate(sketch, params, targets, k: int, mm_per_px: float, batch: int = 16,
     plain sketch upsampled, ``plain_*``, chamfer in mm on the sheet, strokes, tiles drawn),
     ``summary`` (their means, the seams' pooled rel-L2, tiles drawn on the sheet and pasted,
     and ``s_per_sketch``: the sketching alone, timed after one compiling call) and
-    ``sketches`` (the ``Tiled`` of every target, host arrays). ``batch`` targets at a time:
-    the chamfer distance of a 168 px canvas holds 168^3 floats. ``progress(sketches, tiles)``,
+    ``sketches`` (the ``Tiled`` of every target, host arrays). ``batch`` targets at a time
+    (``measure``). ``progress(sketches, tiles)``,
     if given, is called after each batch with its sketches and the tiles they drew (a
     progress bar's; the sketching is jitted whole, so no finer step is seen)."""
     size = targets.shape[-1] // k
@@ -356,15 +373,10 @@ def evaluate(sketch, params, targets, k: int, mm_per_px: float, batch: int = 16,
             progress(len(chunk), int(np.sum(parts[-1].tiles_drawn)))
     seconds = time.perf_counter() - start
     tiled = Tiled(*(np.concatenate(field) for field in zip(*parts, strict=True)))
-    measure = jax.jit(quality.sketch_quality)
     per_target = {}
     for name, canvases in (("", tiled.canvas), ("plain_", tiled.plain)):
-        scores = [jax.device_get(measure(canvases[i:i + batch], chunk))
-                  for i, chunk in zip(range(0, len(targets), batch), chunks, strict=True)]
-        for key in quality.KEYS:
-            values = np.concatenate([s[key] for s in scores])
-            per_target[name + key.replace("chamfer_px", "chamfer_mm")] = (
-                values * mm_per_px / k if key == "chamfer_px" else values)
+        per_target |= {name + key: values for key, values in
+                       measure(canvases, targets, k, mm_per_px, batch).items()}
     per_target["strokes"] = tiled.strokes.astype(np.float64)
     per_target["tiles_drawn"] = tiled.tiles_drawn.astype(np.float64)
     summary = {key: float(np.mean(v)) for key, v in per_target.items()}

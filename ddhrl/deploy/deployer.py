@@ -271,8 +271,8 @@ def draw_tiled(deployment: rollout.Deployment, commander: Policy, stroker: Polic
     tracked from the synced pen (``draw_lines``): ``{"real": (N, 42K, 42K) trace_canvas,
     "stopped": (N,) 1 where a protective stop ended it, "strokes_executed": (N,),
     "real_rel_l2", "real_rel_l2_blur", "real_chamfer_mm": (N,)}``, the last three what the
-    pen left measured against the target (``quality.sketch_quality``, chamfer in mm on the
-    sheet). ``progress(1)`` after each sketch."""
+    pen left measured against the target as the imaginary canvas is (``tiles.measure``).
+    ``progress(1)`` after each sketch."""
     cfg = commander.config.env
     mm_per_px = cfg.geometry.metres_per_px * 1000
     real, stopped, executed = [], [], []
@@ -291,15 +291,11 @@ def draw_tiled(deployment: rollout.Deployment, commander: Policy, stroker: Polic
             executed.append(float(done.sum()))
         if progress is not None:
             progress(1)
-    measure = jax.jit(quality.sketch_quality)  # one at a time: chamfer holds (42K)^3 floats
-    scores = [jax.device_get(measure(jnp.asarray(r), jnp.asarray(t)))
-              for r, t in zip(real, targets, strict=True)]
-    fine_mm = mm_per_px / k
-    return {"real": np.stack(real), "stopped": np.asarray(stopped),
+    real = np.stack(real)
+    return {"real": real, "stopped": np.asarray(stopped),
             "strokes_executed": np.asarray(executed),
-            **{"real_" + key.replace("chamfer_px", "chamfer_mm"):
-               np.asarray([float(score[key]) for score in scores])
-               * (fine_mm if key == "chamfer_px" else 1.0) for key in quality.KEYS}}
+            **{"real_" + key: values
+               for key, values in tiles.measure(real, targets, k, mm_per_px).items()}}
 
 
 def draw_lines(deployment: rollout.Deployment, commander: Policy, stroker: Policy,

@@ -41,17 +41,23 @@ def deterministic_policy(actor):
     return lambda params, obs: deterministic_action(actor.apply(params, obs)[0])
 
 
-def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
+def stroke_metrics(before, after) -> dict[str, jax.Array]:
+    """``make_stroke_evaluator``'s default record of a stroke: ``ERROR_KEYS`` and ``unsafe``."""
+    return {k: after.metrics[k] for k in (*ERROR_KEYS, "unsafe")}
+
+
+def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int,
+                          record=stroke_metrics):
     """``evaluate(params, key) -> metrics``: ``num_envs`` arms from random initial poses draw
     ``strokes`` random goals each with ``policy(params, obs) -> action`` (e.g.
     ``deterministic_policy(actor)``); jitted (native MuJoCo strokes, ``env.sim == "mujoco"``,
     are called back from it: ``ddhrl.stroker.native.NativeStrokerEnv``).
 
-    Returns per-stroke values of ``ERROR_KEYS`` and ``unsafe``, stroke-major (``strokes *
-    num_envs``); ``summarise_strokes`` makes the means over safe strokes, the p99 tip error and
-    the unsafe fraction of them (an unsafe stroke restarts its arm from an initial pose).
+    Returns ``record(before, after)`` of every stroke (the arms' states before and after it,
+    batched) stroke-major (``strokes * num_envs`` leading); by default ``ERROR_KEYS`` and
+    ``unsafe``, of which ``summarise_strokes`` makes the means over safe strokes, the p99 tip
+    error and the unsafe fraction (an unsafe stroke restarts its arm from an initial pose).
     """
-    keys = (*ERROR_KEYS, "unsafe")
     if env.sim == "mujoco" and not isinstance(env, NativeStrokerEnv):
         env = NativeStrokerEnv(env.config)
     wrapped = AutoResetWrapper(env, env.config.goals_per_block)
@@ -62,10 +68,10 @@ def make_stroke_evaluator(env: StrokerEnv, policy, num_envs: int, strokes: int):
 
         def stroke(states, _):
             nxt = jax.vmap(wrapped.step)(states, policy(params, states.obs))
-            return nxt, nxt.metrics
+            return nxt, record(states, nxt)
 
-        _, m = jax.lax.scan(stroke, states, length=strokes)
-        return {k: m[k].reshape(-1) for k in keys}
+        _, out = jax.lax.scan(stroke, states, length=strokes)
+        return jax.tree.map(lambda v: v.reshape(-1, *v.shape[2:]), out)
 
     return evaluate
 

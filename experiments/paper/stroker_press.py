@@ -19,19 +19,16 @@ share is never 0). The JSON holds a row per Stroker and per group the mean and t
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from ddhrl.sac.wrappers import AutoResetWrapper
 from ddhrl.stroker.env import goal_position
-from ddhrl.stroker.native import NativeStrokerEnv
-from ddhrl.stroker.train import deterministic_policy
+from ddhrl.stroker.train import deterministic_policy, make_stroke_evaluator
 from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
-from experiments.paper.strokers import TEST_GOAL_SEED, load_stroker
+from experiments.paper.strokers import TEST_GOAL_SEED, evaluation_env, load_stroker
 
 COLUMNS = ("miss_x_mm", "miss_y_mm", "miss_z_mm", "mean_xy_miss_norm_mm", "down_miss_z_mm",
            "down_barely_inked")
@@ -40,33 +37,28 @@ COLUMNS = ("miss_x_mm", "miss_y_mm", "miss_z_mm", "mean_xy_miss_norm_mm", "down_
 def pressing(run: str, arms: int, strokes: int) -> dict:
     """``run``'s signed misses and light pen-down strokes on the test goals (module docstring)."""
     stroker = load_stroker(run)
-    env = NativeStrokerEnv(dataclasses.replace(stroker.config.env, mode="physics"))
-    wrapped = AutoResetWrapper(env, env.config.goals_per_block)
-    act = deterministic_policy(stroker.networks.actor)
+    env = evaluation_env(stroker.config.env, "mujoco")
 
-    @jax.jit
-    def stroke(states):
-        nxt = jax.vmap(wrapped.step)(states, act(stroker.actor_params, states.obs))
-        start, reached = nxt.info["achieved"][:, :3], nxt.info["achieved"][:, 3:6]
+    def record(before, after):
+        start, reached = after.info["achieved"][:, :3], after.info["achieved"][:, 3:6]
         # The observation is [q, goal, features...] (StrokerEnv.observe).
-        joints = jax.vmap(env.joint_angles)(states.pipeline_state).shape[-1]
-        asked = states.obs[:, joints:joints + 3]
+        joints = jax.vmap(env.joint_angles)(before.pipeline_state).shape[-1]
+        asked = before.obs[:, joints:joints + 3]
         goal = jax.vmap(lambda s, g: goal_position(s, g, env.config))(start, asked)
-        return nxt, (goal - reached, asked[:, 0] > 0.5, nxt.info["tip_contact"].mean(1),
-                     nxt.metrics["unsafe"] < 0.5)
+        return {"miss": goal - reached, "down": asked[:, 0] > 0.5,
+                "contact": after.info["tip_contact"].mean(1),
+                "safe": after.metrics["unsafe"] < 0.5}
 
-    states = jax.vmap(wrapped.reset)(jax.random.split(jax.random.PRNGKey(TEST_GOAL_SEED), arms))
-    parts = []
-    for _ in range(strokes):
-        states, out = stroke(states)
-        parts.append(jax.device_get(out))
-    miss, down, contact, safe = (np.concatenate(k) for k in zip(*parts, strict=True))
-    miss_mm, down = 1000.0 * miss[safe], down[safe]
+    evaluate = make_stroke_evaluator(env, deterministic_policy(stroker.networks.actor), arms,
+                                     strokes, record)
+    out = jax.device_get(evaluate(stroker.actor_params, jax.random.PRNGKey(TEST_GOAL_SEED)))
+    safe = np.asarray(out["safe"])
+    miss_mm, down = 1000.0 * np.asarray(out["miss"])[safe], np.asarray(out["down"])[safe]
     mean = miss_mm.mean(0)
     return {"run": run, "miss_x_mm": float(mean[0]), "miss_y_mm": float(mean[1]),
             "miss_z_mm": float(mean[2]), "mean_xy_miss_norm_mm": float(np.linalg.norm(mean[:2])),
             "down_miss_z_mm": float(miss_mm[down, 2].mean()),
-            "down_barely_inked": float((contact[safe][down] < 0.5).mean()),
+            "down_barely_inked": float((np.asarray(out["contact"])[safe][down] < 0.5).mean()),
             "strokes": int(safe.sum())}
 
 
