@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import jax
 import numpy as np
 
 from ddhrl.core.metrics import JSONL_FILE, read_metrics
+from ddhrl.core.provenance import git_commit
 
 
 def time_call(fn, *args, min_time: float = 0.5, min_reps: int = 3) -> float:
@@ -27,25 +27,6 @@ def time_call(fn, *args, min_time: float = 0.5, min_reps: int = 3) -> float:
         elapsed = time.perf_counter() - start
         if reps >= min_reps and elapsed >= min_time:
             return elapsed / reps
-
-
-def git_commit() -> str:
-    """The checkout's commit (``+dirty`` with uncommitted changes); ``DDHRL_COMMIT`` overrides
-    it, for copies of the tree whose ``.git`` is stale or absent (the GPU ``device``)."""
-    if os.environ.get("DDHRL_COMMIT"):
-        return os.environ["DDHRL_COMMIT"]
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
-            cwd=Path(__file__).resolve().parent,
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-            text=True, cwd=Path(__file__).resolve().parent,
-        ).stdout.strip()
-        return out.stdout.strip() + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def machine_info() -> dict:

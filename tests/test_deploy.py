@@ -629,6 +629,10 @@ def test_eval_counts_what_it_did_not_sketch(runs, tmp_path, capsys):
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert (metrics["n_targets"], metrics["targets_dropped"],
             metrics["targets_skipped_files"]) == (1, 1, 1)
+    # The file says how to make it again.
+    assert metrics["command"] == (f"python -m ddhrl.eval --ckpt {runs} --targets {folder} "
+                                  f"--sim kinematic --out {tmp_path / 'out'}")
+    assert metrics["commit"] and metrics["commit"] != "unknown"
 
 
 @pytest.mark.slow

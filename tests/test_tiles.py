@@ -188,6 +188,8 @@ def test_eval_tiles_on_the_arm_measures_what_the_pen_left_at_the_tiles_resolutio
                             "--limit", "2", "--sim", "mujoco", "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["sim"] == "mujoco" and metrics["robot"] == "ur5e" and metrics["stopped"] == 0
+    assert metrics["command"] == ("python -m ddhrl.eval --ckpt pretrained --targets builtin:test "
+                                  f"--tiles 2 --limit 2 --sim mujoco --out {out}")
     # The precise Stroker draws the plan nearly as planned, at the tiles' pen width: real ink
     # within a little of the imaginary canvas's, and far closer than the plain sketch's.
     assert metrics["rel_l2"] <= metrics["real_rel_l2"] < min(metrics["rel_l2"] + 0.2,

@@ -26,7 +26,7 @@ every option that changes them):
 * ``metrics.json``: the measures of ``ddhrl.deploy.deployer`` (rel-L2 of the imaginary and real
   canvases, the pixel-forgiving ones, the Stroker's errors, protective stops by cause,
   ``sketches_per_s``, ``device``, the run settings) and ``ckpt``, ``stroker`` (its folder),
-  ``targets``;
+  ``targets``, ``command`` (this command line) and ``commit`` (the checkout's);
 * ``per_target.csv``: those quantities per target;
 * ``sketches.png`` (rows: target | imaginary | real, the first 16 targets) and
   ``targets/NNNN.png`` (the same three tiles for every target);
@@ -91,6 +91,7 @@ from ddhrl import data  # noqa: E402
 from ddhrl.cli import common  # noqa: E402
 from ddhrl.cli import targets as image_targets  # noqa: E402
 from ddhrl.commander import refine, tiles  # noqa: E402
+from ddhrl.core import provenance  # noqa: E402
 from ddhrl.deploy import deployer as deploy  # noqa: E402
 from ddhrl.deploy import policy, rollout, video  # noqa: E402
 from ddhrl.stroker import conditions  # noqa: E402
@@ -320,7 +321,7 @@ def evaluate(args: argparse.Namespace) -> int:
     deploy.save(result, out, extra={
         "ckpt": str(ckpt), "stroker": str(policy.stroker_dir(ckpt, args.robot)),
         "targets": args.targets, "targets_dropped": drawings.dropped,
-        "targets_skipped_files": len(drawings.skipped)}, render=render)
+        "targets_skipped_files": len(drawings.skipped), **args.provenance}, render=render)
     print(
         f"eval: {metrics['n_targets']} targets, rel_l2 imaginary "
         f"{metrics['rel_l2_imaginary']:.4f} real {metrics['rel_l2_real']:.4f}, "
@@ -368,7 +369,7 @@ def evaluate_tiled(args: argparse.Namespace) -> int:
         "refine": args.refine,
         "targets_dropped": drawings.dropped, "targets_skipped_files": len(drawings.skipped),
         **({"preprocess": dataclasses.asdict(image_targets.options(args)[0])}
-           if prepared is not None else {}), **arm},
+           if prepared is not None else {}), **arm, **args.provenance},
         render=stage_writer(prepared), real=real)
     summary = evaluation["summary"]
     drawn = (f"; on the arm ({args.condition}) real rel_l2 {summary['real_rel_l2']:.4f}, "
@@ -404,7 +405,11 @@ def draw_on_arm(args: argparse.Namespace, ckpt: Path, pair, evaluation: dict,
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
+    # Recorded in metrics.json, so that a result file says how to make it again.
+    args.provenance = {"command": provenance.command_line("ddhrl.eval", argv),
+                       "commit": provenance.git_commit()}
     return common.cli("eval", lambda: run(args),
                         interrupted="the output folder is as it was")
 
