@@ -197,12 +197,12 @@ def test_the_shipped_scratch_pair_is_trained_by_rl_alone():
         registry.recipe_config("scratch10m"), seed=commander.seed))
     assert comparable(stroker) == comparable(dataclasses.replace(
         registry.recipe_config("scratchorient"), seed=stroker.seed))
-    # The Panda's Stroker is the earlier recipe's with only the arm changed.
+    # The Panda's Stroker is the same recipe's with only the arm changed.
     panda = policy.read_config(policy.resolve_checkpoint("scratch") / "stroker_panda",
                                StrokerTrainConfig, "stroker")
     assert panda.env.robot == "panda"
     assert comparable(panda) == comparable(registry.recipe_config(
-        "scratchlinear", seed=panda.seed, robot="panda"))
+        "scratchorient", seed=panda.seed, robot="panda"))
 
 
 def test_commander_recipes_pick_their_best_actor_on_validation_targets_never_on_test():
