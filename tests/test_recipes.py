@@ -173,7 +173,7 @@ def test_a_tiny_reproduction_resumes_and_leaves_a_pair_that_loads(tmp_path, caps
                                   "scratchlinear", "scratchlinher", "scratchcpu",
                                   "scratchcpunarrow", "scratchprecise",
                                   "scratchorient", "scratchcpuorient", "scratch10mb256",
-                                  "scratchorient20m"])
+                                  "scratchorient20m", "scratchnodir"])
 def test_the_from_scratch_recipes_use_no_hand_made_maps_supervised_head_ik_or_fk_features(name):
     config = registry.recipe_config(name)
     if registry.RECIPES[name].trainer == "commander":
@@ -230,3 +230,21 @@ def test_scratchorient_weighs_the_euler_target_like_the_tip_target():
                               preferred, env)
         np.testing.assert_allclose(combine_reward(tilted, env.reward_scales),
                                    combine_reward(missed, env.reward_scales), atol=1e-4)
+
+
+def test_under_exploration_noise_eq2_pays_short_strokes_to_overshoot_and_scratchnodir_does_not():
+    """Eq. 2's cosine of the xy displacement is the same for any length along the goal's
+    direction and falls with the sideways scatter over the length reached, so a noisy policy
+    earns more by reaching past a short goal; without it the best is the goal itself."""
+    from experiments.paper.stroker_overshoot import optimal_overshoot
+
+    with_direction = registry.recipe_config("scratchorient").env
+    without = registry.recipe_config("scratchnodir").env
+    assert with_direction.reward_scales.direction == 5.0 and without.reward_scales.direction == 0
+    assert dataclasses.replace(without, reward_scales=with_direction.reward_scales) == \
+        with_direction  # nothing else differs
+    # A 2 mm stroke under the trained policies' ~6 mm of exploration scatter.
+    assert optimal_overshoot(with_direction, 2.0, 6.0) > 2.0
+    assert abs(optimal_overshoot(without, 2.0, 6.0)) <= 0.15
+    # A long stroke barely pays either way.
+    assert abs(optimal_overshoot(with_direction, 30.0, 6.0)) <= 0.2

@@ -199,6 +199,16 @@ RECIPES: dict[str, Recipe] = {
                                                     "hindsight": 0.5,
                                                     "sac.num_timesteps": 20_000_000},
                                "scratchorient for 20M strokes: its tip error still falls at 5M"),
+    "scratchnodir": Recipe("stroker", "paper", {**_SCRATCH_STROKER, **_ORIENT_AT_TARGET_SCALE,
+                                                "env.goal_linear_head": True,
+                                                "env.goal_action_critic": True,
+                                                "hindsight": 0.5,
+                                                "env.reward_scales.direction": 0.0},
+                           "scratchorient without Eq. 2's direction term: its cosine is the "
+                           "same for any length along the goal's direction, so under the "
+                           "policy's exploration noise it pays a short stroke to overshoot "
+                           "(experiments/results/stroker_overshoot.md); the distance term "
+                           "alone has its best at the goal"),
     "scratchcpuorient": Recipe("stroker", "tiny", {
         "env.kinematic_features": False, "env.goal_linear_head": True,
         "env.goal_action_critic": True, "env.reward_scales.tilt_excess": -20.0,
