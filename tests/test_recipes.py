@@ -173,7 +173,7 @@ def test_a_tiny_reproduction_resumes_and_leaves_a_pair_that_loads(tmp_path, caps
                                   "scratchlinear", "scratchlinher", "scratchcpu",
                                   "scratchcpunarrow", "scratchprecise",
                                   "scratchorient", "scratchcpuorient", "scratch10mb256",
-                                  "scratchorient20m", "scratchnodir"])
+                                  "scratchorient20m", "scratchnodir", "scratchquiet"])
 def test_the_from_scratch_recipes_use_no_hand_made_maps_supervised_head_ik_or_fk_features(name):
     config = registry.recipe_config(name)
     if registry.RECIPES[name].trainer == "commander":
@@ -246,5 +246,7 @@ def test_under_exploration_noise_eq2_pays_short_strokes_to_overshoot_and_scratch
     # A 2 mm stroke under the trained policies' ~6 mm of exploration scatter.
     assert optimal_overshoot(with_direction, 2.0, 6.0) > 2.0
     assert abs(optimal_overshoot(without, 2.0, 6.0)) <= 0.15
-    # A long stroke barely pays either way.
+    # A long stroke barely pays either way; less noise, less overshoot (scratchquiet's way).
     assert abs(optimal_overshoot(with_direction, 30.0, 6.0)) <= 0.2
+    assert optimal_overshoot(with_direction, 6.0, 2.0) < 0.25 * optimal_overshoot(
+        with_direction, 6.0, 6.0)
