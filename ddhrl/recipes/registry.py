@@ -60,6 +60,9 @@ _SCRATCH_STROKER = {"save_replay": False, "env.mode": "kinematic", **_LR_1E3,
 # Eq. 2's orientation weight at the targets' scale: 3 deg of Euler error (0.052 rad) then costs
 # 0.52, what 0.52 mm of tip error costs in centimetres at -10.
 _ORIENT_AT_TARGET_SCALE = {"env.reward_scales.orientation": -10.0}
+_SCRATCH_ORIENT = {**_SCRATCH_STROKER, **_ORIENT_AT_TARGET_SCALE, "env.goal_linear_head": True,
+                   "env.goal_action_critic": True, "hindsight": 0.5}
+"""The shipped from-scratch Stroker's recipe, ``scratchorient``, that its variants change."""
 
 RECIPES: dict[str, Recipe] = {
     "smoke": Recipe("stroker", "tiny", {}, "the tiny Stroker preset: a machine's first check"),
@@ -185,34 +188,21 @@ RECIPES: dict[str, Recipe] = {
         "sac.num_timesteps": 1_000_000, "sac.replay_size": 300_000, "sac.eval_every": 100_000},
         "scratchcpu with the tilt band narrowed from 10 to 2 degrees: the pen's Euler error "
         "drifts to 7 within the band, where the target is 3"),
-    "scratchorient": Recipe("stroker", "paper", {**_SCRATCH_STROKER, **_ORIENT_AT_TARGET_SCALE,
-                                                 "env.goal_linear_head": True,
-                                                 "env.goal_action_critic": True,
-                                                 "hindsight": 0.5},
+    "scratchorient": Recipe("stroker", "paper", _SCRATCH_ORIENT,
                             "scratchlinher with Eq. 2's orientation weighed 10 per radian for "
                             "1: the 3 deg Euler target then costs what the 0.5 mm tip target "
                             "does, where at 1 a degree weighs as 0.017 mm and the pen drifts"),
-    "scratchorient20m": Recipe("stroker", "paper", {**_SCRATCH_STROKER,
-                                                    **_ORIENT_AT_TARGET_SCALE,
-                                                    "env.goal_linear_head": True,
-                                                    "env.goal_action_critic": True,
-                                                    "hindsight": 0.5,
+    "scratchorient20m": Recipe("stroker", "paper", {**_SCRATCH_ORIENT,
                                                     "sac.num_timesteps": 20_000_000},
                                "scratchorient for 20M strokes: its tip error still falls at 5M"),
-    "scratchnodir": Recipe("stroker", "paper", {**_SCRATCH_STROKER, **_ORIENT_AT_TARGET_SCALE,
-                                                "env.goal_linear_head": True,
-                                                "env.goal_action_critic": True,
-                                                "hindsight": 0.5,
+    "scratchnodir": Recipe("stroker", "paper", {**_SCRATCH_ORIENT,
                                                 "env.reward_scales.direction": 0.0},
                            "scratchorient without Eq. 2's direction term: its cosine is the "
                            "same for any length along the goal's direction, so under the "
                            "policy's exploration noise it pays a short stroke to overshoot "
                            "(experiments/results/stroker_overshoot.md); the distance term "
                            "alone has its best at the goal"),
-    "scratchquiet": Recipe("stroker", "paper", {**_SCRATCH_STROKER, **_ORIENT_AT_TARGET_SCALE,
-                                                "env.goal_linear_head": True,
-                                                "env.goal_action_critic": True,
-                                                "hindsight": 0.5,
+    "scratchquiet": Recipe("stroker", "paper", {**_SCRATCH_ORIENT,
                                                 "sac.target_entropy": -12.0},
                            "scratchorient with Eq. 2 whole and less exploration noise: a "
                            "target entropy of -12 (-2 a joint) for the UR5e's -6 scales its noise "
