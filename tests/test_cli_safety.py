@@ -212,6 +212,7 @@ def tree(folder: Path) -> dict[str, bytes]:
             if p.is_file()}
 
 
+@pytest.mark.slow  # two trainer processes: the fast suite's largest
 def test_training_into_an_export_or_another_runs_folder_writes_nothing(tmp_path):
     exported = tmp_path / "exported"
     policy.export_pair("pretrained", exported)
@@ -245,6 +246,7 @@ def with_file_size_limit(kib: int, *command: str) -> subprocess.CompletedProcess
                           capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow  # two eval processes: the fast suite's largest
 def test_a_full_disk_is_one_line_and_leaves_the_earlier_output(tmp_path):
     out = tmp_path / "eval"
     before = earlier_eval(out)

@@ -51,6 +51,7 @@ def test_a_few_refinement_steps_never_worsen_a_kinematic_sketch(pair):
     assert "refined" not in plain.errors
 
 
+@pytest.mark.slow  # native physics for both candidates; the kinematic case stays fast
 def test_a_few_refinement_steps_never_worsen_a_native_mujoco_sketch(pair):
     # The native host loop simulates both candidates' strokes as one batch.
     targets = data.load("builtin:test", limit=2).images
