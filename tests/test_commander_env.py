@@ -283,3 +283,42 @@ def test_ink_start_puts_the_pen_on_target_ink():
     np.testing.assert_array_equal(centre, [21.0, 21.0])
     with pytest.raises(ValueError, match="pen_start"):
         CommanderConfig(pen_start="corner")
+
+
+def test_the_blurred_reward_term_pays_a_near_miss_by_how_near_it_came():
+    from ddhrl.commander.env import stroke_reward
+
+    blank = jnp.zeros((42, 42), jnp.float32)
+    pen_width = CommanderConfig().pen_width
+
+    def line(y):
+        return canvas.draw_segment(blank, jnp.array([12.0, y]), jnp.array([30.0, y]), 1.0,
+                                   pen_width)
+
+    target = line(20.0)
+    plain, blurred = CommanderConfig(), CommanderConfig(reward_blur_weight=1.0)
+
+    def rewards(config):
+        return [float(stroke_reward(blank, line(y), target, config)) for y in (20.0, 21.5, 26.0)]
+
+    for config in (plain, blurred):
+        exact, near, far = rewards(config)
+        assert exact > near > far
+    # Share of the exact stroke's reward (over the far one's) that a stroke 1.5 px off earns.
+    (e0, n0, f0), (e1, n1, f1) = rewards(plain), rewards(blurred)
+    assert (n1 - f1) / (e1 - f1) > (n0 - f0) / (e0 - f0) + 0.1
+    # With weight 0 it is the env's plain L2 reward.
+    assert rewards(plain)[0] == pytest.approx(float(relative_l2(blank, target)
+                                                    - relative_l2(target, target)))
+
+
+def test_the_blurred_reward_term_is_refused_where_it_cannot_apply():
+    from ddhrl.commander.config import PRESETS
+
+    with pytest.raises(ValueError, match="reward_blur_weight must be finite and >= 0"):
+        CommanderConfig(reward_blur_weight=-1.0)
+    blur = CommanderConfig(reward_blur_weight=1.0)
+    ego = PRESETS["ego"]
+    with pytest.raises(ValueError, match="needs reward='l2'"):
+        dataclasses.replace(ego, reward="discriminator", env=blur)
+    assert dataclasses.replace(ego, env=blur).env.reward_blur_weight == 1.0

@@ -19,10 +19,11 @@ from ddhrl.sac.wrappers import AutoResetWrapper
 STEPS, ENVS, EPISODES, ROWS = 8, 3, 3, 17  # 24 env steps into 17 rows: the ring wraps
 
 
-def rollout():
+def rollout(reward_blur_weight: float = 0.0):
     """Random-action episodes stored as SAC stores them; each column's episodes, with their
     start pens and actions, for replaying."""
-    config = CommanderConfig(episode_length=STEPS, pen_start="ink")
+    config = CommanderConfig(episode_length=STEPS, pen_start="ink",
+                             reward_blur_weight=reward_blur_weight)
     env = CommanderEnv(load("builtin:train", size=config.size, limit=6).images, config,
                        record_episodes=True)
     wrapped = AutoResetWrapper(env, STEPS)
@@ -57,9 +58,11 @@ def replayed_reward(env, episode, goal, t):
     return float(env.step(state, episode["actions"][t]).reward)
 
 
-def test_relabelled_steps_ask_for_a_later_canvas_of_their_episode_and_score_it_as_the_env():
-    env, buffer, episodes = rollout()
-    batch = hindsight.sample(buffer, jax.random.PRNGKey(3), (64,), 1.0, STEPS)
+@pytest.mark.parametrize("reward_blur_weight", [0.0, 1.0])
+def test_relabelled_steps_ask_for_a_later_canvas_of_their_episode_and_score_it_as_the_env(
+        reward_blur_weight):
+    env, buffer, episodes = rollout(reward_blur_weight)
+    batch = hindsight.sample(buffer, jax.random.PRNGKey(3), (64,), 1.0, env.config)
     stored_actions = np.asarray(buffer.data.action)  # (ROWS, ENVS, 3)
     relabelled = kept = 0
     for i in range(64):

@@ -173,7 +173,8 @@ def test_a_tiny_reproduction_resumes_and_leaves_a_pair_that_loads(tmp_path, caps
                                   "scratchlinear", "scratchlinher", "scratchcpu",
                                   "scratchcpunarrow", "scratchprecise",
                                   "scratchorient", "scratchcpuorient", "scratch10mb256",
-                                  "scratchorient20m", "scratchnodir", "scratchquiet"])
+                                  "scratchorient20m", "scratchnodir", "scratchquiet",
+                                  "scratchblur"])
 def test_the_from_scratch_recipes_use_no_hand_made_maps_supervised_head_ik_or_fk_features(name):
     config = registry.recipe_config(name)
     if registry.RECIPES[name].trainer == "commander":

@@ -10,7 +10,8 @@ env's design choices are argued in ``ddhrl.commander.env``, the discriminator's 
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+import math
+from typing import ClassVar, Literal
 
 from ddhrl.core.geometry import GEOMETRY, Geometry
 from ddhrl.core.geometry import check as check_geometry
@@ -50,10 +51,20 @@ class CommanderConfig:
     "learned" (``LearnedSurround``: per-pixel maps of canvas and target learned with the
     networks, in place of the hand-made pair) or "learned_signed" (the same, each learned map
     beside its opposite)."""
+    reward_blur_weight: float = 0.0
+    """Weight of the fall of the blurred rel-L2 (``ddhrl.core.quality.blurred_relative_l2``, a
+    1 px Gaussian: the refinement's second loss term and ``eval/rel_l2_blur``) added to the L2
+    reward's fall of rel-L2 (``stroke_reward``; 0: the plain L2 reward). Unblurred, a 1.5 px
+    line a pixel beside the target's shares little ink with it, so a near miss is paid little
+    more than a far one; blurred, it is paid by how near it came."""
     end_point_head: bool = False
     """Place pen-down strokes' end points with ``EndPointHead`` (a convolutional head on the
     pen-centred fovea) after the actor's MLP; a network choice the env holds, like the "ego"
     features, so that a checkpoint's config rebuilds its actor."""
+
+    LEGACY_VALUES: ClassVar[dict[str, object]] = {"reward_blur_weight": 0.0}
+    """What a saved config that lacks a field meant by it (``ddhrl.core.checkpoint``): runs
+    saved before the blurred term were paid the plain L2 reward."""
 
     def __post_init__(self):
         check_geometry(self.geometry, "CommanderConfig")
@@ -70,6 +81,9 @@ class CommanderConfig:
                              f"got {self.ego_surround!r}")
         if self.pen_sigma <= 0.0:
             raise ValueError("CommanderConfig.pen_sigma must be positive")
+        if not (math.isfinite(self.reward_blur_weight) and self.reward_blur_weight >= 0.0):
+            raise ValueError("CommanderConfig.reward_blur_weight must be finite and >= 0, got "
+                             f"{self.reward_blur_weight}")
 
     @property
     def size(self) -> int:
@@ -202,6 +216,9 @@ class CommanderTrainConfig:
         if self.n_step > 1 and (self.reward != "l2" or self.hindsight):
             raise ValueError("CommanderTrainConfig.n_step > 1 needs reward 'l2' and no "
                              "hindsight: both would rescore the steps inside a window")
+        if self.env.reward_blur_weight and self.reward != "l2":
+            raise ValueError("CommanderConfig.reward_blur_weight weighs a term of the L2 reward: "
+                             f"it needs reward='l2', got {self.reward!r}")
         if self.hindsight and self.reward != "l2":
             raise ValueError("CommanderTrainConfig.hindsight needs reward 'l2': the "
                              "discriminator's reward cannot score a relabelled target")

@@ -188,7 +188,7 @@ class CommanderEnv(Env):
         sketch = state.pipeline_state
         nxt, down = self.advance(sketch, action)
         metrics = self._metrics(nxt, pen_down=down, travel=jnp.linalg.norm(nxt.pen - sketch.pen))
-        reward = relative_l2(sketch.canvas, sketch.target) - metrics["rel_l2"]
+        reward = stroke_reward(sketch.canvas, nxt.canvas, sketch.target, cfg)
         # A non-finite action poisons the pen; end the episode as a termination (no bootstrap).
         broken = 1.0 - jnp.all(jnp.isfinite(nxt.pen)).astype(jnp.float32)
         truncation = (nxt.step >= cfg.episode_length).astype(jnp.float32) * (1.0 - broken)
@@ -242,6 +242,19 @@ class CommanderEnv(Env):
     @property
     def backend(self) -> str:
         return "jax"
+
+
+def stroke_reward(before: jax.Array, after: jax.Array, target: jax.Array,
+                  config: CommanderConfig) -> jax.Array:
+    """The L2 reward of a stroke that took canvas ``before`` to ``after`` (``(H, W)``): the fall
+    of rel-L2 to ``target``, plus ``config.reward_blur_weight`` times the fall of the blurred
+    rel-L2 (the env's reward and the hindsight relabelling's, one function)."""
+    reward = relative_l2(before, target) - relative_l2(after, target)
+    if config.reward_blur_weight:
+        reward = reward + config.reward_blur_weight * (
+            quality.blurred_relative_l2(before, target)
+            - quality.blurred_relative_l2(after, target))
+    return reward
 
 
 def play_episode(env: CommanderEnv, actor, params, target: jax.Array,

@@ -4,9 +4,10 @@ episode that drew the canvas ``G`` is an episode that was asked to draw ``G``.
 A stored step ``(V_t, pen, I) -> V_{t+1}`` is also a valid step towards any canvas its episode
 drew later, ``G = V_{t+k+1}`` (``k >= 0``): the canvas transition does not depend on the target,
 so only the target plane and the reward change, and the env's L2 reward is recomputed for ``G``
-exactly, ``rel_l2(V_t, G) - rel_l2(V_{t+1}, G)``. The later canvases come from the replay ring:
-one env step writes one row, so the same column ``k`` rows on holds step ``t + k`` when it still
-records the same episode (``CommanderEnv(record_episodes=True)``'s ``info["achieved"]``).
+exactly (``env.stroke_reward``: ``rel_l2(V_t, G) - rel_l2(V_{t+1}, G)``, and its blurred
+term). The later canvases come from the replay ring: one env step writes one row, so the same
+column ``k`` rows on holds step ``t + k`` when it still records the same episode
+(``CommanderEnv(record_episodes=True)``'s ``info["achieved"]``).
 
 No demonstration enters: every relabelled target is a canvas the policy itself drew, and what it
 adds is data where the target is within reach of the strokes, so that the critic sees what exact
@@ -23,8 +24,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ddhrl.commander.config import CANVAS, TARGET
-from ddhrl.core.quality import relative_l2
+from ddhrl.commander.config import CANVAS, TARGET, CommanderConfig
+from ddhrl.commander.env import stroke_reward
 from ddhrl.sac import Auxiliary
 from ddhrl.sac import buffer as buffer_lib
 from ddhrl.sac.losses import Transition
@@ -39,14 +40,14 @@ def _norm(images: jax.Array) -> jax.Array:
     return jnp.sqrt(jnp.sum(jnp.square(images), axis=(-2, -1)))
 
 
-def relabel(batch: Transition, goals: jax.Array, pick: jax.Array) -> Transition:
+def relabel(batch: Transition, goals: jax.Array, pick: jax.Array,
+            config: CommanderConfig) -> Transition:
     """``batch`` with the target planes of the transitions where ``pick`` set to ``goals``
-    (``(..., H, W)``) and their L2 reward recomputed for them."""
-    canvas_l2 = jax.vmap(relative_l2)
+    (``(..., H, W)``) and their L2 reward recomputed for them (``env.stroke_reward``)."""
     flat = goals.reshape(-1, *goals.shape[-2:])
-    before = canvas_l2(batch.obs[..., CANVAS].reshape(flat.shape), flat)
-    after = canvas_l2(batch.next_obs[..., CANVAS].reshape(flat.shape), flat)
-    reward = (before - after).reshape(pick.shape)
+    reward = jax.vmap(lambda before, after, goal: stroke_reward(before, after, goal, config))(
+        batch.obs[..., CANVAS].reshape(flat.shape), batch.next_obs[..., CANVAS].reshape(
+            flat.shape), flat).reshape(pick.shape)
 
     def with_goal(obs: jax.Array) -> jax.Array:
         relabelled = obs.at[..., TARGET].set(goals.astype(obs.dtype))
@@ -57,7 +58,7 @@ def relabel(batch: Transition, goals: jax.Array, pick: jax.Array) -> Transition:
 
 
 def sample(buffer: buffer_lib.ReplayBuffer, key: jax.Array, shape: tuple[int, ...],
-           fraction: float, episode_length: int) -> Transition:
+           fraction: float, config: CommanderConfig) -> Transition:
     """A uniform batch with up to ``fraction`` of it relabelled with a canvas drawn later in
     its own episode (uniform over the steps left, the step's own result included) and large
     enough (``MIN_GOAL_NORM``)."""
@@ -65,16 +66,16 @@ def sample(buffer: buffer_lib.ReplayBuffer, key: jax.Array, shape: tuple[int, ..
     rows, cols = buffer_lib.sample_indices(buffer, key_index, shape)
     batch = buffer_lib.gather(buffer, rows, cols)
     episode, drawn = batch.extras["episode"], batch.extras["step"]
-    left = jnp.maximum(episode_length - drawn, 0)  # later steps of the episode
+    left = jnp.maximum(config.episode_length - drawn, 0)  # later steps of the episode
     offsets = jnp.floor(jax.random.uniform(key_later, shape) * (left + 1)).astype(jnp.int32)
     later_rows, stored = buffer_lib.later(buffer, rows, jnp.minimum(offsets, left))
     goals = buffer.data.next_obs[later_rows, cols][..., CANVAS]
     same = stored & (buffer.data.extras["episode"][later_rows, cols] == episode)
     large = _norm(goals) >= MIN_GOAL_NORM * _norm(batch.obs[..., TARGET])
     pick = (jax.random.uniform(key_pick, shape) < fraction) & same & large
-    return relabel(batch, goals, pick)
+    return relabel(batch, goals, pick, config)
 
 
-def auxiliary(fraction: float, episode_length: int) -> Auxiliary:
-    """Hindsight targets as SAC's sampler."""
-    return sampler(lambda buffer, key, shape: sample(buffer, key, shape, fraction, episode_length))
+def auxiliary(fraction: float, config: CommanderConfig) -> Auxiliary:
+    """Hindsight targets as SAC's sampler, for the env of ``config``."""
+    return sampler(lambda buffer, key, shape: sample(buffer, key, shape, fraction, config))

@@ -37,7 +37,7 @@ def make_auxiliary(config: CommanderTrainConfig, axis_name: str) -> Auxiliary | 
     if config.reward == "l2":
         if config.n_step > 1:
             return nstep.auxiliary(config.n_step, config.sac.gamma)
-        return (hindsight.auxiliary(config.hindsight, config.env.episode_length)
+        return (hindsight.auxiliary(config.hindsight, config.env)
                 if config.hindsight else None)
     dcfg = config.discriminator
 

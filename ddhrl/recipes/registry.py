@@ -156,6 +156,13 @@ RECIPES: dict[str, Recipe] = {
                                                  "sac.num_timesteps": 10_000_000},
                              "scratchb256 for scratch10m's 10M steps: at 3M the larger "
                              "batches matched what the smaller ones reached at 10M"),
+    "scratchblur": Recipe("commander", "ego", {**_SCRATCH_COMMANDER, "sac.batch_size": 256,
+                                               "env.reward_blur_weight": 1.0},
+                          "scratchb256 paid also for the fall of the blurred rel-L2 (1 px, "
+                          "weight 1: the refinement's loss): its strokes miss across the line "
+                          "more than pretrained's (experiments/results/"
+                          "commander_corrections.md), and unblurred a near miss earns little "
+                          "more than a far one"),
     "scratchstroker": Recipe("stroker", "paper", _SCRATCH_STROKER,
                              "the paper's observation and action at the tiny recipe's learning "
                              "rates, decayed, trained in forward kinematics, with the tilt band"),
