@@ -68,6 +68,22 @@ def seed_spread(rows: list[dict], columns) -> dict:
                 "max": float(np.max([r[k] for r in rows]))} for k in columns}
 
 
+def measure_groups(specs: list[str], measure, columns) -> dict[str, dict]:
+    """``{NAME: {"rows": [measure(RUN), ...], "summary": seed_spread(rows, columns)}}`` for
+    each ``NAME=RUN[,RUN...]`` of ``specs`` (a script's repeated ``--group``), each group's
+    means printed as it is done; a malformed spec is a ``ValueError``."""
+    groups = {}
+    for spec in specs:
+        name, sep, runs = spec.partition("=")
+        if not sep or not name or not runs:
+            raise ValueError(f"--group {spec!r}: expected NAME=RUN[,RUN...]")
+        rows = [measure(run) for run in runs.split(",")]
+        groups[name] = {"rows": rows, "summary": seed_spread(rows, columns)}
+        print(name, {k: round(groups[name]["summary"][k]["mean"], 3) for k in columns},
+              flush=True)
+    return groups
+
+
 def seed_spread_table(groups: dict[str, dict], columns, label: str, fmt: str = ".3g") -> str:
     """Markdown table of ``groups`` (name -> ``{"rows", "summary"}``, the summary from
     ``seed_spread``): a line per group, each cell "mean (min-max)"."""

@@ -67,3 +67,33 @@ def test_stroker_press_reports_signed_misses_and_refuses_a_bad_group(tmp_path, c
     assert stroker_press.main(["--group", "scratch", "--out", str(tmp_path / "bad.json")]) == 2
     assert "expected NAME=RUN" in capsys.readouterr().err
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_stroker_overshoot_bins_the_misses_and_refuses_a_bad_group(tmp_path, capsys):
+    from experiments.paper import stroker_overshoot
+
+    out = tmp_path / "overshoot.json"
+    assert stroker_overshoot.main(["--group", "scratch=scratch", "--arms", "16", "--strokes",
+                                   "8", "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["groups"]["scratch"]["rows"]
+    bins = [k[2:] for k in row if k.startswith("n_")]
+    assert sum(row[f"n_{b}"] for b in bins) == row["strokes"] <= 128
+    assert row["tip_noise_mm"] > 0 and row["perp_miss_mm"] >= 0
+    # The Eq. 2 optimum falls with the stroke's length (the direction term's pull).
+    optimal = [row["optimal_overshoot"][b] for b in bins]
+    assert optimal[0] > optimal[-1]
+    assert "| scratch | 1 |" in out.with_suffix(".md").read_text()
+    assert stroker_overshoot.main(["--group", "=scratch", "--out", str(tmp_path / "b.json")]) == 2
+    assert "expected NAME=RUN" in capsys.readouterr().err
+
+
+def test_commander_corrections_count_the_episode_s_strokes(tmp_path):
+    from experiments.paper import commander_corrections
+
+    out = tmp_path / "corrections.json"
+    assert commander_corrections.main(["--group", "pretrained=pretrained", "--targets",
+                                       "builtin:test", "--limit", "4", "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["groups"]["pretrained"]["rows"]
+    assert row["pen_down"] + row["pen_up"] == 50
+    assert 0.0 <= row["moved"] <= 1.0 and row["across_px"] >= 0 and 0 < row["rel_l2"] < 1.5
+    assert "| pretrained | 1 |" in out.with_suffix(".md").read_text()

@@ -33,7 +33,7 @@ from ddhrl.commander.env import CommanderEnv, paper_action
 from ddhrl.core import canvas
 from ddhrl.deploy import policy
 from ddhrl.sac.networks import deterministic_action
-from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
+from experiments.common import machine_info, measure_groups, seed_spread_table, write_json
 
 BINS_PX = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 7.5)
 CORRECTION = refine.RefineConfig(steps=20, learning_rate=0.1)
@@ -115,16 +115,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path,
                     default=Path("experiments/results/commander_corrections.json"))
     args = ap.parse_args(argv)
-    groups = {}
     try:
-        for item in args.group:
-            name, sep, ckpts = item.partition("=")
-            if not sep or not ckpts:
-                raise ValueError(f"--group {item!r}: expected NAME=CKPT[,CKPT...]")
-            rows = [corrections(c, args.targets, args.limit) for c in ckpts.split(",")]
-            groups[name] = {"rows": rows, "summary": seed_spread(rows, columns())}
-            print(name, {k: round(groups[name]["summary"][k]["mean"], 3) for k in columns()},
-                  flush=True)
+        groups = measure_groups(
+            args.group, lambda ckpt: corrections(ckpt, args.targets, args.limit), columns())
     except (OSError, ValueError) as error:
         print(f"commander_corrections: {error}", file=sys.stderr)
         return 2

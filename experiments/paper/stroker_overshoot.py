@@ -33,7 +33,7 @@ import numpy as np
 from ddhrl.sac.networks import sample_action
 from ddhrl.stroker.env import combine_reward, goal_position, reward_terms
 from ddhrl.stroker.train import deterministic_policy, make_stroke_evaluator
-from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
+from experiments.common import machine_info, measure_groups, seed_spread_table, write_json
 from experiments.paper.strokers import TEST_GOAL_SEED, evaluation_env, load_stroker
 
 BINS_MM = (0.0, 4.0, 8.0, 12.0, 20.0, 40.0)
@@ -140,16 +140,9 @@ def main(argv=None) -> int:
     ap.add_argument("--what", default="", help="what the runs were (kept in the JSON)")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/stroker_overshoot.json"))
     args = ap.parse_args(argv)
-    groups = {}
     try:
-        for item in args.group:
-            name, sep, runs = item.partition("=")
-            if not sep or not runs:
-                raise ValueError(f"--group {item!r}: expected NAME=RUN[,RUN...]")
-            rows = [misses(run, args.arms, args.strokes) for run in runs.split(",")]
-            groups[name] = {"rows": rows, "summary": seed_spread(rows, columns())}
-            print(name, {k: round(groups[name]["summary"][k]["mean"], 3) for k in columns()},
-                  flush=True)
+        groups = measure_groups(args.group, lambda run: misses(run, args.arms, args.strokes),
+                                columns())
     except (OSError, ValueError) as error:
         print(f"stroker_overshoot: {error}", file=sys.stderr)
         return 2

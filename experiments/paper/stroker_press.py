@@ -27,7 +27,7 @@ import numpy as np
 
 from ddhrl.stroker.env import goal_position
 from ddhrl.stroker.train import deterministic_policy, make_stroke_evaluator
-from experiments.common import machine_info, seed_spread, seed_spread_table, write_json
+from experiments.common import machine_info, measure_groups, seed_spread_table, write_json
 from experiments.paper.strokers import TEST_GOAL_SEED, evaluation_env, load_stroker
 
 COLUMNS = ("miss_x_mm", "miss_y_mm", "miss_z_mm", "mean_xy_miss_norm_mm", "down_miss_z_mm",
@@ -71,16 +71,9 @@ def main(argv=None) -> int:
     ap.add_argument("--what", default="", help="what the runs were (kept in the JSON)")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/stroker_press.json"))
     args = ap.parse_args(argv)
-    groups = {}
     try:
-        for item in args.group:
-            name, sep, runs = item.partition("=")
-            if not sep or not runs:
-                raise ValueError(f"--group {item!r}: expected NAME=RUN[,RUN...]")
-            rows = [pressing(run, args.arms, args.strokes) for run in runs.split(",")]
-            groups[name] = {"rows": rows, "summary": seed_spread(rows, COLUMNS)}
-            print(name, {k: round(groups[name]["summary"][k]["mean"], 3) for k in COLUMNS},
-                  flush=True)
+        groups = measure_groups(args.group, lambda run: pressing(run, args.arms, args.strokes),
+                                COLUMNS)
     except (OSError, ValueError) as error:
         print(f"stroker_press: {error}", file=sys.stderr)
         return 2
