@@ -45,9 +45,10 @@ def relabel(batch: Transition, goals: jax.Array, pick: jax.Array,
     """``batch`` with the target planes of the transitions where ``pick`` set to ``goals``
     (``(..., H, W)``) and their L2 reward recomputed for them (``env.stroke_reward``)."""
     flat = goals.reshape(-1, *goals.shape[-2:])
-    reward = jax.vmap(lambda before, after, goal: stroke_reward(before, after, goal, config))(
-        batch.obs[..., CANVAS].reshape(flat.shape), batch.next_obs[..., CANVAS].reshape(
-            flat.shape), flat).reshape(pick.shape)
+    before = batch.obs[..., CANVAS].reshape(flat.shape)
+    after = batch.next_obs[..., CANVAS].reshape(flat.shape)
+    reward = jax.vmap(lambda b, a, goal: stroke_reward(b, a, goal, config))(before, after, flat)
+    reward = reward.reshape(pick.shape)
 
     def with_goal(obs: jax.Array) -> jax.Array:
         relabelled = obs.at[..., TARGET].set(goals.astype(obs.dtype))

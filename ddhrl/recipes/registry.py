@@ -213,8 +213,8 @@ RECIPES: dict[str, Recipe] = {
                                                 "sac.target_entropy": -12.0},
                            "scratchorient with Eq. 2 whole and less exploration noise: a "
                            "target entropy of -12 (-2 a joint) for the UR5e's -6 scales its noise "
-                           "by about 1/e, and the overshoot Eq. 2 pays a short stroke falls with "
-                           "the noise's square"),
+                           "by about 1/e, and the overshoot Eq. 2 pays a short stroke falls "
+                           "faster than the noise"),
     "scratchcpuorient": Recipe("stroker", "tiny", {
         "env.kinematic_features": False, "env.goal_linear_head": True,
         "env.goal_action_critic": True, "env.reward_scales.tilt_excess": -20.0,
