@@ -30,11 +30,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ddhrl.core.provenance import command_line
 from ddhrl.sac.networks import sample_action
-from ddhrl.stroker.env import combine_reward, goal_position, reward_terms
+from ddhrl.stroker.env import combine_reward, joint_change, reward_terms
 from ddhrl.stroker.train import deterministic_policy, make_stroke_evaluator
 from experiments.common import machine_info, measure_groups, seed_spread_table, write_json
-from experiments.paper.strokers import TEST_GOAL_SEED, evaluation_env, load_stroker
+from experiments.paper.strokers import TEST_GOAL_SEED, evaluation_env, load_stroker, stroke_record
 
 BINS_MM = (0.0, 4.0, 8.0, 12.0, 20.0, 40.0)
 NOISE_SAMPLES = 32
@@ -58,12 +59,7 @@ def misses(run: str, arms: int, strokes: int, key: int = TEST_GOAL_SEED) -> dict
     actor = stroker.networks.actor
 
     def record(before, after):
-        start, reached = after.info["achieved"][:, :3], after.info["achieved"][:, 3:6]
-        q = jax.vmap(env.joint_angles)(before.pipeline_state)
-        asked = before.obs[:, q.shape[-1]:q.shape[-1] + 3]
-        goal = jax.vmap(lambda s, g: goal_position(s, g, cfg))(start, asked)
-        return {"start": start, "reached": reached, "goal": goal, "asked": asked, "q": q,
-                "obs": before.obs, "safe": after.metrics["unsafe"] < 0.5}
+        return {**stroke_record(env, before, after), "obs": before.obs}
 
     evaluate = make_stroke_evaluator(env, deterministic_policy(actor), arms, strokes, record)
     out = jax.device_get(evaluate(stroker.actor_params, jax.random.PRNGKey(key)))
@@ -81,7 +77,7 @@ def misses(run: str, arms: int, strokes: int, key: int = TEST_GOAL_SEED) -> dict
     row = {"run": run, "strokes": int(keep.sum()),
            "perp_miss_mm": float(perp[keep].mean()),
            "tip_noise_mm": tip_noise(env, actor, stroker.actor_params, out["obs"][keep],
-                                     out["q"][keep])}
+                                     out["q"][keep], out["goal"][keep])}
     for name, lo, hi in zip(_bin_names(), BINS_MM[:-1], BINS_MM[1:], strict=True):
         m = keep & (length >= lo) & (length < hi)
         row[f"error_{name}"] = float(error[m].mean()) if m.any() else float("nan")
@@ -93,19 +89,20 @@ def misses(run: str, arms: int, strokes: int, key: int = TEST_GOAL_SEED) -> dict
     return row
 
 
-def tip_noise(env, actor, params, obs: np.ndarray, q: np.ndarray, limit: int = 2048) -> float:
+def tip_noise(env, actor, params, obs: np.ndarray, q: np.ndarray, goal: np.ndarray,
+              limit: int = 2048) -> float:
     """RMS xy distance (mm) between a stroke's end under sampled actions and under the mean
     action, through the arm's kinematics, over the first ``limit`` strokes."""
-    obs, q = jnp.asarray(obs[:limit]), jnp.asarray(q[:limit])
+    obs, q, goal = (jnp.asarray(a[:limit]) for a in (obs, q, goal))
     loc, scale = actor.apply(params, obs)
-    box = env.config.max_joint_delta
 
-    def tip(q0, action):
-        return env.robot.kinematic_tip(q0 + box * action)[0][:2]
+    def tip(q0, goal_tip, action):
+        q1 = q0 + joint_change(q0, goal_tip, action, env.config)
+        return env.robot.kinematic_tip(q1)[0][:2]
 
-    mean_tip = jax.vmap(tip)(q, jnp.tanh(loc))
+    mean_tip = jax.vmap(tip)(q, goal, jnp.tanh(loc))
     keys = jax.random.split(jax.random.PRNGKey(0), NOISE_SAMPLES)
-    sampled = jax.vmap(lambda k: jax.vmap(tip)(q, sample_action(loc, scale, k)[0]))(keys)
+    sampled = jax.vmap(lambda k: jax.vmap(tip)(q, goal, sample_action(loc, scale, k)[0]))(keys)
     return float(1000.0 * jnp.sqrt(jnp.mean(jnp.sum((sampled - mean_tip) ** 2, -1))))
 
 
@@ -149,8 +146,8 @@ def main(argv=None) -> int:
     meta = {**machine_info(), "arms": args.arms, "strokes": args.strokes,
             "goal_seed": TEST_GOAL_SEED, "sim": "mujoco", "bins_mm": BINS_MM,
             "what": args.what,
-            "command": "python -m experiments.paper.stroker_overshoot "
-                       + " ".join(argv if argv is not None else sys.argv[1:])}
+            "command": command_line("experiments.paper.stroker_overshoot",
+                                    sys.argv[1:] if argv is None else argv)}
     write_json(args.out, {"meta": meta, "groups": groups})
     def optimum(group: dict, bin_: str) -> float:
         return float(np.mean([row["optimal_overshoot"][bin_] for row in group["rows"]]))

@@ -17,7 +17,7 @@ import numpy as np
 
 from ddhrl.deploy import policy
 from ddhrl.stroker.config import PRESETS, StrokerConfig
-from ddhrl.stroker.env import StrokerEnv
+from ddhrl.stroker.env import StrokerEnv, goal_position
 from ddhrl.stroker.train import (
     deterministic_policy,
     make_stroke_evaluator,
@@ -55,6 +55,19 @@ def evaluation_env(trained: StrokerConfig, sim: str) -> StrokerEnv:
         return StrokerEnv(dataclasses.replace(trained, mode="physics"), sim=sim)
     # The reward needs the reached state only, not the trace.
     return StrokerEnv(dataclasses.replace(trained, mode="kinematic", n_substeps=2))
+
+
+def stroke_record(env: StrokerEnv, before, after) -> dict[str, jax.Array]:
+    """A batch of strokes as ``make_stroke_evaluator``'s ``record`` sees them (the arms' states
+    ``before`` and ``after``): where each started and ended (``start``, ``reached``, pen tips in
+    metres), what it was asked (``asked``, the paper's goal) and where that puts the tip
+    (``goal``), the joint angles it started from (``q``) and whether it was safe (``safe``)."""
+    start, reached = after.info["achieved"][:, :3], after.info["achieved"][:, 3:6]
+    asked = before.obs[:, env.config.goal_slice]
+    goal = jax.vmap(lambda s, g: goal_position(s, g, env.config))(start, asked)
+    return {"start": start, "reached": reached, "asked": asked, "goal": goal,
+            "q": jax.vmap(env.joint_angles)(before.pipeline_state),
+            "safe": after.metrics["unsafe"] < 0.5}
 
 
 def window_rows(per_stroke: dict[str, np.ndarray], window: int) -> list[dict]:
