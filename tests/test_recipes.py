@@ -244,7 +244,8 @@ def test_under_exploration_noise_eq2_pays_short_strokes_to_overshoot_and_scratch
     assert with_direction.reward_scales.direction == 5.0 and without.reward_scales.direction == 0
     assert dataclasses.replace(without, reward_scales=with_direction.reward_scales) == \
         with_direction  # nothing else differs
-    # A 2 mm stroke under the trained policies' ~6 mm of exploration scatter.
+    # A 2 mm stroke under about the exploration scatter of the trained policies (results:
+    # stroker_overshoot.md).
     assert optimal_overshoot(with_direction, 2.0, 6.0) > 2.0
     assert abs(optimal_overshoot(without, 2.0, 6.0)) <= 0.15
     # A long stroke barely pays either way; less noise, less overshoot (scratchquiet's way).
