@@ -146,19 +146,36 @@ def test_seam_band_lies_around_inner_borders_only():
     assert rel["seam_rel_l2"] == pytest.approx(np.sqrt(84 / band.sum()), rel=1e-5)
 
 
-def test_a_tiled_sketch_is_finer_than_its_coarse_pass_and_its_seams_are_measured(commander):
+def test_a_tiled_sketch_is_finer_than_the_plain_one_and_its_seams_are_measured(commander):
     env, actor, params = commander
     k = 2
     targets = data.load("builtin:test", size=k * SIZE, limit=4).images
     tiled = tiles.make_tiled_sketcher(env, actor, k)(params, targets)
     assert tiled.canvas.shape == targets.shape
     assert int(tiled.tiles_drawn.sum()) > 0
-    sketch, coarse = (np.linalg.norm((c - targets).reshape(4, -1), axis=1)
-                      for c in (tiled.canvas, tiled.coarse))
-    assert sketch.mean() < coarse.mean()
+    sketch, plain = (np.linalg.norm((c - targets).reshape(4, -1), axis=1)
+                     for c in (tiled.canvas, tiled.plain))
+    assert sketch.mean() < plain.mean()
     for canvas in (tiled.canvas, tiled.pasted):
         rel = tiles.seam_rel_l2(tiles.seam_errors(canvas, targets, k, SIZE))
         assert all(np.isfinite(v) and v > 0 for v in rel.values())
+
+
+def test_without_a_coarse_pass_the_tiles_sketch_the_whole_target(commander):
+    env, actor, params = commander
+    k = 2
+    targets = data.load("builtin:test", size=k * SIZE, limit=2).images
+    none = tiles.make_tiled_sketcher(env, actor, k, "none", seams="none")(params, targets)
+    thin = tiles.make_tiled_sketcher(env, actor, k, "tile", seams="none")(params, targets)
+    assert float(np.abs(none.coarse).max()) == 0.0 and float(none.down[:, 0].sum()) == 0.0
+    assert float(thin.down[:, 0].sum()) > 0 and float(thin.coarse.max()) > 0
+    np.testing.assert_array_equal(none.plain, thin.plain)  # played either way
+    for i, target in enumerate(targets):  # the tiles' residual is the target itself
+        *_, down, _ = tiles.tile_pass(env, actor, params, jnp.asarray(target), k)
+        np.testing.assert_array_equal(none.down[i, 1:], down)
+    assert int(none.strokes.sum()) == int(none.down[:, 1:].sum())
+    with pytest.raises(ValueError, match="coarse_pen must be one of"):
+        tiles.make_tiled_sketcher(env, actor, k, "thick")
 
 
 @pytest.mark.parametrize(("option", "named"), [

@@ -32,8 +32,8 @@ every option that changes them):
   ``targets/NNNN.png`` (the same three tiles for every target);
 * with ``--video``: ``video.gif``, the arm drawing the first target (``ddhrl.deploy.video``).
 
-``--tiles K`` sketches the targets loaded at ``42K`` px on the imaginary canvas: a coarse
-42 px pass, then ``K x K`` tiles on its residual (``ddhrl.commander.tiles``). With
+``--tiles K`` sketches the targets loaded at ``42K`` px on the imaginary canvas as ``K x K``
+tiles, each a 42 px episode on its part of the residual (``ddhrl.commander.tiles``). With
 ``--sim mujoco`` (and ``--condition``, ``--robot``) the arm then draws each sketch's plan on
 the sheet, its lines in plot order, each stroke tracked from the synced pen in native MuJoCo
 (``ddhrl.deploy.deployer.draw_tiled``, as ``ddhrl.export --tiles`` with an arm format draws
@@ -141,7 +141,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                          "(ddhrl.commander.refine, ddhrl.deploy.rollout; default 0: no "
                          "refinement); with --tiles, every episode's plan on the imaginary canvas")
     ap.add_argument("--tiles", type=int, metavar="K",
-                    help="sketch targets of 42K px as a coarse pass and K x K tiles on the "
+                    help="sketch targets of 42K px as K x K tiles of 42 px on the "
                          "imaginary canvas (ddhrl.commander.tiles); with --sim mujoco the arm "
                          "then draws each one's plan, measured at 42K px too")
     common.add_seam_pass_argument(ap, tiles.DEFAULT_SEAMS == "offset")

@@ -38,7 +38,7 @@ the Commander's strokes as they were). Formats (``ddhrl.deploy.trajectory``, ``d
   vpype would crop) is refused: raise ``--margin``.
 
 ``--tiles K`` exports a finer sketch: the target loaded at ``42K`` px is sketched on the
-imaginary canvas as a coarse 42 px pass and ``K x K`` tile episodes on its residual
+imaginary canvas as ``K x K`` tile episodes of 42 px on its residual
 (``ddhrl.commander.tiles``; ``K`` up to ``tiles.MAX_TILES``), and the Commander's strokes of
 every episode, in sheet millimetres (a tile's pixel is ``1 / K`` of the plain sketch's), are
 the plan. A plot format lays that plan out, merged and ordered as above (pen-up distance and
@@ -148,7 +148,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0, help="seed of the builtin targets")
     ap.add_argument("--tiles", type=int, metavar="K",
                     help="export the Commander's tiled sketch of the target at 42K px, a "
-                         "coarse pass and K x K tiles (ddhrl.commander.tiles): plotted as "
+                         "K x K tiles of 42 px (ddhrl.commander.tiles): plotted as "
                          "planned, or drawn by the arm open loop on the plan")
     common.add_seam_pass_argument(ap, tiles.DEFAULT_SEAMS == "offset")
     image_targets.add_arguments(ap)

@@ -1,5 +1,6 @@
-"""Tiled sketches: a target of ``42K x 42K`` px drawn as a coarse whole-canvas pass
-followed by ``K x K`` tiles, each one 42 px Commander episode on its part of the residual.
+"""Tiled sketches: a target of ``42K x 42K`` px drawn as ``K x K`` tiles, each one 42 px
+Commander episode on its part of the residual, after a coarse whole-canvas pass (by default
+played, not drawn).
 
 The sheet stays the 21 cm square: a sheet pixel is ``5 / K`` mm and every tile's pixel is a
 sheet pixel, so the Commander runs unchanged on a tile and its 1.5 px pen is ``7.5 / K`` mm
@@ -9,16 +10,19 @@ there (the pen width scaled to the tile). The targets come from the loaders at `
 * **Coarse pass**: the target max-pooled to 42 px (``downsample``: a 1.5 px line stays a line of
   about the width the loaders draw at 42 px, where block averaging would leave a faint
   ``1 / K`` grey the Commander never trained on), one deterministic episode, its strokes
-  scaled by ``K`` onto the sheet. ``coarse_pen`` says how they are drawn there: ``"tile"``
-  (the default) with the tiles' pen, one pen for the whole drawing, or ``"sheet"`` with the
-  42 px pen (``7.5`` mm: the coarse canvas upsampled, the arm's pen as today). The thick pen
-  lays ``K`` times the target's line width, ink no tile can take back: at ``K = 4`` on
-  Quick, Draw! test targets its rel-L2 is 1.55 against the thin pen's 0.81
-  (experiments/results/tiles.md measures both).
-* **Residual** ``target * (1 - drawn)``, ``drawn`` the coarse pass's ink on the sheet: ink
+  scaled by ``K`` onto the sheet: the plain sketch the tiled one is measured against.
+  ``coarse_pen`` says how they are drawn there: ``"none"`` (the default, ``DEFAULT_COARSE_PEN``)
+  not at all, so the tiles start from the whole target; ``"tile"`` with the tiles' pen; or
+  ``"sheet"`` with the 42 px pen (``7.5`` mm: the coarse canvas upsampled, the arm's pen as
+  today). A coarse stroke lies off its line by a fraction of a 42 px pixel
+  (experiments/results/commander_corrections.md), which is ``K`` sheet pixels: at ``K = 4``
+  about the thin line's width, so the thin pen lays much of its ink beside the target's line,
+  and the thick pen ``K`` times the line's width; ink no tile can take back
+  (experiments/results/tiles_coarse.md measures the three).
+* **Residual** ``target * (1 - drawn)``, ``drawn`` the ink on the sheet so far: ink
   composites as ``1 - (1 - a)(1 - b)``, so this is the target's ink at each pixel that the
-  coarse pass left uncovered, with no threshold (a pixel the coarse pass half covered keeps
-  half its target ink to draw). Ink the coarse pass laid off the target cannot be erased.
+  strokes so far left uncovered, with no threshold (a pixel half covered keeps half its target
+  ink to draw). Ink laid off the target cannot be erased.
 * **Tiles**: the residual cut into ``K x K`` tiles of 42 px, all of them one batch of episodes
   (vmap), the pen starting at each tile's centre; a tile whose residual holds no pixel of at
   least ``quality.INK`` is not drawn (a trained Commander given a blank target still moves the
@@ -65,8 +69,11 @@ SEAM_BAND = 3.0
 MAX_TILES = 16
 """The largest ``K`` the command lines take (a 672 px sheet; past it a run only exhausts the
 machine)."""
-COARSE_PENS = ("sheet", "tile")
-"""How the coarse pass's strokes are drawn on the sheet (module docstring)."""
+COARSE_PENS = ("none", "tile", "sheet")
+"""How the coarse pass's strokes are drawn on the sheet, if at all (module docstring)."""
+DEFAULT_COARSE_PEN = "none"
+"""The coarse pass the sketcher and the command lines draw unless told: none, as the tiles on
+the whole target alone are closer to it (experiments/results/tiles_coarse.md)."""
 SEAMS = ("none", "offset")
 """Whether a seam pass of offset windows follows the tiles (module docstring)."""
 DEFAULT_SEAMS = "offset"
@@ -285,7 +292,7 @@ def tile_pass(env: CommanderEnv, actor, params, residual: jax.Array, k: int, pla
     return canvases, p0 + offset, p1 + offset, down * drawn[:, None], drawn
 
 
-def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "tile",
+def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = DEFAULT_COARSE_PEN,
                         player=None, seams: str = DEFAULT_SEAMS):
     """``sketch(actor_params, targets (N, 42K, 42K)) -> Tiled``, jitted (one compile per ``K``
     and batch shape). ``player(params, target (42, 42)) -> (canvas, (p0, p1, down))`` plays
@@ -313,6 +320,8 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = "til
             return Tiled(*[coarse_canvas] * 4, jnp.sum(cdown), jnp.int32(0),
                          c0[None], c1[None], cdown[None])
         plain = upsample(coarse_canvas, k)
+        if coarse_pen == "none":  # played for the plain sketch, not drawn
+            cdown = jnp.zeros_like(cdown)
         coarse = (plain if coarse_pen == "sheet"
                   else draw_strokes(k * c0, k * c1, cdown, k * extent, width, sheet))
         sketch, pasted = coarse, coarse

@@ -1,6 +1,6 @@
 """The README's picture of tiled sketches: one photo and one line drawing sketched by a
-Commander at ``K = 1`` (the plain 42 px sketch) and ``K = 4`` (168 px: a coarse pass and 4 x 4
-tiles, ``ddhrl.commander.tiles``), on the imaginary canvas, as one figure.
+Commander at ``K = 1`` (the plain 42 px sketch) and ``K = 4`` (168 px: 4 x 4 tiles and the seam
+pass, ``ddhrl.commander.tiles``), on the imaginary canvas, as one figure.
 
     python -m experiments.paper.tile_pictures --ckpt pretrained \\
         --out experiments/results/tiles_pictures.png

@@ -153,7 +153,7 @@ def main(argv=None) -> int:
                     print(f"{name} K={k} {method} {pen} seams {seams}: " + ", ".join(
                         f"{key} {rows[-1][key]:.3g}" for key, _ in COLUMNS
                         if rows[-1][key] is not None), file=sys.stderr, flush=True)
-                    if (pen == tiles.COARSE_PENS[1] or k == 1) and (method == "policy"
+                    if (pen == tiles.DEFAULT_COARSE_PEN or k == 1) and (method == "policy"
                                                                      or k == max(args.ks)):
                         shown = result["sketches"]
                         suffix = ("" if method == "policy" else f"_{method}") + (
@@ -177,7 +177,8 @@ def main(argv=None) -> int:
         f"# Tiled sketches ({args.out.name})\n\n`{command}`, commit "
         f"{machine_info()['commit']}, {machine_info()['device']}, {args.limit} targets of "
         "each set (evenly spaced through it), rendered from their strokes at 42K px. "
-        "The coarse pen `tile` is the default (`ddhrl.commander.tiles`). Plain: the method's "
+        f"The coarse pen `{tiles.DEFAULT_COARSE_PEN}` is the default (`ddhrl.commander.tiles`; "
+        "`none`: the coarse pass played for the plain sketch, not drawn). Plain: the method's "
         "single 42 px sketch upsampled; seam: rel-L2 within 3 px of an inner tile border, "
         "interior: elsewhere; pasted: tiles pasted as 42 px canvases instead of drawn on the "
         "sheet; seam pass offset: (K-1)^2 more windows centred on the inner tile corners, "
