@@ -197,8 +197,8 @@ def test_the_shipped_scratch_pair_is_trained_by_rl_alone():
     assert comparable(commander) == comparable(dataclasses.replace(
         registry.recipe_config("scratch10m"), seed=commander.seed))
     assert comparable(stroker) == comparable(dataclasses.replace(
-        registry.recipe_config("scratchorient"), seed=stroker.seed))
-    # The Panda's Stroker is the same recipe's with only the arm changed.
+        registry.recipe_config("scratchquiet"), seed=stroker.seed))
+    # The Panda's Stroker is the UR5e's previous recipe's with only the arm changed.
     panda = policy.read_config(policy.resolve_checkpoint("scratch") / "stroker_panda",
                                StrokerTrainConfig, "stroker")
     assert panda.env.robot == "panda"
