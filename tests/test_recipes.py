@@ -168,13 +168,8 @@ def test_a_tiny_reproduction_resumes_and_leaves_a_pair_that_loads(tmp_path, caps
     assert sum(line.endswith(": finished earlier, skipped") for line in again) == 9
 
 
-@pytest.mark.parametrize("name", ["scratch", "scratch10m", "scratchb256", "scratchhind",
-                                  "scratchnstep", "scratchstroker", "scratchher",
-                                  "scratchlinear", "scratchlinher", "scratchcpu",
-                                  "scratchcpunarrow", "scratchprecise",
-                                  "scratchorient", "scratchcpuorient", "scratch10mb256",
-                                  "scratchorient20m", "scratchnodir", "scratchquiet",
-                                  "scratchblur"])
+@pytest.mark.parametrize("name", [name for name in registry.RECIPES
+                                  if name.startswith("scratch")])
 def test_the_from_scratch_recipes_use_no_hand_made_maps_supervised_head_ik_or_fk_features(name):
     config = registry.recipe_config(name)
     if registry.RECIPES[name].trainer == "commander":

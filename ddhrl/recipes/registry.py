@@ -215,6 +215,11 @@ RECIPES: dict[str, Recipe] = {
                            "target entropy of -12 (-2 a joint) for the UR5e's -6 scales its noise "
                            "by about 1/e, and the overshoot Eq. 2 pays a short stroke falls "
                            "faster than the noise"),
+    "scratchquiet15m": Recipe("stroker", "paper", {**_SCRATCH_ORIENT,
+                                                   "sac.target_entropy": -12.0,
+                                                   "sac.num_timesteps": 15_000_000},
+                              "scratchquiet for 15M strokes: its validation tip error still "
+                              "falls at 5M"),
     "scratchcpuorient": Recipe("stroker", "tiny", {
         "env.kinematic_features": False, "env.goal_linear_head": True,
         "env.goal_action_critic": True, "env.reward_scales.tilt_excess": -20.0,
