@@ -62,7 +62,8 @@ _SCRATCH_STROKER = {"save_replay": False, "env.mode": "kinematic", **_LR_1E3,
 _ORIENT_AT_TARGET_SCALE = {"env.reward_scales.orientation": -10.0}
 _SCRATCH_ORIENT = {**_SCRATCH_STROKER, **_ORIENT_AT_TARGET_SCALE, "env.goal_linear_head": True,
                    "env.goal_action_critic": True, "hindsight": 0.5}
-"""The shipped from-scratch Stroker's recipe, ``scratchorient``, that its variants change."""
+"""``scratchorient``'s overrides, that its variants change (the shipped UR5e Stroker's
+``scratchquiet`` among them; the shipped Panda Stroker's is ``scratchorient`` itself)."""
 
 RECIPES: dict[str, Recipe] = {
     "smoke": Recipe("stroker", "tiny", {}, "the tiny Stroker preset: a machine's first check"),
