@@ -18,7 +18,7 @@ there (the pen width scaled to the tile). The targets come from the loaders at `
   (experiments/results/commander_corrections.md), which is ``K`` sheet pixels: at ``K = 4``
   about the thin line's width, so the thin pen lays much of its ink beside the target's line,
   and the thick pen ``K`` times the line's width; ink no tile can take back
-  (experiments/results/tiles_coarse.md measures the three).
+  (experiments/results/tiles_coarse/tiles_coarse.md measures the three).
 * **Residual** ``target * (1 - drawn)``, ``drawn`` the ink on the sheet so far: ink
   composites as ``1 - (1 - a)(1 - b)``, so this is the target's ink at each pixel that the
   strokes so far left uncovered, with no threshold (a pixel half covered keeps half its target
@@ -73,7 +73,7 @@ COARSE_PENS = ("none", "tile", "sheet")
 """How the coarse pass's strokes are drawn on the sheet, if at all (module docstring)."""
 DEFAULT_COARSE_PEN = "none"
 """The coarse pass the sketcher and the command lines draw unless told: none, as the tiles on
-the whole target alone are closer to it (experiments/results/tiles_coarse.md)."""
+the whole target alone are closer to it (experiments/results/tiles_coarse/)."""
 SEAMS = ("none", "offset")
 """Whether a seam pass of offset windows follows the tiles (module docstring)."""
 DEFAULT_SEAMS = "offset"
