@@ -277,7 +277,7 @@ def test_paper_is_the_drawing_area(name):
     np.testing.assert_allclose(paper.pos[2] + paper.size[2], arms.SURFACE_Z)
 
 
-@pytest.mark.parametrize("name, index", itertools.product(ARMS, range(9)))
+@pytest.mark.parametrize("name, index", list(itertools.product(ARMS, range(9))))
 def test_initial_poses_hover_over_the_drawing_area(name, index):
     arm = robot.get(name)
     q = arm.initial_poses[index]
