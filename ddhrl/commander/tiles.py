@@ -320,10 +320,12 @@ def make_tiled_sketcher(env: CommanderEnv, actor, k: int, coarse_pen: str = DEFA
             return Tiled(*[coarse_canvas] * 4, jnp.sum(cdown), jnp.int32(0),
                          c0[None], c1[None], cdown[None])
         plain = upsample(coarse_canvas, k)
-        if coarse_pen == "none":  # played for the plain sketch, not drawn
-            cdown = jnp.zeros_like(cdown)
-        coarse = (plain if coarse_pen == "sheet"
-                  else draw_strokes(k * c0, k * c1, cdown, k * extent, width, sheet))
+        if coarse_pen == "sheet":
+            coarse = plain
+        elif coarse_pen == "tile":
+            coarse = draw_strokes(k * c0, k * c1, cdown, k * extent, width, sheet)
+        else:  # played for the plain sketch, not drawn
+            coarse, cdown = jnp.zeros_like(plain), jnp.zeros_like(cdown)
         sketch, pasted = coarse, coarse
         starts, ends, downs, drawn = [k * c0[None]], [k * c1[None]], [cdown[None]], []
         for origins in passes:  # each pass sketches the residual of every pass before it
